@@ -1,0 +1,46 @@
+# ipecd configuration (a contract: the keys and their meaning do not change).
+# Every key is optional; a missing key takes the default shown here. `ipecd check-config FILE --keys`
+# prints the effective configuration and every key's unit and meaning. Command-line flags override.
+
+name: robot1                      # Zenoh key prefix is ipecd/<name>/   [A-Za-z0-9_-]+
+
+can:
+  interface: socketcan            # any python-can interface name (socketcan, virtual, udp_multicast, pcan, ...)
+  channel: vcan0                  # --iface overrides
+  ids: {sync: 0x080, robot: 0x181, trailer: 0x182, joint: 0x183}   # 11-bit identifiers, distinct
+  reopen_max_s: 5.0               # s, (0, 300]: longest back-off between attempts to reopen a lost bus
+
+sync:
+  produce: true                   # the daemon sends SYNC; false: follow another master's SYNC
+  rate_hz: 100                    # Hz, (0, 5000]: SYNC (sampling) rate
+  stale_after_s: 0.5              # s, (0, 60]: a node silent this long makes the status `stale`
+
+# Differential drives. wheelbase_m: m, (0, 10]; wheel_radius_m: m, (0, 2]; ticks_per_rev: counts, >0
+robot:   {wheelbase_m: 0.340, wheel_radius_m: 0.075, ticks_per_rev: 8000}
+trailer: {wheelbase_m: 0.340, wheel_radius_m: 0.075, ticks_per_rev: 8000}
+
+# offset_m: m, [0, 10]: hitch behind the robot centre, on its axis
+# link_length_m: m, (0, 10]: hitch to trailer axle centre (the link is rigid with the trailer)
+hitch:   {offset_m: 0.300, link_length_m: 0.500}
+
+# bits: [1, 16], significant low bits of angle_raw; zero: counts, [0, 2^bits): reading when aligned;
+# direction: 1 or -1, so that phi = theta_robot - theta_trailer is counter-clockwise positive
+joint:   {bits: 14, zero: 0, direction: 1}
+
+estimator:
+  method: ipec                    # ipec | ipec-1994 | dead-reckoning   (--estimator overrides)
+  max_speed_mps: 3.0              # m/s, (0, 100]: a wheel delta above this speed times dt is rejected
+
+zenoh:
+  mode: peer                      # peer | client | router
+  connect: []                     # endpoints, e.g. [tcp/192.0.2.1:7447]
+  listen: []                      # endpoints, e.g. [tcp/0.0.0.0:7447]
+  multicast_scouting: true        # discover peers by UDP multicast
+  config_file: null               # a full Zenoh JSON5 config; the keys above are applied on top
+
+publish:
+  rate_hz: null                   # Hz, (0, 5000]: decimate poses; null: one pose per sample
+
+state_file: null                  # last pose, saved atomically; null: $STATE_DIRECTORY/pose.json under systemd
+resume: false                     # start from the pose in state_file instead of the origin
+state_save_interval_s: 5.0        # s, (0, 3600]

@@ -1,0 +1,28 @@
+"""`ipecd check-config FILE`: validate a configuration and print the effective one."""
+
+from __future__ import annotations
+
+import argparse
+
+import yaml
+
+from ipecd import config
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "check-config", help="validate a configuration file and print the effective configuration",
+        description="Validate FILE against the configuration schema. Prints the effective configuration "
+        "(every key, defaults filled in) and exits 0, or names the offending key and exits 2.")
+    parser.add_argument("file", metavar="FILE", help="configuration file (YAML)")
+    parser.add_argument("--keys", action="store_true", help="also list every key with its unit and meaning")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config.load(args.file)
+    print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
+    if args.keys:
+        for path, default, unit, doc in config.describe():
+            print(f"# {path} [{unit or '-'}] default {default!r}: {doc}")
+    return 0

@@ -1,0 +1,41 @@
+"""Options and helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+from ipecd import config
+
+METHODS = ("ipec", "ipec-1994", "dead-reckoning")
+
+
+def add_config_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="configuration file (default: built-in defaults, "
+                        "the same as config/ipecd.yaml)")
+
+
+def add_bus_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--iface", metavar="CH", help="CAN channel, e.g. vcan0 or can0 (overrides can.channel)")
+    parser.add_argument("--interface", metavar="NAME", help="python-can interface: socketcan, virtual, "
+                        "udp_multicast, pcan, ... (overrides can.interface)")
+
+
+def add_daemon_options(parser: argparse.ArgumentParser) -> None:
+    """The top-level options: they configure the daemon that runs when no subcommand is given."""
+    add_config_option(parser)
+    add_bus_options(parser)
+    parser.add_argument("--estimator", choices=METHODS, help="estimation method (overrides estimator.method)")
+    parser.add_argument("--name", help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
+    parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"),
+                        help="logging threshold (default: info)")
+
+
+def load_config(args: argparse.Namespace) -> config.Config:
+    """The configuration file named by --config, with the command-line flags applied on top."""
+    overrides = {
+        "can.channel": getattr(args, "iface", None),
+        "can.interface": getattr(args, "interface", None),
+        "estimator.method": getattr(args, "estimator", None),
+        "name": getattr(args, "name", None),
+    }
+    return config.load(getattr(args, "config", None), overrides)

@@ -1,0 +1,268 @@
+"""The configuration contract: every key declared once, with type, unit, default, bounds and meaning.
+
+A file is read with `yaml.safe_load` and checked against these frozen dataclasses. A file may give
+only some keys; the rest take their defaults. An unknown key, a wrong type or a value out of bounds
+raises `ConfigError` naming the key's full path, the value seen and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ipecd.errors import ConfigError
+
+
+def key(default: Any, doc: str, *, unit: str = "", gt: float | None = None, ge: float | None = None,
+        le: float | None = None, choices: tuple[Any, ...] | None = None, pattern: str | None = None) -> Any:
+    """Declare one configuration key: its default, meaning, unit and bounds, in one place."""
+    meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "le": le, "choices": choices, "pattern": pattern}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    if dataclasses.is_dataclass(default):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class CanIds:
+    sync: int = key(0x080, "SYNC frame identifier", ge=0, le=0x7FF)
+    robot: int = key(0x181, "ROBOT_WHEELS frame identifier", ge=0, le=0x7FF)
+    trailer: int = key(0x182, "TRAILER_WHEELS frame identifier", ge=0, le=0x7FF)
+    joint: int = key(0x183, "JOINT_ANGLE frame identifier", ge=0, le=0x7FF)
+
+
+@dataclass(frozen=True)
+class Can:
+    interface: str = key("socketcan", "python-can interface name (socketcan, virtual, udp_multicast, pcan, ...)")
+    channel: str = key("vcan0", "python-can channel; `--iface` overrides")
+    ids: CanIds = key(CanIds(), "11-bit identifiers of the four protocol v1 frames")
+    reopen_max_s: float = key(5.0, "longest wait between attempts to reopen a lost bus", unit="s", gt=0, le=300)
+
+
+@dataclass(frozen=True)
+class Sync:
+    produce: bool = key(True, "the daemon sends SYNC; false: follow another master's SYNC")
+    rate_hz: float = key(100.0, "SYNC (sampling) rate", unit="Hz", gt=0, le=5000)
+    stale_after_s: float = key(0.5, "a node silent this long makes the status `stale`", unit="s", gt=0, le=60)
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    wheelbase_m: float = key(0.340, "distance between the two wheels' contact points", unit="m", gt=0, le=10)
+    wheel_radius_m: float = key(0.075, "nominal wheel radius", unit="m", gt=0, le=2)
+    ticks_per_rev: int = key(8000, "quadrature counts per wheel revolution", unit="counts", gt=0, le=10_000_000)
+
+
+@dataclass(frozen=True)
+class Hitch:
+    offset_m: float = key(0.300, "hitch joint behind the robot centre, on its axis", unit="m", ge=0, le=10)
+    link_length_m: float = key(0.500, "hitch joint to trailer axle centre", unit="m", gt=0, le=10)
+
+
+@dataclass(frozen=True)
+class Joint:
+    bits: int = key(14, "significant low bits of angle_raw (absolute encoder resolution)", ge=1, le=16)
+    zero: int = key(0, "angle_raw reading when robot and trailer are aligned", unit="counts", ge=0, le=65535)
+    direction: int = key(1, "+1 if angle_raw grows counter-clockwise (phi = theta_robot - theta_trailer), else -1",
+                         choices=(1, -1))
+
+
+@dataclass(frozen=True)
+class Estimator:
+    method: str = key("ipec", "estimation method", choices=("ipec", "ipec-1994", "dead-reckoning"))
+    max_speed_mps: float = key(3.0, "plausibility gate: a wheel delta above this speed times dt is rejected",
+                               unit="m/s", gt=0, le=100)
+
+
+@dataclass(frozen=True)
+class Zenoh:
+    mode: str = key("peer", "Zenoh session mode", choices=("peer", "client", "router"))
+    connect: list[str] = key([], "endpoints to connect to, e.g. tcp/192.0.2.1:7447")
+    listen: list[str] = key([], "endpoints to listen on")
+    multicast_scouting: bool = key(True, "discover peers by UDP multicast")
+    config_file: str | None = key(None, "a full Zenoh JSON5 config file; the keys above are applied on top")
+
+
+@dataclass(frozen=True)
+class Publish:
+    rate_hz: float | None = key(None, "decimate poses to this rate; null: one per sample", unit="Hz", gt=0, le=5000)
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str = key("robot1", "robot name; the Zenoh key prefix is ipecd/<name>/", pattern=r"[A-Za-z0-9_\-]+")
+    can: Can = key(Can(), "the CAN bus")
+    sync: Sync = key(Sync(), "SYNC-driven sampling")
+    robot: Vehicle = key(Vehicle(), "the towing robot's differential drive")
+    trailer: Vehicle = key(Vehicle(), "the Smart Encoder Trailer's wheels")
+    hitch: Hitch = key(Hitch(), "hitch geometry")
+    joint: Joint = key(Joint(), "absolute hitch-angle encoder")
+    estimator: Estimator = key(Estimator(), "pose estimation")
+    zenoh: Zenoh = key(Zenoh(), "the Zenoh session poses are published on")
+    publish: Publish = key(Publish(), "pose publishing")
+    state_file: str | None = key(None, "where the last pose is saved; null: $STATE_DIRECTORY/pose.json under "
+                                       "systemd, else nowhere")
+    resume: bool = key(False, "start from the pose in state_file instead of the origin")
+    state_save_interval_s: float = key(5.0, "how often the pose is saved", unit="s", gt=0, le=3600)
+
+    @property
+    def key_prefix(self) -> str:
+        return f"ipecd/{self.name}"
+
+
+_TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list"}
+
+
+def _expected(tp: Any) -> str:
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return " or ".join(_expected(a) for a in args) + " or null"
+    if typing.get_origin(tp) is list:
+        return f"a list of {_expected(args[0])}s"
+    return _TYPE_NAMES.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _coerce(path: str, value: Any, tp: Any) -> Any:
+    """Check `value` against the annotated type `tp`; ints are accepted where floats are declared."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _coerce(path, value, inner)
+    if origin is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}")
+        (inner,) = typing.get_args(tp)
+        return [_coerce(f"{path}[{i}]", v, inner) for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, path)
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if tp in (int, float) and isinstance(value, bool) or not isinstance(value, tp):
+        raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}")
+    return value
+
+
+def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:
+    if value is None:
+        return
+    if meta["choices"] is not None and value not in meta["choices"]:
+        raise ConfigError(f"{path}: {value!r} is not one of {', '.join(map(repr, meta['choices']))}")
+    if meta["pattern"] is not None and not re.fullmatch(meta["pattern"], value):
+        raise ConfigError(f"{path}: {value!r} does not match {meta['pattern']}")
+    for bound, ok, word in (("gt", lambda v, b: v > b, ">"), ("ge", lambda v, b: v >= b, ">="),
+                            ("le", lambda v, b: v <= b, "<=")):
+        b = meta[bound]
+        if b is not None and not ok(value, b):
+            raise ConfigError(f"{path}: {value!r} is not {word} {b}")
+
+
+def _build(cls: Any, data: Any, prefix: str = "") -> Any:
+    if data is None:
+        data = {}
+    where = prefix or "the configuration"
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: {data!r} is not a mapping of keys")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = [k for k in data if k not in fields]
+    if unknown:
+        path = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
+        raise ConfigError(f"{path}: unknown key (expected one of: {', '.join(fields)})")
+    values = {}
+    for name, f in fields.items():
+        if name not in data:
+            continue
+        path = f"{prefix}.{name}" if prefix else name
+        values[name] = _coerce(path, data[name], hints[name])
+        _check_bounds(path, values[name], f.metadata)
+    return cls(**values)
+
+
+def _check_relations(cfg: Config) -> None:
+    """Constraints between keys, which no single key's bounds can say."""
+    if cfg.joint.zero >= 1 << cfg.joint.bits:
+        raise ConfigError(f"joint.zero: {cfg.joint.zero} is not < 2^joint.bits = {1 << cfg.joint.bits}")
+    ids = dataclasses.asdict(cfg.can.ids)
+    seen: dict[int, str] = {}
+    for name, value in ids.items():
+        if value in seen:
+            raise ConfigError(f"can.ids.{name}: 0x{value:03X} is already used by can.ids.{seen[value]}")
+        seen[value] = name
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    *parents, last = dotted.split(".")
+    node = data
+    for p in parents:
+        child = node.get(p)
+        if not isinstance(child, dict):
+            child = node[p] = {}
+        node = child
+    node[last] = value
+
+
+def from_mapping(data: Any, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Build a validated `Config` from parsed YAML; `overrides` maps dotted keys (CLI flags) to values."""
+    data = dict(data) if isinstance(data, Mapping) else data
+    if overrides:
+        data = _deep_copy(data or {})
+        for dotted, value in overrides.items():
+            if value is not None:
+                _set_dotted(data, dotted, value)
+    cfg = _build(Config, data)
+    _check_relations(cfg)
+    return cfg
+
+
+def _deep_copy(data: Any) -> Any:
+    if isinstance(data, Mapping):
+        return {k: _deep_copy(v) for k, v in data.items()}
+    return data
+
+
+def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Load a configuration file (None: the built-in defaults), then apply `overrides`."""
+    data: Any = {}
+    if path is not None:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror}") from exc
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    try:
+        return from_mapping(data, overrides)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}" if path is not None else str(exc)) from None
+
+
+def to_mapping(cfg: Any) -> Any:
+    """The effective configuration as plain data, for printing and for `check-config`."""
+    return dataclasses.asdict(cfg)
+
+
+def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, Any, str, str]]:
+    """Every key as (path, default, unit, doc): the documentation of the contract, derived from the code."""
+    rows = []
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}.{f.name}" if prefix else f.name
+        value = getattr(defaults, f.name)
+        if dataclasses.is_dataclass(value):
+            rows.extend(describe(type(value), path))
+        else:
+            rows.append((path, value, f.metadata["unit"], f.metadata["doc"]))
+    return rows
