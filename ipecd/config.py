@@ -120,6 +120,7 @@ class Config:
 
 
 _TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list"}
+_PLURALS = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}
 
 
 def _expected(tp: Any) -> str:
@@ -127,7 +128,7 @@ def _expected(tp: Any) -> str:
     if typing.get_origin(tp) in (typing.Union, types.UnionType):
         return " or ".join(_expected(a) for a in args) + " or null"
     if typing.get_origin(tp) is list:
-        return f"a list of {_expected(args[0])}s"
+        return f"a list of {_PLURALS.get(args[0], _expected(args[0]))}"
     return _TYPE_NAMES.get(tp, getattr(tp, "__name__", str(tp)))
 
 

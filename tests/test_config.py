@@ -1,0 +1,137 @@
+"""The configuration contract: defaults, partial files, overrides, and errors that name the key."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ipecd import config, resources
+from ipecd.errors import ConfigError
+
+SHIPPED = Path(__file__).resolve().parents[1] / "config" / "ipecd.yaml"
+
+
+def test_shipped_file_equals_the_declared_defaults():
+    # config/ipecd.yaml documents the defaults; if the two drift apart one of them is lying
+    assert config.load(SHIPPED) == config.Config()
+    assert config.load(resources.default_config_path()) == config.Config()
+
+
+def test_contract_keys_and_defaults():
+    cfg = config.Config()
+    assert cfg.name == "robot1" and cfg.key_prefix == "ipecd/robot1"
+    assert (cfg.can.interface, cfg.can.channel) == ("socketcan", "vcan0")
+    assert (cfg.can.ids.sync, cfg.can.ids.robot, cfg.can.ids.trailer, cfg.can.ids.joint) == (0x80, 0x181, 0x182, 0x183)
+    assert cfg.sync.produce is True and cfg.sync.rate_hz == 100.0
+    assert (cfg.robot.wheelbase_m, cfg.robot.wheel_radius_m, cfg.robot.ticks_per_rev) == (0.340, 0.075, 8000)
+    assert cfg.trailer == cfg.robot
+    assert (cfg.hitch.offset_m, cfg.hitch.link_length_m) == (0.300, 0.500)
+    assert (cfg.joint.bits, cfg.joint.zero, cfg.joint.direction) == (14, 0, 1)
+    assert cfg.estimator.method == "ipec"
+    assert (cfg.zenoh.mode, cfg.zenoh.connect, cfg.zenoh.listen, cfg.zenoh.multicast_scouting) == ("peer", [], [], True)
+
+
+def test_partial_file_keeps_other_defaults(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("robot: {wheelbase_m: 0.5}\njoint: {bits: 12, zero: 4095, direction: -1}\n")
+    cfg = config.load(f)
+    assert cfg.robot.wheelbase_m == 0.5 and cfg.robot.wheel_radius_m == 0.075
+    assert (cfg.joint.bits, cfg.joint.zero, cfg.joint.direction) == (12, 4095, -1)
+    assert cfg.trailer.wheelbase_m == 0.340
+
+
+def test_integers_accepted_for_numbers_and_empty_file(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("sync: {rate_hz: 1000}\n")
+    assert config.load(f).sync.rate_hz == 1000.0
+    f.write_text("")
+    assert config.load(f) == config.Config()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("robot: {wheelbase_m: -0.3}", "robot.wheelbase_m: -0.3 is not > 0"),
+    ("robt: {}", "robt: unknown key"),
+    ("robot: {wheelbase: 0.3}", "robot.wheelbase: unknown key"),
+    ("sync: {produce: yes please}", "sync.produce: 'yes please' is not a boolean"),
+    ("sync: {rate_hz: fast}", "sync.rate_hz: 'fast' is not a number"),
+    ("robot: {ticks_per_rev: 8000.5}", "robot.ticks_per_rev: 8000.5 is not an integer"),
+    ("robot: {ticks_per_rev: true}", "robot.ticks_per_rev: True is not an integer"),
+    ("joint: {direction: 2}", "joint.direction: 2 is not one of 1, -1"),
+    ("joint: {bits: 10, zero: 1024}", "joint.zero: 1024 is not < 2^joint.bits = 1024"),
+    ("estimator: {method: kalman}", "estimator.method: 'kalman' is not one of 'ipec', 'ipec-1994', 'dead-reckoning'"),
+    ("can: {ids: {sync: 0x800}}", "can.ids.sync: 2048 is not <= 2047"),
+    ("can: {ids: {robot: 0x182}}", "can.ids.trailer: 0x182 is already used by can.ids.robot"),
+    ("zenoh: {connect: tcp/1.2.3.4:7447}", "zenoh.connect: 'tcp/1.2.3.4:7447' is not a list of strings"),
+    ("name: robot/1", "name: 'robot/1' does not match"),
+    ("robot: 3", "robot: 3 is not a mapping of keys"),
+    ("- a\n- b", "the configuration: ['a', 'b'] is not a mapping of keys"),
+])
+def test_errors_name_the_key_the_value_and_the_expectation(tmp_path, text, message):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text + "\n")
+    with pytest.raises(ConfigError) as info:
+        config.load(f)
+    assert message in str(info.value)
+    assert str(f) in str(info.value)
+
+
+def test_unreadable_and_invalid_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        config.load(tmp_path / "missing.yaml")
+    f = tmp_path / "broken.yaml"
+    f.write_text("robot: {wheelbase_m: [\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        config.load(f)
+
+
+def test_overrides_apply_on_top_of_the_file(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("can: {channel: can1}\n")
+    cfg = config.load(f, {"can.channel": "vcan7", "estimator.method": "ipec-1994", "name": None})
+    assert cfg.can.channel == "vcan7" and cfg.estimator.method == "ipec-1994" and cfg.name == "robot1"
+    with pytest.raises(ConfigError, match="estimator.method"):
+        config.load(None, {"estimator.method": "nope"})
+
+
+def test_configs_are_frozen():
+    cfg = config.Config()
+    with pytest.raises(AttributeError):
+        cfg.name = "x"  # type: ignore[misc]
+
+
+def test_every_key_is_documented():
+    rows = config.describe()
+    paths = [r[0] for r in rows]
+    assert "robot.wheelbase_m" in paths and "can.ids.joint" in paths and "zenoh.multicast_scouting" in paths
+    assert all(doc for _, _, _, doc in rows)
+
+
+def _ipecd(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "ipecd", *args], capture_output=True, text=True, timeout=60)
+
+
+def test_check_config_cli(tmp_path):
+    ok = _ipecd("check-config", str(SHIPPED))
+    assert ok.returncode == 0, ok.stderr
+    assert yaml.safe_load(ok.stdout) == config.to_mapping(config.Config())
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robot: {wheelbase_m: -0.3}\n")
+    res = _ipecd("check-config", str(bad))
+    assert res.returncode == 2
+    assert "robot.wheelbase_m: -0.3 is not > 0" in res.stderr
+    bad.write_text("trailer: {wheel_radius: 0.07}\n")
+    res = _ipecd("check-config", str(bad))
+    assert res.returncode == 2 and "trailer.wheel_radius: unknown key" in res.stderr
+
+
+def test_version_and_help():
+    from ipecd import __version__
+
+    res = _ipecd("--version")
+    assert res.returncode == 0 and res.stdout.strip() == f"ipecd {__version__}"
+    res = _ipecd("--help")
+    assert res.returncode == 0 and "check-config" in res.stdout and "--iface" in res.stdout
