@@ -1,0 +1,119 @@
+/**
+ * @file ipecd_node.h
+ *
+ * The hardware-independent core of an ipecd protocol v1 encoder node: recognise a SYNC, latch the
+ * counts at that instant, build the answer frame with the generated codec (ipecd.h), and carry the
+ * "restarted" status bit in the first answers after boot. It touches no register, clock or CAN
+ * controller: the MCU project calls it from its CAN receive interrupt and hands the frame it builds
+ * to its own transmit routine. See firmware_proto/README.md for the protocol and its timing.
+ *
+ * Use:
+ *   static struct ipecd_node node;
+ *   ipecd_node_init(&node, IPECD_NODE_ROBOT_WHEELS);                 // once, at boot
+ *
+ *   void can_rx_isr(id, is_ext, is_rtr, data, dlc) {                 // your receive interrupt
+ *       int counter = ipecd_node_sync_counter(&node, id, is_ext, is_rtr, data, dlc);
+ *       if (counter < 0) return;                                      // not a SYNC for us
+ *       ipecd_node_latch_wheels(&node, (uint8_t)counter,              // at once: this is the instant
+ *                               left_count(), right_count(), faults());
+ *       struct ipecd_frame f;
+ *       if (ipecd_node_answer(&node, &f)) can_send(f.id, f.data, f.dlc);
+ *   }
+ *
+ * If the answer is built outside the interrupt, protect the latch/answer pair from each other
+ * (e.g. mask the CAN interrupt around ipecd_node_answer()).
+ */
+
+#ifndef IPECD_NODE_H
+#define IPECD_NODE_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "ipecd.h"
+
+/** Answers after boot that carry the restarted bit (status bit 7). */
+#define IPECD_NODE_RESTART_ANSWERS (3u)
+
+/** Wheel counts travel modulo 2^24. */
+#define IPECD_TICKS_MASK (0xFFFFFFu)
+
+/** Fault bits an application may report (the status byte's low bits). */
+#define IPECD_WHEELS_FAULT_LEFT (0x01u)
+#define IPECD_WHEELS_FAULT_RIGHT (0x02u)
+#define IPECD_JOINT_FAULT_SENSOR (0x01u)
+
+enum ipecd_node_kind {
+    IPECD_NODE_ROBOT_WHEELS,
+    IPECD_NODE_TRAILER_WHEELS,
+    IPECD_NODE_JOINT_ANGLE
+};
+
+/** A classic CAN frame with an 11-bit identifier, ready for the controller. */
+struct ipecd_frame {
+    uint32_t id;
+    uint8_t dlc;
+    uint8_t data[8];
+};
+
+/** A node's whole state; initialise it with ipecd_node_init(). */
+struct ipecd_node {
+    enum ipecd_node_kind kind;
+    uint32_t sync_id;             /* SYNC identifier (default IPECD_SYNC_FRAME_ID) */
+    uint32_t answer_id;           /* this node's frame identifier (default from the DBC) */
+    uint8_t restart_answers_left; /* answers that still carry the restarted bit */
+    bool latched;                 /* a latched sample waits for ipecd_node_answer() */
+    uint8_t sync_counter;         /* the counter of the SYNC latched */
+    uint32_t value_a;             /* left_ticks (mod 2^24), or angle_raw */
+    uint32_t value_b;             /* right_ticks (mod 2^24); unused by the joint node */
+    uint8_t faults;               /* fault bits latched, reserved bits already cleared */
+};
+
+/** Reset the node as after boot: default identifiers, restarted bit armed, nothing latched. */
+void ipecd_node_init(struct ipecd_node *node, enum ipecd_node_kind kind);
+
+/** Use configured identifiers instead of the DBC's defaults (the daemon's can.ids). */
+void ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answer_id);
+
+/**
+ * The counter (0..255) of a received frame if it is a valid SYNC for this node, else -1: another
+ * identifier, an extended or remote frame, or a DLC other than 1 (a SYNC without a counter is not
+ * answered).
+ */
+int ipecd_node_sync_counter(const struct ipecd_node *node, uint32_t id, bool is_extended, bool is_remote,
+                            const uint8_t *data, uint8_t dlc);
+
+/**
+ * Latch a wheels node's counts for the SYNC with this counter. The counts may be any free-running
+ * unsigned counters, forward counting up: they are reduced modulo 2^24. Fault bits other than
+ * IPECD_WHEELS_FAULT_LEFT/RIGHT are dropped. Returns 0, or -EINVAL on a joint node.
+ */
+int ipecd_node_latch_wheels(struct ipecd_node *node, uint8_t sync_counter, uint32_t left_ticks,
+                            uint32_t right_ticks, uint8_t faults);
+
+/** Latch the joint node's raw angle; fault bits other than IPECD_JOINT_FAULT_SENSOR are dropped. */
+int ipecd_node_latch_joint(struct ipecd_node *node, uint8_t sync_counter, uint16_t angle_raw, uint8_t faults);
+
+/**
+ * Build the answer to the latched SYNC into `out`; true if there was one. Each answer consumes the
+ * latch, and the first IPECD_NODE_RESTART_ANSWERS answers after init carry the restarted bit.
+ */
+bool ipecd_node_answer(struct ipecd_node *node, struct ipecd_frame *out);
+
+/**
+ * Extend a 16-bit hardware quadrature counter into the 24-bit cumulative count: add the signed
+ * 16-bit difference since `*last_hw` (negated if `reversed`, for a mirrored wheel) to `total`.
+ * Call it at least once per 32767 counts of motion. Returns the new total modulo 2^24.
+ */
+uint32_t ipecd_ticks_accumulate(uint32_t total, uint16_t *last_hw, uint16_t hw_now, bool reversed);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
