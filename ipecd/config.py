@@ -146,7 +146,7 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
         (inner,) = typing.get_args(tp)
         return [_coerce(f"{path}[{i}]", v, inner) for i, v in enumerate(value)]
     if dataclasses.is_dataclass(tp):
-        return _build(tp, value, path)
+        return build(tp, value, path)
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if tp in (int, float) and isinstance(value, bool) or not isinstance(value, tp):
@@ -168,7 +168,8 @@ def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:
             raise ConfigError(f"{path}: {value!r} is not {word} {b}")
 
 
-def _build(cls: Any, data: Any, prefix: str = "") -> Any:
+def build(cls: Any, data: Any, prefix: str = "") -> Any:
+    """Check `data` against the declared dataclass `cls` (also used for scenario files); ConfigError names the key."""
     if data is None:
         data = {}
     where = prefix or "the configuration"
@@ -221,7 +222,7 @@ def from_mapping(data: Any, overrides: Mapping[str, Any] | None = None) -> Confi
         for dotted, value in overrides.items():
             if value is not None:
                 _set_dotted(data, dotted, value)
-    cfg = _build(Config, data)
+    cfg = build(Config, data)
     _check_relations(cfg)
     return cfg
 
