@@ -1,13 +1,158 @@
-"""Placeholder until its issue lands: `ipecd emulate`."""
+"""`ipecd emulate`: the virtual trailer, three encoder nodes answering SYNC on a CAN bus.
+
+It reads the same configuration file as the daemon (IDs, geometry, rate), so the two agree by
+construction; the scenario may override the TRUE geometry to emulate a mis-calibrated robot.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from ipecd.cli import common
+from ipecd.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+RECEIVE_BUFFER_BYTES = 4 << 20  # ~4000 frames: rides out a stall of a loaded machine at 1 kHz
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    return subparsers.add_parser("emulate", help="(not yet built)")
+    parser = subparsers.add_parser(
+        "emulate", help="the virtual trailer: robot, trailer and hitch encoder nodes on a CAN bus",
+        description="Behave as the three encoder nodes of protocol v1: on every SYNC, answer with the "
+        "counts the simulated robot and trailer latched at it (faults from the scenario's `faults` "
+        "section). Publishes the ground truth on Zenoh at ipecd/<name>/truth.",
+        epilog="Example: ipecd emulate --interface virtual --sync --scenario paper-square "
+        "--record run.log --truth truth.jsonl (as fast as possible: nobody else is on a virtual bus "
+        "in another process), then `ipecd replay run.log`.")
+    common.add_config_option(parser)
+    common.add_bus_options(parser)
+    parser.add_argument("--scenario", required=True, metavar="NAME|FILE.yaml",
+                        help="a shipped scenario by name (config/scenarios/NAME.yaml) or a scenario file")
+    parser.add_argument("--run", dest="run_index", type=int, default=0, metavar="N",
+                        help="which run of the scenario (default 0)")
+    parser.add_argument("--sync", action="store_true",
+                        help="also be the SYNC master (for runs without the daemon, or a daemon with "
+                        "sync.produce: false)")
+    parser.add_argument("--speed", type=float, metavar="X",
+                        help="with --sync: X times real time; 0 = as fast as the bus takes it, with "
+                        "synthetic log timestamps (default 1, or 0 with --interface virtual and --record)")
+    parser.add_argument("--record", metavar="FILE",
+                        help="write the bus traffic with python-can's Logger (.log = candump -L; .asc, "
+                        ".blf, .csv, ... by suffix)")
+    parser.add_argument("--truth", metavar="FILE.jsonl", help="also write the ground truth, one JSON line per sample")
+    parser.add_argument("--loop", action="store_true",
+                        help="drive the scenario again at its end, counters and truth continuing")
+    parser.add_argument("--name", help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
+    parser.add_argument("--no-zenoh", action="store_true", help="do not publish the ground truth on Zenoh")
+    return parser
+
+
+def _speed(args: argparse.Namespace, interface: str) -> float:
+    if args.speed is not None:
+        if args.speed < 0:
+            raise ConfigError(f"--speed: {args.speed} is not >= 0")
+        return args.speed
+    recording_only = interface == "virtual" and args.record is not None
+    return 0.0 if args.sync and recording_only else 1.0
+
+
+def _open_truth(path: str) -> Any:
+    try:
+        return Path(path).open("w", encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"--truth {path}: cannot write: {exc.strerror}") from exc
+
+
+def enlarge_receive_buffer(bus: Any, size_bytes: int = RECEIVE_BUFFER_BYTES) -> None:
+    """A socket-based bus (udp_multicast, socketcan) drops frames the kernel cannot queue while this
+    process is not scheduled; a larger receive buffer (capped by net.core.rmem_max) keeps them."""
+    try:
+        fd = bus.fileno()
+    except NotImplementedError:  # virtual and most vendor interfaces have no socket
+        return
+    if fd < 0:
+        return
+    dup = os.dup(fd)
+    try:
+        sock = socket.socket(fileno=dup)
+    except OSError as exc:  # not a socket (a serial adapter): nothing to enlarge
+        os.close(dup)
+        log.debug("cannot enlarge the receive buffer: %s", exc)
+        return
+    with sock:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size_bytes)
+        except OSError as exc:
+            log.debug("cannot enlarge the receive buffer: %s", exc)
+
+
+def _truth_sink(outlets: list[Any]) -> Any:
+    from ipecd.pose import dumps, truth_message
+
+    def sink(truth: Any) -> None:
+        line = dumps(truth_message(truth))
+        for put in outlets:
+            put(line)
+
+    return sink if outlets else None
 
 
 def run(args: argparse.Namespace) -> int:
-    raise SystemExit("ipecd emulate: not yet built")
+    import can
+
+    from ipecd.bus import open_bus
+    from ipecd.emulator import Emulator
+    from ipecd.world import load_scenario
+
+    cfg = common.load_config(args)
+    scenario = load_scenario(args.scenario, cfg)
+    if not 0 <= args.run_index < len(scenario.runs):
+        raise ConfigError(f"--run: {args.run_index} is not a run of {scenario.name} (0..{len(scenario.runs) - 1})")
+    speed = _speed(args, cfg.can.interface)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    with ExitStack() as stack:
+        bus = open_bus(cfg.can, cfg.can.ids)
+        stack.callback(bus.shutdown)
+        enlarge_receive_buffer(bus)
+        recorder = None
+        if args.record is not None:
+            try:
+                recorder = can.Logger(args.record)
+            except (OSError, ValueError) as exc:
+                raise ConfigError(f"--record {args.record}: {exc}") from exc
+            stack.callback(recorder.stop)
+        outlets: list[Any] = []
+        if args.truth is not None:
+            truth_file = stack.enter_context(_open_truth(args.truth))
+            outlets.append(lambda line: truth_file.write(line + "\n"))
+        if not args.no_zenoh:
+            from ipecd import zenoh_io
+
+            session = zenoh_io.open_session(cfg.zenoh)
+            stack.callback(session.close)
+            publisher = zenoh_io.TruthPublisher(session, cfg.key_prefix)
+            stack.callback(publisher.close)
+            outlets.append(publisher.put)
+        emulator = Emulator(cfg, scenario, bus, run=args.run_index, produce_sync=args.sync, speed=speed,
+                            recorder=recorder, truth_sink=_truth_sink(outlets), loop=args.loop)
+        mode = "answering SYNC"
+        if args.sync:
+            mode = f"SYNC master at {speed:g}x real time" if speed else "SYNC master, as fast as possible"
+        log.info("emulating %s run %d on %s %s (%s)", scenario.name, args.run_index, cfg.can.interface,
+                 cfg.can.channel, mode)
+        summary = emulator.run(stop)
+    print(json.dumps({"emulate": summary.as_dict()}, sort_keys=True), file=sys.stderr)
+    return 0

@@ -1,0 +1,140 @@
+"""`ipecd emulate` as a user runs it: a separate process, its log read by cantools, signals, determinism."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ipecd import resources
+
+IPECD = [sys.executable, "-m", "ipecd"]
+LOG_LINE = re.compile(r"^\((\d+\.\d{6})\) vcan0 ([0-9A-F]{3}|[0-9A-F]{8})#(R|[0-9A-F]*) [RT]$")
+
+
+def emulate(*args: str, timeout: float = 120, **kwargs: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*IPECD, "emulate", *args], capture_output=True, text=True, timeout=timeout, check=False,
+                          **kwargs)
+
+
+def summary_of(stderr: str) -> dict[str, object]:
+    (line,) = [ln for ln in stderr.splitlines() if ln.startswith('{"emulate"')]
+    return json.loads(line)["emulate"]
+
+
+def test_paper_square_on_virtual_records_a_log_that_cantools_decodes(tmp_path: Path) -> None:
+    log, truth = tmp_path / "run.log", tmp_path / "truth.jsonl"
+    done = emulate("--interface", "virtual", "--sync", "--scenario", "paper-square", "--record", str(log),
+                   "--truth", str(truth), "--no-zenoh")
+    assert done.returncode == 0, done.stderr
+    summary = summary_of(done.stderr)
+    n = summary["steps"]
+    assert summary["ended"] == "scenario_end" and summary["syncs"] == n and summary["truths"] == n
+    lines = log.read_text().splitlines()
+    assert len(lines) == 4 * n
+    assert all(LOG_LINE.match(ln) for ln in lines)
+    truths = [json.loads(ln) for ln in truth.read_text().splitlines()]
+    assert [t["seq"] for t in truths] == list(range(n))
+    assert truths[0]["method"] == "truth" and truths[-1]["stamp"] == pytest.approx((n - 1) / 100)
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(resources.dbc_path())],
+                             input=log.read_text(), capture_output=True, text=True, timeout=120, check=False)
+    assert decoded.returncode == 0, decoded.stderr
+    out = decoded.stdout
+    assert (out.count("SYNC("), out.count("ROBOT_WHEELS("), out.count("TRAILER_WHEELS("),
+            out.count("JOINT_ANGLE(")) == (n, n, n, n)
+    assert "Unknown frame" not in out
+
+    poses_path = tmp_path / "poses.jsonl"
+    replayed = subprocess.run([*IPECD, "replay", str(log), "--output", str(poses_path)], capture_output=True,
+                              text=True, timeout=120, check=False)
+    assert replayed.returncode == 0, replayed.stderr
+    poses = [json.loads(ln) for ln in poses_path.read_text().splitlines()]
+    assert [p["seq"] for p in poses] == list(range(n))  # every sample, in order, numbered as the truth
+    final, true = poses[-1]["robot"], truths[-1]["robot"]
+    error_m = math.hypot(final["x"] - true["x"], final["y"] - true["y"])
+    print(f"paper-square via emulate + replay: {poses[-1]['method']} final position error {error_m * 1000:.1f} mm "
+          f"after {n} samples")
+    assert error_m < 0.03
+
+
+def test_the_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(tmp_path: Path) -> None:
+    text = (resources.scenarios_dir() / "fault-mixed.yaml").read_text()
+    (tmp_path / "other.yaml").write_text(re.sub(r"(?m)^seed: .*$", "seed: 424242", text))
+    logs = []
+    for i, scenario in enumerate(("fault-mixed", "fault-mixed", str(tmp_path / "other.yaml"))):
+        log = tmp_path / f"run{i}.log"
+        done = emulate("--interface", "virtual", "--sync", "--scenario", scenario, "--record", str(log), "--no-zenoh")
+        assert done.returncode == 0, done.stderr
+        logs.append(log.read_bytes())
+    assert logs[0] == logs[1]
+    assert logs[0] != logs[2]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_a_real_time_run_cleanly_with_the_log_complete(tmp_path: Path, signum: int) -> None:
+    log = tmp_path / "live.log"
+    proc = subprocess.Popen([*IPECD, "emulate", "--interface", "virtual", "--sync", "--speed", "1", "--loop",
+                             "--scenario", "paper-square", "--record", str(log), "--no-zenoh"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not (log.exists() and log.stat().st_size > 0) and time.monotonic() < deadline:
+            time.sleep(0.1)  # python-can's Logger writes through a buffer: wait until the first lines are out
+        time.sleep(0.3)
+        proc.send_signal(signum)
+        _, stderr = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    assert summary_of(stderr)["ended"] == "stopped"
+    lines = log.read_text().splitlines()
+    assert lines and all(LOG_LINE.match(ln) for ln in lines)
+
+
+def test_an_unknown_scenario_is_a_clear_error_not_a_traceback(tmp_path: Path) -> None:
+    done = emulate("--interface", "virtual", "--sync", "--scenario", "no-such-scenario", "--no-zenoh")
+    assert done.returncode == 2
+    assert "no-such-scenario" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_run_that_the_scenario_does_not_have_is_refused(tmp_path: Path) -> None:
+    done = emulate("--interface", "virtual", "--sync", "--scenario", "paper-square", "--run", "5", "--no-zenoh")
+    assert done.returncode == 2
+    assert "--run: 5" in done.stderr
+
+
+
+def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_file(tmp_path: Path,
+                                                                                 zenoh_endpoint: str) -> None:
+    from ipecd import config, zenoh_io
+
+    (tmp_path / "ipecd.yaml").write_text(f"name: h6truth\nzenoh: {{mode: peer, multicast_scouting: false, "
+                                         f"connect: ['{zenoh_endpoint}']}}\n")
+    (tmp_path / "short.yaml").write_text("seed: 2\npath: [{straight: 0.5}]\n"
+                                         "speed: {cruise_mps: 0.5, accel_mps2: 1.0, hold_start_s: 1.0}\n")
+    received: list[str] = []
+    session = zenoh_io.open_session(config.Zenoh(mode="peer", listen=[zenoh_endpoint], multicast_scouting=False))
+    try:
+        sub = zenoh_io.subscribe_poses(session, "ipecd/h6truth", received.append, key="truth", raw=True)
+        truth = tmp_path / "truth.jsonl"
+        done = emulate("--config", str(tmp_path / "ipecd.yaml"), "--interface", "virtual", "--sync", "--speed", "4",
+                       "--scenario", str(tmp_path / "short.yaml"), "--truth", str(truth))
+        time.sleep(0.5)  # the last puts are in flight when the emulator exits
+        sub.undeclare()
+    finally:
+        session.close()
+    assert done.returncode == 0, done.stderr
+    written = truth.read_text().splitlines()
+    # the first few may go out before the subscription has reached the emulator's session: the robot
+    # stands still for the first second, so a tail of at least 80 % must arrive, in order, unchanged
+    assert len(received) >= 0.8 * len(written)
+    assert received == written[len(written) - len(received):]
