@@ -36,7 +36,7 @@ zenoh:
   connect: []                     # endpoints, e.g. [tcp/192.0.2.1:7447]
   listen: []                      # endpoints, e.g. [tcp/0.0.0.0:7447]
   multicast_scouting: true        # discover peers by UDP multicast
-  config_file: null               # a full Zenoh JSON5 config; the keys above are applied on top
+  config_file: null               # a full Zenoh JSON5 config; keys above that differ from their defaults win
 
 publish:
   rate_hz: null                   # Hz, (0, 5000]: decimate poses; null: one pose per sample

@@ -1,0 +1,357 @@
+"""The Zenoh adapter: a session from the `zenoh` configuration keys, the daemon's publishers,
+queryables and liveliness token, the emulator's truth publisher, and the subscriber side.
+
+The only module besides `ipecd echo` that imports zenoh. Zenoh's errors become `ZenohUnavailable`
+(or `ConfigError` for a bad Zenoh config file) here, at the boundary.
+
+Key layout under the prefix `<p>` = `ipecd/<name>` (the contract of `ipecd.pose`):
+`<p>/pose`, `<p>/truth`, `<p>/status` (JSON puts), `<p>/state`, `<p>/set_pose` (queryables),
+`<p>/alive` (liveliness token while the daemon runs).
+
+Modes and an absent peer at start (zenoh 1.x behaviour, checked by tests/test_zenoh_config.py):
+- peer and router: `open_session` returns at once; `connect` endpoints are retried in the
+  background for as long as the session lives, so a peer or router that is absent at start, or
+  dies and comes back, is (re)joined by itself.
+- client: zenoh cannot open a client session without a router. `open_session` raises
+  `ZenohUnavailable` naming the endpoints, and the caller (the daemon) keeps working and retries.
+  Once open, a client reconnects by itself when its router comes back. To ride out an absent router
+  from the very start, use `mode: peer` with `connect: [<router endpoint>]`.
+
+Close every session (`with open_session(...) as session:`): zenoh runs Python callbacks on a
+non-daemon thread, so a process that leaves a session with callbacks open never exits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import threading
+from collections.abc import Callable
+from dataclasses import fields
+from typing import Any
+
+import zenoh
+
+from ipecd import config
+from ipecd.errors import ConfigError, IpecdError
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class ZenohUnavailable(IpecdError):
+    """A Zenoh session could not be opened or declared: which endpoints, and what Zenoh said."""
+
+
+def _said(exc: Exception) -> str:
+    """What Zenoh said, without the Rust source location it appends."""
+    return re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(exc)).strip()
+
+
+def _non_default(zcfg: config.Zenoh) -> set[str]:
+    defaults = config.Zenoh()
+    return {f.name for f in fields(zcfg) if getattr(zcfg, f.name) != getattr(defaults, f.name)}
+
+
+_RT_QUEUE = "transport/link/tx/queue/size/real_time"
+_ZENOH_RT_QUEUE_BATCHES = 2
+# Express real-time poses take a queue slot each: with Zenoh's 2 slots, a publisher thread starved
+# for ~20 ms on a loaded machine drops poses even at 100 Hz (seen in tests); 16 (Zenoh's maximum)
+# rides that out, and a stalled subscriber still only makes `put` drop, never wait (bench_zenoh.py).
+RT_QUEUE_BATCHES = 16
+
+
+def zenoh_config(zcfg: config.Zenoh) -> zenoh.Config:
+    """Build the Zenoh config: the file `zcfg.config_file` if set, with the ipecd keys applied on top.
+
+    A key is applied only when it differs from its ipecd default, so that the file (or Zenoh's own
+    defaults) decides the rest. In particular an empty `listen` keeps Zenoh's default listener (a
+    peer listens on a random TCP port), without which two peers meeting through a router never
+    exchange data: the router leaves peers to connect to each other directly. The real-time
+    transmit queue is raised to `RT_QUEUE_BATCHES` unless the file sets its size.
+    """
+    if zcfg.config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(zcfg.config_file)
+        except zenoh.ZError as exc:
+            raise ConfigError(f"zenoh.config_file: {zcfg.config_file}: not a usable Zenoh config: "
+                              f"{_said(exc)}") from exc
+    else:
+        conf = zenoh.Config()
+    paths = {"mode": "mode", "connect": "connect/endpoints", "listen": "listen/endpoints",
+             "multicast_scouting": "scouting/multicast/enabled"}
+    for name in _non_default(zcfg) & paths.keys():
+        value = getattr(zcfg, name)
+        try:
+            conf.insert_json5(paths[name], json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ConfigError(f"zenoh.{name}: {value!r} is not accepted by Zenoh: {_said(exc)}") from exc
+    if json.loads(conf.get_json(_RT_QUEUE)) == _ZENOH_RT_QUEUE_BATCHES:
+        conf.insert_json5(_RT_QUEUE, str(RT_QUEUE_BATCHES))
+    return conf
+
+
+def _where(zcfg: config.Zenoh) -> str:
+    parts = [f"mode {zcfg.mode}"]
+    if zcfg.connect:
+        parts.append("connect " + ", ".join(zcfg.connect))
+    if zcfg.listen:
+        parts.append("listen " + ", ".join(zcfg.listen))
+    if zcfg.config_file:
+        parts.append(f"config file {zcfg.config_file}")
+    return "; ".join(parts)
+
+
+def open_session(zcfg: config.Zenoh) -> zenoh.Session:
+    """Open a Zenoh session, or raise `ZenohUnavailable` saying which endpoints and what Zenoh said."""
+    conf = zenoh_config(zcfg)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        hint = " (a client needs its router at start; mode peer with connect retries)" \
+            if zcfg.mode == "client" else ""
+        raise ZenohUnavailable(f"cannot open a Zenoh session ({_where(zcfg)}): {_said(exc)}{hint}") from exc
+    return session
+
+
+class QueryRefused(IpecdError):
+    """The daemon answered a query with an error (e.g. a malformed set_pose request)."""
+
+
+def _declare_fast_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher that never makes its caller wait: DROP under congestion, express, real-time."""
+    return session.declare_publisher(key, encoding=JSON, congestion_control=zenoh.CongestionControl.DROP,
+                                     express=True, priority=zenoh.Priority.REAL_TIME)
+
+
+class _Outlet:
+    """One publisher whose `put` never raises: Zenoh failures are counted instead."""
+
+    def __init__(self, publisher: zenoh.Publisher) -> None:
+        self.publisher = publisher
+        self.sent = 0
+        self.failures = 0
+
+    def put(self, payload: str) -> None:
+        try:
+            self.publisher.put(payload)
+            self.sent += 1
+        except zenoh.ZError:
+            self.failures += 1
+
+    def undeclare(self) -> None:
+        try:
+            self.publisher.undeclare()
+        except zenoh.ZError:
+            pass  # the session is already closed: nothing is left to undeclare
+
+
+def _declare(what: str, declare: Callable[[], Any]) -> Any:
+    try:
+        return declare()
+    except zenoh.ZError as exc:
+        raise ZenohUnavailable(f"cannot declare {what}: {_said(exc)}") from exc
+
+
+def _reply_json(query: zenoh.Query, key: str, payload: str) -> None:
+    query.reply(key, payload, encoding=JSON)
+
+
+def parse_pose_request(payload: str | bytes | None) -> dict[str, float]:
+    """The `set_pose` request body: a JSON object with finite numbers x, y (m) and theta (rad)."""
+    if not payload:
+        raise ValueError('set_pose needs a JSON payload {"x": m, "y": m, "theta": rad}')
+    try:
+        request = json.loads(payload)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"set_pose payload is not JSON: {exc}") from None
+    if not isinstance(request, dict):
+        raise ValueError(f"set_pose payload must be a JSON object, got {type(request).__name__}")
+    missing = [k for k in ("x", "y", "theta") if k not in request]
+    if missing:
+        raise ValueError(f"set_pose payload lacks {', '.join(missing)}")
+    pose = {}
+    for k in ("x", "y", "theta"):
+        v = request[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"set_pose {k}: {v!r} is not a finite number")
+        pose[k] = float(v)
+    return pose
+
+
+class DaemonLink:
+    """The daemon's face on Zenoh under `prefix`: pose and status publishers, queryables, liveliness.
+
+    `put_pose` and `put_status` never block (DROP) and never raise; failures are counted in
+    `pose_failures` / `status_failures`. Queryable handlers run on Zenoh's threads: what they call
+    must be thread-safe.
+    """
+
+    def __init__(self, session: zenoh.Session, prefix: str) -> None:
+        self._session = session
+        self.prefix = prefix
+        self._pose = _Outlet(_declare(f"{prefix}/pose", lambda: _declare_fast_publisher(session, f"{prefix}/pose")))
+        self._status = _Outlet(_declare(f"{prefix}/status", lambda: session.declare_publisher(
+            f"{prefix}/status", encoding=JSON, congestion_control=zenoh.CongestionControl.DROP)))
+        self._queryables: list[Any] = []
+        self._token = _declare(f"{prefix}/alive", lambda: session.liveliness().declare_token(f"{prefix}/alive"))
+        self.queries_failed = 0
+
+    @property
+    def poses_sent(self) -> int:
+        return self._pose.sent
+
+    @property
+    def pose_failures(self) -> int:
+        return self._pose.failures
+
+    @property
+    def status_failures(self) -> int:
+        return self._status.failures
+
+    def put_pose(self, payload: str) -> None:
+        self._pose.put(payload)
+
+    def put_status(self, payload: str) -> None:
+        self._status.put(payload)
+
+    def _serve(self, name: str, answer: Callable[[zenoh.Query], str]) -> None:
+        key = f"{self.prefix}/{name}"
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                try:
+                    _reply_json(query, key, answer(query))
+                except (ValueError, IpecdError) as exc:
+                    query.reply_err(str(exc))
+            except zenoh.ZError:
+                self.queries_failed += 1  # the querier went away before the answer
+
+        self._queryables.append(_declare(key, lambda: self._session.declare_queryable(key, on_query)))
+
+    def serve_state(self, latest: Callable[[], str | None]) -> None:
+        """`<p>/state` answers with `latest()`, the newest pose message, or an error before the first."""
+
+        def answer(_query: zenoh.Query) -> str:
+            payload = latest()
+            if payload is None:
+                raise ValueError("no pose yet: the daemon has not estimated a sample")
+            return payload
+
+        self._serve("state", answer)
+
+    def serve_set_pose(self, handler: Callable[[dict[str, float]], str]) -> None:
+        """`<p>/set_pose` takes {"x", "y", "theta"} (m, m, rad); `handler` answers with the new pose
+        message or raises ValueError, which the querier receives as an error reply."""
+
+        def answer(query: zenoh.Query) -> str:
+            payload = query.payload
+            return handler(parse_pose_request(payload.to_bytes() if payload is not None else None))
+
+        self._serve("set_pose", answer)
+
+    def close(self) -> None:
+        """Undeclare publishers and queryables first, the liveliness token last: when subscribers see
+        the token go, nothing more will come."""
+        self._pose.undeclare()
+        self._status.undeclare()
+        for queryable in self._queryables:
+            try:
+                queryable.undeclare()
+            except zenoh.ZError:
+                pass  # the session is already closed
+        self._queryables.clear()
+        try:
+            self._token.undeclare()
+        except zenoh.ZError:
+            pass  # the session is already closed: the token went with it
+
+
+class TruthPublisher:
+    """The emulator's ground truth on `<p>/truth`, same schema as the pose (`ipecd.pose.truth_message`)."""
+
+    def __init__(self, session: zenoh.Session, prefix: str) -> None:
+        key = f"{prefix}/truth"
+        self._outlet = _Outlet(_declare(key, lambda: _declare_fast_publisher(session, key)))
+
+    @property
+    def failures(self) -> int:
+        return self._outlet.failures
+
+    def put(self, payload: str) -> None:
+        self._outlet.put(payload)
+
+    def close(self) -> None:
+        self._outlet.undeclare()
+
+
+class PoseSubscription:
+    """A subscription to `<p>/<key>`; `bad_messages` counts payloads that were not a JSON object."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.bad_messages = 0
+        self._subscriber: Any = None
+
+    def undeclare(self) -> None:
+        try:
+            self._subscriber.undeclare()
+        except zenoh.ZError:
+            pass  # the session is already closed
+
+
+def subscribe_poses(session: zenoh.Session, prefix: str, callback: Callable[[Any], None], key: str = "pose",
+                    raw: bool = False) -> PoseSubscription:
+    """Call `callback(message)` for each message on `<prefix>/<key>`: the parsed JSON object, or with
+    `raw=True` the payload text as sent. A payload that is not a JSON object is counted and skipped.
+
+    The callback runs on a Zenoh thread; it may be slow without slowing the publisher (DROP)."""
+    sub = PoseSubscription()
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        text = sample.payload.to_string() if sample.kind == zenoh.SampleKind.PUT else ""
+        try:
+            message = json.loads(text)
+        except ValueError:
+            message = None
+        if not isinstance(message, dict):
+            with lock:
+                sub.bad_messages += 1
+            return
+        with lock:
+            sub.received += 1
+        callback(text if raw else message)
+
+    sub._subscriber = _declare(f"{prefix}/{key}",
+                               lambda: session.declare_subscriber(f"{prefix}/{key}", on_sample))
+    return sub
+
+
+def watch_alive(session: zenoh.Session, prefix: str, callback: Callable[[bool], None]) -> Any:
+    """Call `callback(True)` when the daemon's liveliness token `<p>/alive` appears (also if it is
+    already there), `callback(False)` when it goes. Returns the subscriber (undeclare to stop)."""
+
+    def on_change(sample: zenoh.Sample) -> None:
+        callback(sample.kind == zenoh.SampleKind.PUT)
+
+    key = f"{prefix}/alive"
+    return _declare(f"liveliness {key}",
+                    lambda: session.liveliness().declare_subscriber(key, on_change, history=True))
+
+
+def query(session: zenoh.Session, prefix: str, name: str, payload: str | None = None,
+          timeout_s: float = 2.0) -> str:
+    """Ask `<p>/<name>` (state, set_pose) once; the answer text, or `ZenohUnavailable` with the reason."""
+    key = f"{prefix}/{name}"
+    try:
+        replies = list(session.get(key, payload=payload, encoding=JSON if payload is not None else None,
+                                   timeout=timeout_s))
+    except zenoh.ZError as exc:
+        raise ZenohUnavailable(f"query {key}: {_said(exc)}") from exc
+    if not replies:
+        raise ZenohUnavailable(f"query {key}: no answer within {timeout_s:g} s (is the daemon running?)")
+    result = replies[0].result
+    if isinstance(result, zenoh.ReplyError):
+        raise QueryRefused(f"{key}: {result.payload.to_string()}")
+    return result.payload.to_string()

@@ -1,0 +1,253 @@
+"""The daemon's face on Zenoh (publishers, queryables, liveliness) and `ipecd echo` in its own process."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+from zenoh_helpers import (
+    PREFIX,
+    LineReader,
+    echo_process,
+    free_endpoint,
+    open_link,
+    pose_payload,
+    subscribe_when_ready,
+    wait_for,
+    zcfg,
+)
+
+from ipecd import zenoh_io
+from ipecd.cli.echo import SeqWatch, format_pose
+
+
+def ask(user, name: str, payload: str | None = None) -> str:
+    """Query until the queryable's declaration has reached the user's session, then return the answer."""
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            return zenoh_io.query(user, PREFIX, name, payload, timeout_s=0.5)
+        except zenoh_io.ZenohUnavailable:
+            if time.monotonic() > deadline:
+                raise
+
+
+@pytest.fixture
+def pair():
+    """A daemon-side session with its DaemonLink, and a separate subscriber-side session."""
+    endpoint = free_endpoint()
+    daemon_session, link = open_link(zcfg(listen=(endpoint,)))
+    user_session = zenoh_io.open_session(zcfg(connect=(endpoint,)))
+    alive: list[bool] = []
+    zenoh_io.watch_alive(user_session, PREFIX, alive.append)
+    wait_for(lambda: alive == [True], 20, "the sessions to connect")
+    yield link, user_session
+    user_session.close()
+    link.close()
+    daemon_session.close()
+
+
+def test_state_before_and_after_the_first_pose(pair):
+    link, user = pair
+    latest: list[str] = []
+    link.serve_state(lambda: latest[-1] if latest else None)
+    with pytest.raises(zenoh_io.QueryRefused, match="state: no pose yet"):
+        ask(user, "state")
+    latest.append(pose_payload(41))
+    assert json.loads(ask(user, "state"))["seq"] == 41
+
+
+def test_set_pose_good_request(pair):
+    link, user = pair
+    seen: list[dict[str, float]] = []
+
+    def handler(pose: dict[str, float]) -> str:
+        seen.append(pose)
+        return json.dumps({"seq": 3, "robot": pose})
+
+    link.serve_set_pose(handler)
+    answer = json.loads(ask(user, "set_pose", '{"x": 1, "y": -2.5, "theta": 0.5}'))
+    assert seen == [{"x": 1.0, "y": -2.5, "theta": 0.5}]
+    assert all(isinstance(v, float) for v in seen[0].values())  # ints become floats
+    assert answer == {"seq": 3, "robot": {"x": 1.0, "y": -2.5, "theta": 0.5}}
+
+
+@pytest.mark.parametrize("payload, said", [
+    (None, 'set_pose needs a JSON payload {"x": m, "y": m, "theta": rad}'),
+    ("x=1", "set_pose payload is not JSON: Expecting value: line 1 column 1 (char 0)"),
+    ("[1, 2, 3]", "set_pose payload must be a JSON object, got list"),
+    ('{"x": 1}', "set_pose payload lacks y, theta"),
+    ('{"x": 1, "y": "2", "theta": 0}', "set_pose y: '2' is not a finite number"),
+    ('{"x": NaN, "y": 2, "theta": 0}', "set_pose x: nan is not a finite number"),
+    ('{"x": 1, "y": 2, "theta": true}', "set_pose theta: True is not a finite number"),
+    ('{"x": 1e999, "y": 2, "theta": 0}', "set_pose x: inf is not a finite number"),
+])
+def test_set_pose_bad_requests_get_an_error_reply_and_never_reach_the_handler(pair, payload, said):
+    link, user = pair
+    seen: list[dict[str, float]] = []
+    link.serve_set_pose(lambda pose: seen.append(pose) or "{}")
+    with pytest.raises(zenoh_io.QueryRefused) as err:
+        ask(user, "set_pose", payload)
+    assert str(err.value) == f"{PREFIX}/set_pose: {said}"
+    assert seen == []
+
+
+def test_set_pose_handler_refusal_is_an_error_reply(pair):
+    link, user = pair
+
+    def handler(pose: dict[str, float]) -> str:
+        raise ValueError(f"cannot set the pose before the first sample (asked x={pose['x']})")
+
+    link.serve_set_pose(handler)
+    with pytest.raises(zenoh_io.QueryRefused, match=r"before the first sample \(asked x=4.0\)"):
+        ask(user, "set_pose", '{"x": 4, "y": 0, "theta": 0}')
+    # the queryable still serves the next request
+    link.serve_state(lambda: '{"seq": 1}')
+    assert ask(user, "state") == '{"seq": 1}'
+
+
+def test_query_without_a_daemon_says_so():
+    with zenoh_io.open_session(zcfg(listen=(free_endpoint(),))) as lonely:
+        with pytest.raises(zenoh_io.ZenohUnavailable, match=r"query ipecd/ztest/state: no answer within 0.3 s"):
+            zenoh_io.query(lonely, PREFIX, "state", timeout_s=0.3)
+
+
+def test_liveliness_token_seen_and_gone_after_close():
+    endpoint = free_endpoint()
+    with zenoh_io.open_session(zcfg(listen=(endpoint,))) as daemon_side, \
+            zenoh_io.open_session(zcfg(connect=(endpoint,))) as user:
+        changes: list[bool] = []
+        lock = threading.Lock()
+        zenoh_io.watch_alive(user, PREFIX, lambda alive: (lock.acquire(), changes.append(alive), lock.release()))
+        link = zenoh_io.DaemonLink(daemon_side, PREFIX)
+        wait_for(lambda: changes == [True], 10, "the token to appear")
+        late: list[bool] = []
+        zenoh_io.watch_alive(user, PREFIX, late.append)  # a late watcher learns of the token at once
+        wait_for(lambda: late == [True], 10, "the token's history")
+        link.close()
+        wait_for(lambda: changes == [True, False], 10, "the token to go")
+
+
+def test_status_and_truth_publishers(pair):
+    link, user = pair
+    status: list[dict] = []
+    truth: list[dict] = []
+    zenoh_io.subscribe_poses(user, PREFIX, status.append, key="status")
+    subscribe_when_ready(user, truth.append, key="truth")
+    truth_pub = zenoh_io.TruthPublisher(link._session, PREFIX)
+    link.put_status('{"state": "ok", "uptime_s": 1.0}')
+    truth_pub.put(pose_payload(9))
+    wait_for(lambda: status and truth, 10, "status and truth")
+    assert status == [{"state": "ok", "uptime_s": 1.0}]
+    assert truth[0]["seq"] == 9
+    truth_pub.close()
+
+
+def test_malformed_payloads_are_counted_and_skipped(pair):
+    link, user = pair
+    got: list[dict] = []
+    sub = subscribe_when_ready(user, got.append)
+    for payload in ("not json", "[1, 2]", pose_payload(5)):
+        link.put_pose(payload)
+    wait_for(lambda: got, 10, "the good pose")
+    assert [m["seq"] for m in got] == [5]
+    assert (sub.received, sub.bad_messages) == (1, 2)
+
+
+def test_put_after_the_session_died_counts_instead_of_raising():
+    session, link = open_link(zcfg(listen=(free_endpoint(),)))
+    link.put_pose(pose_payload(0))
+    session.close()
+    link.put_pose(pose_payload(1))
+    link.put_status("{}")
+    assert (link.poses_sent, link.pose_failures, link.status_failures) == (1, 1, 1)
+    link.close()  # undeclaring on a closed session is harmless
+
+
+def test_echo_process_receives_every_pose_in_order_and_ends_at_count():
+    endpoint = free_endpoint()
+    session, link = open_link(zcfg(listen=(endpoint,)))
+    echo = echo_process("--json", "--count", "200", "--connect", endpoint)
+    try:
+        out, errors = LineReader(echo.stdout), LineReader(echo.stderr)
+        wait_for(lambda: "# daemon ipecd/ztest alive" in errors.lines, 30, "echo to see the daemon")
+        sent = [pose_payload(seq) for seq in range(200)]
+        for payload in sent:
+            link.put_pose(payload)
+            time.sleep(0.01)  # the default 100 Hz
+        try:
+            echo.wait(20)
+        except subprocess.TimeoutExpired:
+            pass  # the comparison below says what is missing
+        out.join()
+    finally:
+        echo.kill()
+        link.close()
+        session.close()
+    assert out.lines == sent  # every pose, in order, byte for byte
+    assert echo.returncode == 0  # --count 200 ended it
+    assert not any(line.startswith("# gap") for line in errors.lines)
+
+
+def test_echo_readable_lines_gap_notice_and_sigterm():
+    endpoint = free_endpoint()
+    session, link = open_link(zcfg(listen=(endpoint,)))
+    echo = echo_process("--connect", endpoint)
+    try:
+        out, errors = LineReader(echo.stdout), LineReader(echo.stderr)
+        wait_for(lambda: "# daemon ipecd/ztest alive" in errors.lines, 30, "echo to see the daemon")
+        for seq in (10, 11, 15):
+            link.put_pose(pose_payload(seq))
+        wait_for(lambda: len(out.lines) == 3, 10, "three lines")
+        link.close()
+        wait_for(lambda: "# daemon ipecd/ztest gone" in errors.lines, 10, "echo to see the daemon go")
+        echo.send_signal(signal.SIGTERM)
+        assert echo.wait(10) == 0
+    finally:
+        echo.kill()
+        session.close()
+    assert "# gap: 3 missing (seq 12..14)" in errors.lines
+    assert errors.lines[-1] == "# 3 received, 3 missing by seq"
+    assert out.lines[0] == format_pose(json.loads(pose_payload(10)))
+    assert out.lines[0].startswith("seq      10 t      0.100  robot x    0.0100 y   -0.5000 th   14.324")
+
+
+def test_format_pose_by_hand():
+    msg = {"stamp": 12.5, "seq": 1250, "robot": {"x": 1.0, "y": 2.0, "theta": math.pi / 2},
+           "trailer": {"x": 0.2, "y": 2.0, "theta": -math.pi / 4}, "phi": None,
+           "correction": {"robot": math.radians(0.5), "trailer": 0.0}, "method": "ipec"}
+    assert format_pose(msg) == (
+        "seq    1250 t     12.500  robot x    1.0000 y    2.0000 th   90.000  "
+        "trailer x    0.2000 y    2.0000 th  -45.000  phi -  corr r    0.500 t    0.000  ipec")
+    assert format_pose({"seq": 1}).startswith("(not a pose message)")
+
+
+def test_seq_watch():
+    watch = SeqWatch()
+    assert [watch.notice(s) for s in (5, 6, 9, 10, 2, None)] == [
+        None, None, "# gap: 2 missing (seq 7..8)", None, "# seq went back from 10 to 2 (daemon restarted?)", None]
+    assert watch.missing == 2
+
+
+def test_echo_ctrl_c_ends_cleanly_with_no_daemon_around():
+    echo = echo_process("--listen", free_endpoint())
+    try:
+        assert echo.stderr is not None
+        assert echo.stderr.readline().strip() == "# listening on ipecd/ztest/pose"
+        echo.send_signal(signal.SIGINT)
+        assert echo.wait(10) == 0
+        assert echo.stderr.read() == "# 0 received, 0 missing by seq\n"  # and no traceback
+    finally:
+        echo.kill()
+
+
+def test_echo_with_an_unreachable_router_says_why():
+    echo = echo_process("--mode", "client", "--connect", free_endpoint())
+    _, err = echo.communicate(timeout=30)
+    assert echo.returncode == 2
+    assert err.startswith("ipecd: cannot open a Zenoh session (mode client; connect tcp/127.0.0.1:")
