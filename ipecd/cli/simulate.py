@@ -1,13 +1,201 @@
-"""Placeholder until its issue lands: `ipecd simulate`."""
+"""`ipecd simulate`: drive a scenario's runs through the estimators and compare them with the paper.
+
+Everything runs in this process on the pure world and the pure core, as fast as the CPU goes; the
+table printed depends on the scenario's `report` kind (table1, final, return, umbmark).
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from ipecd.cli import common
+from ipecd.errors import IpecdError
+
+PAPER_SQUARE = {"dead-reckoning": (110.0, 90.0, 26.0), "ipec": (4.2, 4.8, 1.0)}  # Fig. 5: x cm, y cm, deg
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    return subparsers.add_parser("simulate", help="(not yet built)")
+    parser = subparsers.add_parser(
+        "simulate", help="run a simulated scenario through the estimators and compare them with the paper",
+        description="Drive every run of a scenario (config/scenarios/NAME.yaml or a file) through the chosen "
+        "estimators, as fast as the CPU allows, and print the scenario's report beside the figures of "
+        "Borenstein (IROS '94): table1, final errors, return errors, or UMBmark's E_max,syst.",
+        epilog="Examples: ipecd simulate --scenario table1; ipecd simulate --scenario paper-square "
+        "--estimator ipec --estimator dead-reckoning --plot square.png")
+    parser.add_argument("--scenario", required=True, metavar="NAME|FILE.yaml",
+                        help="a shipped scenario (table1, paper-square, rectangle-7x4, umbmark, random-50m, ...) "
+                        "or a scenario file")
+    parser.add_argument("--estimator", dest="methods", action="append", choices=common.METHODS, metavar="M",
+                        help=f"estimation method, repeatable ({', '.join(common.METHODS)}; default: all three)")
+    parser.add_argument("--plot", metavar="OUT.png", help="also draw the first run's paths (needs matplotlib)")
+    common.add_config_option(parser)
+    return parser
+
+
+@dataclass
+class RunResult:
+    """One run through one estimator: the final error, the RMS position error, and the path if kept."""
+
+    name: str
+    dx_m: float
+    dy_m: float
+    dtheta_rad: float
+    rms_m: float
+    sense: str  # "cw", "ccw" or "none": which way the run turns overall (UMBmark groups by it)
+    path: list[tuple[float, float]] = field(default_factory=list)
+
+    @property
+    def distance_m(self) -> float:
+        return math.hypot(self.dx_m, self.dy_m)
+
+
+def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = False
+             ) -> tuple[dict[str, list[RunResult]], list[list[tuple[float, float]]]]:
+    """Every run of `scenario` through every method: results per method, and the true paths if kept."""
+    from ipecd.core import make_estimator
+    from ipecd.world import WorldSim, metrics
+
+    results: dict[str, list[RunResult]] = {m: [] for m in methods}
+    truths: list[list[tuple[float, float]]] = []
+    for index, run in enumerate(scenario.runs):
+        data = list(WorldSim(scenario, cfg, run=index))
+        if keep_paths and index == 0:
+            truths.append([(t.robot.x, t.robot.y) for _, t in data])
+        for method in methods:
+            est = make_estimator(cfg, method, start=data[0][1].robot)
+            pairs = [(est.step(sample), truth) for sample, truth in data]
+            err = metrics.final_error(pairs)
+            path = [(e.robot.x, e.robot.y) for e, _ in pairs] if keep_paths and index == 0 else []
+            results[method].append(RunResult(run.name, err.dx_m, err.dy_m, err.dtheta_rad,
+                                             metrics.rms_position_error(pairs), scenario.rotation_sense(index), path))
+    return results, truths
+
+
+def _cm(v_m: float) -> str:
+    return f"{v_m * 100:8.2f} cm"
+
+
+def _deg(v_rad: float) -> str:
+    return f"{math.degrees(v_rad):8.3f} deg"
+
+
+def report_table1(scenario: Any, results: dict[str, list[RunResult]]) -> list[str]:
+    from ipecd.world import bumps
+
+    radius, wheelbase, height = scenario.table1_inputs()
+    d_d, dtheta, e_lat = bumps.table1(radius, wheelbase, height)
+    lines = [f"Table I: b = {wheelbase * 1000:.0f} mm, R = {radius * 1000:.0f} mm, h = {height * 1000:.0f} mm",
+             f"  linear error      dD          {d_d * 1000:6.2f} mm    (paper: 2.63 mm)",
+             f"  orientation error dtheta_a    {math.degrees(dtheta):6.2f} deg   (paper: 0.44 deg)",
+             f"  lateral error     e_lat(10 m) {e_lat * 1000:6.0f} mm    (paper: 77 mm)",
+             "Driven over that bump and then 10 m straight (lateral error = final y error):"]
+    for method, runs in results.items():
+        r = runs[0]
+        lines.append(f"  {method:15s} e_lat {r.dy_m * 1000:8.1f} mm   heading {_deg(r.dtheta_rad)}")
+    return lines
+
+
+def report_final(scenario: Any, results: dict[str, list[RunResult]]) -> list[str]:
+    lines = [f"{'method':15s} {'final dx':>11s} {'final dy':>11s} {'position':>11s} {'heading':>12s} "
+             f"{'RMS position':>13s}"]
+    for method, runs in results.items():
+        for r in runs:
+            label = method if len(runs) == 1 else f"{method} {r.name}"
+            lines.append(f"{label:15s} {_cm(r.dx_m)} {_cm(r.dy_m)} {_cm(r.distance_m)} {_deg(r.dtheta_rad)} "
+                         f"{_cm(r.rms_m)}")
+    if scenario.name == "paper-square":
+        from ipecd.world import bumps
+
+        lines.append("paper (Fig. 5): dead reckoning 110 cm, 90 cm, 26.0 deg; IPEC 4.2 cm, 4.8 cm, 1.0 deg")
+        dr = results.get("dead-reckoning")
+        if dr:
+            radius, wheelbase, height = scenario.robot.wheel_radius_m, scenario.robot.wheelbase_m, 0.010
+            per_bump = bumps.table1(radius, wheelbase, height)[1]
+            n_here = abs(dr[0].dtheta_rad) / per_bump
+            lines.append(f"why our dead reckoning differs: each Table I bump turns it by {math.degrees(per_bump):.3f}"
+                         f" deg and its {math.degrees(abs(dr[0].dtheta_rad)):.1f} deg are {n_here:.0f} of them (the"
+                         " left wheel, inside every corner, rolls 16.9 m of the 18 m: 33 bumps at 0.5 m)"
+                         f"; the paper's 26.0 deg would take "
+                         f"{math.radians(26.0) / per_bump:.0f} such bumps, so its simulator must have made each "
+                         "disturbance larger than Table I's (the paper does not say how); positions follow "
+                         "the heading.")
+    return lines
+
+
+def report_return(scenario: Any, results: dict[str, list[RunResult]]) -> list[str]:
+    lines = [f"{'method':15s} {'worst return':>13s} {'mean return':>12s} {'avg |orientation|':>18s}"]
+    avg = {}
+    for method, runs in results.items():
+        worst = max(r.distance_m for r in runs)
+        mean = sum(r.distance_m for r in runs) / len(runs)
+        avg[method] = sum(abs(r.dtheta_rad) for r in runs) / len(runs)
+        lines.append(f"{method:15s} {_cm(worst):>13s} {_cm(mean):>12s} {_deg(avg[method]):>18s}")
+    if "dead-reckoning" in avg and "ipec" in avg and avg["ipec"] > 0:
+        ratio = avg["dead-reckoning"] / avg["ipec"]
+        lines.append(f"orientation error reduction dead-reckoning / ipec: {ratio:.0f}-fold")
+    lines.append("paper (Fig. 7, MDOF vehicle): every IPEC run under 5 cm, 0.3 deg average, more than 20-fold "
+                 "reduction of the orientation error")
+    return lines
+
+
+def report_umbmark(scenario: Any, results: dict[str, list[RunResult]]) -> list[str]:
+    from ipecd.world import metrics
+
+    lines = [f"{'method':15s} {'E_max,syst':>11s}"]
+    emax = {}
+    for method, runs in results.items():
+        cw = [metrics.PoseError(r.dx_m, r.dy_m, r.dtheta_rad) for r in runs if r.sense == "cw"]
+        ccw = [metrics.PoseError(r.dx_m, r.dy_m, r.dtheta_rad) for r in runs if r.sense == "ccw"]
+        if not cw or not ccw:
+            raise IpecdError(f"scenario {scenario.name}: the umbmark report needs runs turning each way")
+        emax[method] = metrics.umbmark_emax_syst(cw, ccw)
+        lines.append(f"{method:15s} {_cm(emax[method]):>11s}")
+    if "dead-reckoning" in emax and "ipec" in emax and emax["ipec"] > 0:
+        lines.append(f"reduction dead-reckoning / ipec: {emax['dead-reckoning'] / emax['ipec']:.0f}-fold")
+    return lines
+
+
+REPORTS = {"table1": report_table1, "final": report_final, "return": report_return, "umbmark": report_umbmark}
+
+
+def _plot(path: str, scenario: Any, results: dict[str, list[RunResult]], truth: list[tuple[float, float]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.plot(*zip(*truth, strict=True), "k-", lw=2, label="truth")
+    for method, runs in results.items():
+        ax.plot(*zip(*runs[0].path, strict=True), lw=1, label=method)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{scenario.name}, run {scenario.runs[0].name}")
+    ax.legend()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise SystemExit("ipecd simulate: not yet built")
+    from ipecd.world import load_scenario
+
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise IpecdError("--plot needs matplotlib, which is not installed (pip install matplotlib)") from None
+    cfg = common.load_config(args)
+    scenario = load_scenario(args.scenario, cfg)
+    methods = list(dict.fromkeys(args.methods)) if args.methods else list(common.METHODS[::-1])
+    results, truths = simulate(scenario, cfg, methods, keep_paths=bool(args.plot))
+    print(f"scenario {scenario.name}: {scenario.description} ({len(scenario.runs)} run(s))")
+    for line in REPORTS.get(scenario.report, report_final)(scenario, results):
+        print(line)
+    if args.plot:
+        _plot(args.plot, scenario, results, truths[0])
+        print(f"plot written to {args.plot}")
+    return 0

@@ -1,0 +1,95 @@
+"""What every estimator shares: the clock taken from the samples, the hitch encoder, the wheel nodes.
+
+Time comes only from `sample.stamp`. A stamp that does not advance (missing, zero, or out of order)
+is replaced by the last good time plus the seq difference times the nominal SYNC period, so the
+plausibility gate always has a positive dt and a replayed log with bad stamps still runs.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ipecd.config import Config
+from ipecd.core.geometry import joint_lsb_rad, phi_from_raw, trailer_from_robot, wrap_angle
+from ipecd.core.odometry import EstimatorStats, WheelOdometry
+from ipecd.core.types import JOINT_SENSOR_FAULT, Estimate, JointReading, Pose2D, Sample
+
+
+class EstimatorBase:
+    """The shared front end. A subclass implements `step(sample) -> Estimate` and `set_pose(pose)`."""
+
+    method = ""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.stats = EstimatorStats()
+        est = cfg.estimator
+        self._robot_odo = WheelOdometry(cfg.robot.wheel_radius_m, cfg.robot.ticks_per_rev, est.max_speed_mps,
+                                        self.stats)
+        self._trailer_odo = WheelOdometry(cfg.trailer.wheel_radius_m, cfg.trailer.ticks_per_rev, est.max_speed_mps,
+                                          self.stats)
+        self._b_r = cfg.robot.wheelbase_m
+        self._b_t = cfg.trailer.wheelbase_m
+        self._d = cfg.hitch.offset_m
+        self._L = cfg.hitch.link_length_m
+        self._bits, self._zero, self._dir = cfg.joint.bits, cfg.joint.zero, cfg.joint.direction
+        self.joint_lsb_rad = joint_lsb_rad(cfg.joint.bits)
+        self._period_s = 1.0 / cfg.sync.rate_hz
+        # fastest physically possible hitch-angle rate: robot spinning at full wheel speed plus the
+        # trailer's own turn; an absolute reading that moves faster than this is corrupt
+        w_max = 2.0 * est.max_speed_mps / self._b_r
+        self._max_phi_rate = w_max + (est.max_speed_mps + self._d * w_max) / self._L
+        self._t: float | None = None
+        self._seq = 0
+        self._last_stamp = -math.inf
+        self._phi_t = 0.0
+        self._phi_last: float | None = None  # last accepted hitch angle
+
+    def step(self, sample: Sample) -> Estimate:
+        """One sample in, the poses out (the first sample only sets the baselines)."""
+        raise NotImplementedError
+
+    def set_pose(self, pose: Pose2D) -> None:
+        """Put the robot at `pose`; the trailer follows from the hitch angle."""
+        raise NotImplementedError
+
+    # -- the clock ---------------------------------------------------------------------------------
+    def _clock(self, sample: Sample) -> float:
+        stamp = sample.stamp
+        if self._t is None:
+            t = stamp if stamp > 0.0 else sample.seq * self._period_s
+        elif stamp > self._last_stamp and stamp > 0.0:
+            t = stamp
+        else:
+            t = self._t + max(sample.seq - self._seq, 1) * self._period_s
+        if stamp > self._last_stamp:
+            self._last_stamp = stamp
+        self._t, self._seq = t, sample.seq
+        return t
+
+    # -- the hitch encoder -------------------------------------------------------------------------
+    def _joint(self, joint: JointReading | None, t: float) -> float | None:
+        """The hitch angle of this sample, or None when it is missing, faulted or implausible."""
+        if joint is None:
+            return None
+        if joint.status & JOINT_SENSOR_FAULT:
+            self.stats.joint_faults += 1
+            return None
+        phi = phi_from_raw(joint.angle_raw, self._bits, self._zero, self._dir)
+        last = self._phi_last
+        if last is not None:
+            limit = self._max_phi_rate * (t - self._phi_t) + 2.0 * self.joint_lsb_rad
+            if abs(wrap_angle(phi - last)) > limit:
+                self.stats.rejected_joint += 1
+                return None
+        self._phi_last, self._phi_t = phi, t
+        return phi
+
+    # -- output ------------------------------------------------------------------------------------
+    def _trailer_pose(self, robot: Pose2D, phi: float) -> Pose2D:
+        return trailer_from_robot(robot, phi, self._d, self._L)
+
+    def _estimate(self, sample: Sample, robot: Pose2D, trailer: Pose2D, phi: float | None,
+                  corr_r: float = 0.0, corr_t: float = 0.0, cov: tuple[float, ...] | None = None) -> Estimate:
+        return Estimate(sample.seq, sample.stamp, robot, trailer, math.nan if phi is None else phi,
+                        corr_r, corr_t, self.method, cov)

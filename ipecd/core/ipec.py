@@ -1,0 +1,175 @@
+"""`ipec` (the default): the trailer's heading from its kinematics, the robot's from the hitch angle.
+
+Because the hitch encoder is absolute, theta_robot = theta_trailer + phi holds at every sample, so
+only ONE heading has to be integrated, and it can be the one with the best increment. The measured
+winner (docs/estimator.md) is the trailer heading from the no-side-slip kinematics of the towed link,
+driven by the robot's distance ds and the hitch angle, with no wheel difference at all:
+
+    dtheta_t = (ds * sin(phi) - d * cos(phi) * dphi) / (L + d * cos(phi))     (phi at mid-sample)
+    theta_r  = theta_t + phi
+
+A bump or a wrong wheel diameter under any wheel changes no wheel *difference* that is used, so the
+heading takes no jump; the quantisation of phi never accumulates (it is absolute, and its step enters
+dtheta_t through dphi, which telescopes). What remains is the robot's distance ds: a bump makes one
+robot wheel over-count, ds by half of that. `BumpDetector` compares the robot's wheel difference with
+the heading change above, learns the robot's systematic errors (E_d, E_b) online, finds the bursts a
+bump leaves, and gives back the over-count (the composite translational correction, with the wheel
+identified); the learned E_d also rescales the two wheels' distances.
+
+Without a hitch angle (joint frame lost, sensor fault, implausible jump) the robot carries its heading
+on its own wheels, corrected by the learned E_d and E_b; a gap shorter than BRIDGE_M of travel is then
+bridged by the kinematics over the whole gap (phi is absolute), after a longer one the trailer is
+re-placed behind the robot (no jump of the robot). A lost robot frame defers the sample: the next one's
+deltas cover it. Robot wheels not trusted this sample: the centre's distance comes from the good
+wheel and the kinematic heading, or from the trailer's wheels if both robot wheels are out.
+
+The covariance is a simple propagated model (robot x, y, theta): heading random walk per metre from
+the hitch encoder's half-step bias seen over L + d, along-track random walk from bumps too small to
+detect, plus the encoder's quantisation on theta. It ranks situations (joint lost: it grows fast); it
+is not a calibrated 1-sigma.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ipecd.config import Config
+from ipecd.core.base import EstimatorBase
+from ipecd.core.bump_detector import BumpDetector
+from ipecd.core.geometry import wrap_angle
+from ipecd.core.odometry import integrate_arc
+from ipecd.core.types import Estimate, Pose2D, Sample
+
+BRIDGE_M = 0.1  # a hitch-angle gap shorter than this (robot travel) is bridged by the kinematics
+ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance per metre, random walk
+ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
+
+
+class Ipec(EstimatorBase):
+    method = "ipec"
+
+    def __init__(self, cfg: Config, start: Pose2D = Pose2D(0.0, 0.0, 0.0)) -> None:
+        super().__init__(cfg)
+        self._x, self._y, self._thr = start
+        self._tht = self._thr
+        self._phi_prev: float | None = None  # hitch angle of the last sample the kinematics used
+        self._phi_out = 0.0  # latest hitch angle, to place the trailer
+        self._bumps = BumpDetector(self._b_r, self._robot_odo.m_per_tick, self.joint_lsb_rad)
+        lsb = self.joint_lsb_rad
+        self._q_heading = (0.5 * lsb / (self._L + self._d)) ** 2  # rad^2 per metre
+        self._r_heading = lsb * lsb / 12.0  # the absolute encoder's own quantisation, rad^2
+        self._p = [0.0] * 6  # xx, xy, yy, xt, yt, tt
+        self._gap_ds = self._gap_m = 0.0  # robot distance (signed, absolute) since the hitch angle was lost
+
+    @property
+    def learned_systematic(self) -> tuple[float, float]:
+        """(alpha, beta): the robot's learned wheel-difference errors, (dR - dL) - b*dtheta = alpha*ds +
+        beta*b*dtheta (unequal diameters, wheelbase error)."""
+        return self._bumps.alpha, self._bumps.beta
+
+    def set_pose(self, pose: Pose2D) -> None:
+        self._x, self._y, self._thr = pose
+        self._tht = self._thr - self._phi_out
+        self._p = [0.0] * 6
+
+    def step(self, sample: Sample) -> Estimate:
+        t = self._clock(sample)
+        phi = self._joint(sample.joint, t)
+        if sample.robot is None:
+            self.stats.deferred_samples += 1
+            return self._output(sample, phi)
+        dl, dr = self._robot_odo.update(sample.robot, t)
+        if sample.trailer is None:
+            tl = tr = None
+            self._trailer_odo.rebaseline()  # only the robot's deltas cover this sample
+        else:
+            tl, tr = self._trailer_odo.update(sample.trailer, t)
+        alpha, beta = self._bumps.alpha, self._bumps.beta
+        phi_prev = self._phi_prev
+
+        if phi is None or phi_prev is None or self._gap_m > BRIDGE_M:
+            # no hitch angle to hold the headings together: the robot's own (calibrated) wheels carry
+            # the heading; a short gap is bridged afterwards by the kinematics over the whole gap
+            if dl is not None and dr is not None:
+                ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
+                dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
+            elif tl is not None and tr is not None:
+                dthr = (tr - tl) / self._b_t
+                ds = self._distance(dl, dr, tl, tr, dthr, self._phi_out)
+            else:
+                dthr, ds = 0.0, self._distance(dl, dr, None, None, 0.0, 0.0)
+            self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
+            self._thr += dthr
+            self._propagate(ds, abs(ds) * ODOMETRY_HEADING_RAD2_PER_M)
+            if phi is None and phi_prev is not None:
+                self._gap_ds += ds
+                self._gap_m += abs(ds)
+            else:  # the start, or the end of a long gap: the trailer is placed behind the robot
+                self._tht = self._thr - (self._phi_out if phi is None else phi)
+                self._phi_prev = phi
+                self._gap_ds = self._gap_m = 0.0
+            return self._output(sample, phi)
+
+        dphi = wrap_angle(phi - phi_prev)
+        pm = phi_prev + 0.5 * dphi
+        c, s = math.cos(pm), math.sin(pm)
+        lever = self._L + self._d * c
+        gain = s / lever
+        link_turn = self._d * c * dphi / lever
+        if dl is not None and dr is not None:
+            ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
+            if self._gap_m == 0.0:
+                ds += self._bumps.update(dl, dr, ds * gain - link_turn + dphi)
+                self.stats.corrections = self._bumps.episodes
+        else:
+            ds = self._distance(dl, dr, tl, tr, 0.0, pm)
+            if dl is not None or dr is not None:  # one good wheel: refine with the kinematic heading
+                ds = self._distance(dl, dr, tl, tr, ds * gain - link_turn + dphi, pm)
+        if self._gap_m > 0.0:  # the end of a short gap: the kinematics over all of it, from its start
+            dtht = (self._gap_ds + ds) * gain - link_turn
+            self._gap_ds = self._gap_m = 0.0
+        else:
+            dtht = ds * gain - link_turn
+        self._tht += dtht
+        dthr = self._tht + phi - self._thr
+        self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
+        self._thr += dthr
+        self._phi_prev = phi
+        self._propagate(ds, abs(ds) * self._q_heading)
+        # what each vehicle's own wheels would have said, minus what was used: the correction
+        corr_r = dthr - (dr - dl) / self._b_r if dl is not None and dr is not None else 0.0
+        corr_t = dtht - (tr - tl) / self._b_t if tl is not None and tr is not None else 0.0
+        return self._output(sample, phi, corr_r, corr_t)
+
+    def _distance(self, dl: float | None, dr: float | None, tl: float | None, tr: float | None,
+                  dthr: float, phi: float) -> float:
+        """The robot centre's distance with at most one good robot wheel: that wheel and the heading
+        change; with none, the trailer's distance through the link (v_t = v cos(phi) + d w sin(phi))."""
+        if dl is not None:
+            return dl + 0.5 * self._b_r * dthr
+        if dr is not None:
+            return dr - 0.5 * self._b_r * dthr
+        c = math.cos(phi)
+        if tl is not None and tr is not None and abs(c) > 0.2:
+            return (0.5 * (tl + tr) - self._d * dthr * math.sin(phi)) / c
+        return 0.0
+
+    def _propagate(self, ds: float, q_theta: float) -> None:
+        """Covariance of (x, y, theta) through one arc step: P = F P F^T + Q (six unique elements)."""
+        pxx, pxy, pyy, pxt, pyt, ptt = self._p
+        cth, sth = math.cos(self._thr), math.sin(self._thr)
+        a, b = -ds * sth, ds * cth
+        q_s = abs(ds) * ALONG_TRACK_M2_PER_M
+        self._p = [pxx + 2.0 * a * pxt + a * a * ptt + q_s * cth * cth,
+                   pxy + a * pyt + b * pxt + a * b * ptt + q_s * cth * sth,
+                   pyy + 2.0 * b * pyt + b * b * ptt + q_s * sth * sth,
+                   pxt + a * ptt, pyt + b * ptt, ptt + q_theta]
+
+    def _output(self, sample: Sample, phi: float | None, corr_r: float = 0.0, corr_t: float = 0.0) -> Estimate:
+        if phi is not None:
+            self._phi_out = phi
+        pxx, pxy, pyy, pxt, pyt, ptt = self._p
+        ptt += self._r_heading
+        robot = Pose2D(self._x, self._y, wrap_angle(self._thr))
+        return self._estimate(sample, robot, self._trailer_pose(robot, self._phi_out), phi, corr_r, corr_t,
+                              cov=(pxx, pxy, pxt, pxy, pyy, pyt, pxt, pyt, ptt))

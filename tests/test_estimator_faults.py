@@ -1,0 +1,154 @@
+"""The estimators on what goes wrong on a real bus: wrap, restarts, faults, lost frames, corrupt counts.
+
+The readings come from the simulated world (paper-square, 10 mm bumps every 0.5 m under the robot's
+left wheel) and are then altered the way the nodes or the bus would alter them; nothing is mocked.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from ipecd import config
+from ipecd.core import make_estimator
+from ipecd.core.types import (
+    JOINT_SENSOR_FAULT,
+    NODE_RESTARTED,
+    TICKS_MODULUS,
+    WHEEL_LEFT_FAULT,
+    JointReading,
+    Sample,
+    WheelReading,
+)
+from ipecd.world import WorldSim, load_scenario, metrics
+
+CFG = config.Config()
+
+
+@pytest.fixture(scope="module")
+def square():
+    return list(WorldSim(load_scenario("paper-square", CFG), CFG))
+
+
+def drive(method, data, truth):
+    est = make_estimator(CFG, method, start=truth[0].robot)
+    pairs = [(est.step(s), t) for s, t in zip(data, truth, strict=True)]
+    return est, pairs, metrics.final_error(pairs)
+
+
+def split(square):
+    return [s for s, _ in square], [t for _, t in square]
+
+
+def test_counts_from_anywhere_and_through_the_2_24_wrap_give_identical_poses(square):
+    samples, truth = split(square)
+    offsets = (TICKS_MODULUS - 20000, 123, TICKS_MODULUS - 1, 9_000_000)  # the robot's wrap early on
+
+    def shift(r: WheelReading, a: int, b: int) -> WheelReading:
+        return WheelReading((r.left_ticks + a) % TICKS_MODULUS, (r.right_ticks + b) % TICKS_MODULUS, r.status)
+
+    shifted = [s._replace(robot=shift(s.robot, *offsets[:2]), trailer=shift(s.trailer, *offsets[2:])) for s in samples]
+    for method in ("dead-reckoning", "ipec-1994", "ipec"):
+        _, a, _ = drive(method, samples, truth)
+        _, b, _ = drive(method, shifted, truth)
+        assert [e.robot for e, _ in a] == [e.robot for e, _ in b]
+
+
+@pytest.mark.parametrize("method", ["dead-reckoning", "ipec"])
+def test_lost_robot_frames_lose_no_distance(square, method):
+    samples, truth = split(square)
+    lossy = [s._replace(robot=None) if s.seq % 7 == 3 else s for s in samples]
+    _, _, clean = drive(method, samples, truth)
+    est, _, lost = drive(method, lossy, truth)
+    assert est.stats.deferred_samples == sum(1 for s in samples if s.seq % 7 == 3)
+    assert abs(lost.distance_m - clean.distance_m) < 0.01
+
+
+def test_ipec_through_lost_trailer_and_joint_frames(square):
+    samples, truth = split(square)
+    lossy = [s._replace(trailer=None if s.seq % 5 == 0 else s.trailer, joint=None if s.seq % 11 == 0 else s.joint)
+             for s in samples]
+    _, _, err = drive("ipec", lossy, truth)
+    assert err.distance_m < 0.02 and abs(err.dtheta_rad) < math.radians(0.3)
+
+
+def test_ipec_carries_the_heading_on_calibrated_wheels_while_the_joint_is_faulted(square):
+    samples, truth = split(square)
+    faulted = [s._replace(joint=JointReading(s.joint.angle_raw, JOINT_SENSOR_FAULT)) if 1500 <= s.seq < 1700 else s
+               for s in samples]
+    est, pairs, err = drive("ipec", faulted, truth)
+    assert est.stats.joint_faults == 200
+    assert all(math.isnan(e.phi) for e, _ in pairs[1500:1700])
+    # two seconds on the robot's own wheels, over about two bumps: the paper's tolerance, not worse
+    assert err.distance_m < 0.05 and abs(err.dtheta_rad) < math.radians(1.0)
+
+
+def test_wheel_fault_bit_freezes_one_wheel_and_ipec_does_not_notice(square):
+    samples, truth = split(square)
+    frozen = samples[1000].robot.left_ticks
+    faulted = [s._replace(robot=WheelReading(frozen, s.robot.right_ticks, WHEEL_LEFT_FAULT))
+               if 1000 <= s.seq < 1100 else s for s in samples]
+    est, _, err = drive("ipec", faulted, truth)
+    assert est.stats.wheel_faults == 1
+    assert err.distance_m < 0.02 and abs(err.dtheta_rad) < math.radians(0.3)
+
+
+def test_restart_rebaselines_without_a_jump(square):
+    samples, truth = split(square)
+    at = 2000
+    base_l, base_r = samples[at - 1].robot.left_ticks, samples[at - 1].robot.right_ticks
+
+    def restarted(s: Sample) -> Sample:
+        if s.seq < at:
+            return s
+        # the node came back with counters from 0; the bit stays set (the level, not an edge, is sent)
+        r = WheelReading((s.robot.left_ticks - base_l - 37) % TICKS_MODULUS,
+                         (s.robot.right_ticks - base_r - 41) % TICKS_MODULUS, NODE_RESTARTED)
+        return s._replace(robot=r)
+
+    for method in ("dead-reckoning", "ipec"):
+        _, _, clean = drive(method, samples, truth)
+        est, _, err = drive(method, [restarted(s) for s in samples], truth)
+        assert est.stats.restarts == 1
+        assert abs(err.distance_m - clean.distance_m) < 0.01  # one sample of motion, ~5 mm, is lost
+
+
+def test_implausible_jump_is_rejected_and_costs_nothing_more(square):
+    samples, truth = split(square)
+    at = 1234
+
+    def corrupt(s: Sample) -> Sample:
+        if s.seq != at:
+            return s
+        return s._replace(robot=s.robot._replace(left_ticks=(s.robot.left_ticks + 200_000) % TICKS_MODULUS))
+
+    for method in ("dead-reckoning", "ipec"):
+        _, _, clean = drive(method, samples, truth)
+        est, _, err = drive(method, [corrupt(s) for s in samples], truth)
+        assert est.stats.rejected_deltas == 2  # the jump, and the jump back to the true count
+        assert abs(err.distance_m - clean.distance_m) < 0.01
+
+
+def test_plausibility_gate_uses_seq_times_the_period_when_stamps_are_missing():
+    # stamps all zero: dt falls back to seq difference / sync.rate_hz (100 Hz), so 3 m/s allows 30 mm
+    est = make_estimator(CFG, "dead-reckoning")
+    per_count = 2 * math.pi * 0.075 / 8000
+    counts = [0, 400, 800, 800 + 1000]  # 23.6 mm, 23.6 mm, then 58.9 mm in one sample
+    for k, c in enumerate(counts):
+        est.step(Sample(k, 0.0, WheelReading(c, c), None, None))
+    assert est.stats.rejected_deltas == 2  # both wheels of the last sample
+    # a lost SYNC doubles the allowed distance
+    est.step(Sample(6, 0.0, WheelReading(1800 + 800, 1800 + 800), None, None))
+    assert est.stats.rejected_deltas == 2
+    assert est.step(Sample(7, 0.0, WheelReading(2600, 2600), None, None)).robot.x == pytest.approx(
+        1600 * per_count, abs=1e-12)
+
+
+def test_implausible_hitch_angle_jump_is_not_used(square):
+    samples, truth = split(square)
+    corrupt = [s._replace(joint=JointReading((s.joint.angle_raw + 4000) % 16384)) if s.seq == 900 else s
+               for s in samples]
+    est, pairs, err = drive("ipec", corrupt, truth)
+    assert est.stats.rejected_joint == 1 and math.isnan(pairs[900][0].phi)
+    assert err.distance_m < 0.02

@@ -1,0 +1,187 @@
+"""The estimation core against values worked out by hand: geometry, odometry, the three methods.
+
+Counts are written out sample by sample; one count is 2*pi*0.075/8000 = 5.890486e-5 m of wheel travel
+with the default geometry (R = 75 mm, 8000 counts per revolution, b = 340 mm, d = 0.3 m, L = 0.5 m).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from ipecd import config
+from ipecd.core import make_estimator
+from ipecd.core.geometry import hitch_point, phi_from_raw, trailer_from_robot, wrap_angle
+from ipecd.core.odometry import integrate_arc, tick_delta
+from ipecd.core.types import JointReading, Pose2D, Sample, WheelReading
+from ipecd.errors import ConfigError
+
+M_PER_COUNT = 2 * math.pi * 0.075 / 8000  # 5.890486225e-5 m
+LSB14 = 2 * math.pi / 16384  # 3.8349519697e-4 rad
+METHODS = ("dead-reckoning", "ipec-1994", "ipec")
+
+
+def samples(robot: list[tuple[int, int]], trailer: list[tuple[int, int]] | None = None,
+            joint: list[int] | int = 0, period_s: float = 0.1) -> list[Sample]:
+    trailer = trailer if trailer is not None else robot
+    joints = joint if isinstance(joint, list) else [joint] * len(robot)
+    return [Sample(k, k * period_s, WheelReading(*r), WheelReading(*t), JointReading(j))
+            for k, (r, t, j) in enumerate(zip(robot, trailer, joints, strict=True))]
+
+
+def run(method: str, data: list[Sample], cfg: config.Config | None = None, start: Pose2D | None = None):
+    est = make_estimator(cfg or config.Config(), method, start=start)
+    return est, [est.step(s) for s in data]
+
+
+# -- geometry -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("angle, wrapped", [(0.0, 0.0), (math.pi, math.pi), (-math.pi, math.pi),
+                                            (3 * math.pi, math.pi), (2 * math.pi, 0.0),
+                                            (-1.5 * math.pi, 0.5 * math.pi), (7.0, 7.0 - 2 * math.pi)])
+def test_wrap_angle_is_in_minus_pi_exclusive_to_pi_inclusive(angle, wrapped):
+    assert wrap_angle(angle) == pytest.approx(wrapped, abs=1e-12)
+
+
+@pytest.mark.parametrize("raw, zero, direction, phi", [
+    (0, 0, 1, 0.0),
+    (1, 0, 1, LSB14),
+    (16383, 0, 1, -LSB14),
+    (8192, 0, 1, math.pi),  # the half-turn code is +pi, never -pi
+    (8193, 0, 1, -math.pi + LSB14),
+    (0xC001, 0, 1, LSB14),  # bits above the 14 significant ones are ignored
+    (1, 0, -1, -LSB14),
+    (8192, 0, -1, math.pi),
+    (100, 100, 1, 0.0),
+    (99, 100, 1, -LSB14),
+    (10, 16000, 1, 394 * LSB14),  # (10 - 16000) mod 16384 = 394
+    (4096, 0, 1, math.pi / 2),
+    (4096, 0, -1, -math.pi / 2),
+])
+def test_phi_from_raw(raw, zero, direction, phi):
+    assert phi_from_raw(raw, 14, zero, direction) == pytest.approx(phi, abs=1e-12)
+
+
+def test_trailer_is_placed_from_robot_pose_and_hitch_angle():
+    # aligned: hitch 0.3 m behind the centre, axle 0.5 m further back
+    assert trailer_from_robot(Pose2D(0, 0, 0), 0.0, 0.3, 0.5) == pytest.approx((-0.8, 0.0, 0.0))
+    # phi = +90 deg: the trailer points to -90 deg, so its axle is 0.5 m to the LEFT of the hitch
+    assert trailer_from_robot(Pose2D(0, 0, 0), math.pi / 2, 0.3, 0.5) == pytest.approx((-0.3, 0.5, -math.pi / 2))
+    assert hitch_point(Pose2D(1.0, 2.0, math.pi / 2), 0.3) == pytest.approx((1.0, 1.7))
+
+
+# -- odometry -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("now, before, delta", [(5, 3, 2), (3, 5, -2), (2, (1 << 24) - 3, 5),
+                                                ((1 << 24) - 3, 2, -5), ((1 << 23) - 1, 0, (1 << 23) - 1),
+                                                (1 << 23, 0, -(1 << 23))])
+def test_tick_delta_is_signed_modulo_2_24(now, before, delta):
+    assert tick_delta(now, before) == delta
+
+
+def test_arc_integration_quarter_circle_and_straight_fallback():
+    # a quarter circle of radius 1 m to the left, in one step: exact
+    x, y, th = integrate_arc(0.0, 0.0, 0.0, math.pi / 2, math.pi / 2)
+    assert (x, y, th) == pytest.approx((1.0, 1.0, math.pi / 2), abs=1e-12)
+    # below 1e-6 rad of turn the midpoint formula is used: straight to within the turn's second order
+    x, y, th = integrate_arc(0.0, 0.0, 0.0, 2.0, 1e-9)
+    assert (x, y, th) == pytest.approx((2.0, 1e-9, 1e-9), abs=1e-15)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_straight_line(method):
+    # 10 samples of 800 counts on all four wheels, hitch straight: 8000 counts = 0.4712389 m
+    counts = [(1000 + 800 * k, 5000 + 800 * k) for k in range(11)]
+    _, out = run(method, samples(counts))
+    assert out[0].robot == (0.0, 0.0, 0.0)  # the first sample only sets the baseline
+    assert out[-1].robot == pytest.approx((0.47123889803846897, 0.0, 0.0), abs=1e-12)
+    assert out[-1].trailer == pytest.approx((0.47123889803846897 - 0.8, 0.0, 0.0), abs=1e-12)
+
+
+def test_pure_rotation_dead_reckoning():
+    # left -400, right +400 counts per sample for 10 samples: dtheta = 2*4000*M/0.34 = 1.3859968 rad
+    counts = [(-400 * k % (1 << 24), 400 * k) for k in range(11)]
+    _, out = run("dead-reckoning", samples(counts))
+    assert out[-1].robot == pytest.approx((0.0, 0.0, 1.3859967589366733), abs=1e-12)
+
+
+def test_circle_of_known_radius_dead_reckoning():
+    # radius 1 m to the left in 1000 samples: left wheel 0.83 * 2 pi m, right 1.17 * 2 pi m
+    n = 1000
+    left, right = 0.83 * 2 * math.pi / M_PER_COUNT, 1.17 * 2 * math.pi / M_PER_COUNT
+    counts = [(round(left * k / n), round(right * k / n)) for k in range(n + 1)]
+    _, out = run("dead-reckoning", samples(counts, period_s=0.01))
+    half = out[n // 2].robot
+    assert (half.x, half.y) == pytest.approx((0.0, 2.0), abs=1e-3)
+    assert abs(wrap_angle(half.theta - math.pi)) < 1e-4
+    assert out[-1].robot == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)
+
+
+def test_ipec_steady_circle_from_the_hitch_kinematics():
+    # On a circle of radius R the towed trailer settles where its turn rate equals the robot's:
+    # R sin(phi) - d cos(phi) = L, so phi = atan(d/R) + asin(L / sqrt(R^2 + d^2)) = 0.7908730 rad for
+    # R = 1, d = 0.3, L = 0.5. Holding that angle, ipec's heading must turn exactly as the robot does.
+    cfg = dataclasses.replace(config.Config(), joint=config.Joint(bits=16))
+    phi = math.atan(0.3) + math.asin(0.5 / math.hypot(1.0, 0.3))
+    assert phi == pytest.approx(0.7908730154109799, abs=1e-12)
+    raw = round(phi / (2 * math.pi) * 65536)
+    n = 1000
+    left, right = 0.83 * 2 * math.pi / M_PER_COUNT, 1.17 * 2 * math.pi / M_PER_COUNT
+    counts = [(round(left * k / n), round(right * k / n)) for k in range(n + 1)]
+    _, out = run("ipec", samples(counts, joint=raw, period_s=0.01), cfg)
+    half = out[n // 2].robot
+    assert (half.x, half.y) == pytest.approx((0.0, 2.0), abs=5e-3)
+    assert abs(wrap_angle(half.theta - math.pi)) < 1e-3
+    assert out[-1].robot == pytest.approx((0.0, 0.0, 0.0), abs=5e-3)
+
+
+def test_ipec_heading_ignores_a_wrong_wheel_diameter():
+    # left wheel reads 1 % long: dead reckoning turns right by 0.01 * 5 m / 0.34 m = 0.14706 rad over
+    # 5 m; ipec takes its heading from the (straight) hitch, not from the wheel difference
+    n = 100
+    per = 5.0 / M_PER_COUNT / n
+    counts = [(round(1.01 * per * k), round(per * k)) for k in range(n + 1)]
+    data = samples(counts)
+    _, dr = run("dead-reckoning", data)
+    _, ipec = run("ipec", data)
+    assert dr[-1].robot.theta == pytest.approx(-0.01 * 5.0 / 0.34, rel=1e-3)
+    assert ipec[-1].robot.theta == 0.0 and ipec[-1].robot.y == 0.0
+    # the mean of the two wheels, to 5 mm: before the E_d is learned, the first metres look like bumps
+    assert ipec[-1].robot.x == pytest.approx(5.025, abs=5e-3)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_first_sample_sets_the_baseline_at_the_start_pose(method):
+    start = Pose2D(1.0, 2.0, 0.5)
+    data = [Sample(0, 7.0, WheelReading(1234567, 7654321), WheelReading(42, 16777000), JointReading(0))]
+    _, out = run(method, data, start=start)
+    assert out[0].robot == start
+    assert out[0].trailer == pytest.approx(trailer_from_robot(start, 0.0, 0.3, 0.5))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_set_pose_moves_the_robot_and_the_trailer_follows(method):
+    counts = [(800 * k, 800 * k) for k in range(4)]
+    est, _ = run(method, samples(counts, joint=4096))  # phi = +90 deg
+    est.set_pose(Pose2D(5.0, -1.0, 0.0))
+    out = est.step(Sample(4, 0.4, WheelReading(3 * 800, 3 * 800), WheelReading(3 * 800, 3 * 800), JointReading(4096)))
+    assert out.robot == pytest.approx((5.0, -1.0, 0.0), abs=1e-9)
+    assert out.trailer == pytest.approx((4.7, -0.5, -math.pi / 2), abs=1e-9)
+
+
+def test_make_estimator_uses_the_configured_method_and_rejects_unknown_ones():
+    cfg = config.Config()
+    assert make_estimator(cfg).method == "ipec"
+    assert make_estimator(cfg, "dead-reckoning").method == "dead-reckoning"
+    with pytest.raises(ConfigError, match="'kalman' is not one of"):
+        make_estimator(cfg, "kalman")
+
+
+def test_ipec_publishes_a_symmetric_growing_covariance():
+    counts = [(800 * k, 800 * k) for k in range(21)]
+    _, out = run("ipec", samples(counts))
+    cov = [o.covariance for o in out]
+    assert all(c is not None and len(c) == 9 for c in cov)
+    c = cov[-1]
+    assert c[1] == c[3] and c[2] == c[6] and c[5] == c[7]
+    assert c[0] > cov[1][0] > 0 and c[8] > 0  # along-track variance grows with distance

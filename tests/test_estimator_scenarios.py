@@ -1,0 +1,97 @@
+"""The comparison against the paper on the shipped scenarios, through `ipecd simulate`'s own code.
+
+Loose safety bounds only; the benchmark figures (docs/estimator.md) are tighter: paper-square ipec
+0.4 cm / 0.08 deg, rectangle-7x4 worst 0.3 cm / 0.05 deg average, UMBmark 480-fold, random-50m 3.9 cm.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from ipecd import config
+from ipecd.cli import main
+from ipecd.cli.simulate import simulate
+from ipecd.world import load_scenario, metrics
+
+CFG = config.Config()
+METHODS = ["dead-reckoning", "ipec-1994", "ipec"]
+
+
+@pytest.fixture(scope="module")
+def results():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = simulate(load_scenario(name, CFG), CFG, METHODS)[0]
+        return cache[name]
+
+    return get
+
+
+def test_table1_is_printed_to_the_papers_digits(capsys):
+    assert main(["simulate", "--scenario", "table1"]) == 0
+    out = capsys.readouterr().out
+    assert "2.63 mm" in out and "0.44 deg" in out and "77 mm" in out
+    # and dead reckoning over that bump then 10 m straight really is 77 mm off sideways
+    dr_line = next(line for line in out.splitlines() if line.strip().startswith("dead-reckoning"))
+    assert 76.0 < abs(float(dr_line.split()[2])) < 79.0
+
+
+def test_paper_square(results):
+    r = {m: runs[0] for m, runs in results("paper-square").items()}
+    assert r["ipec"].distance_m < 0.02 and abs(r["ipec"].dtheta_rad) < math.radians(0.2)  # target 1 cm, 0.1 deg
+    assert r["dead-reckoning"].distance_m > 0.3  # the bumps really do hurt
+    assert r["ipec"].distance_m < r["ipec-1994"].distance_m < r["dead-reckoning"].distance_m
+    assert abs(r["ipec"].dtheta_rad) < abs(r["ipec-1994"].dtheta_rad)
+
+
+def test_rectangle_return_errors(results):
+    runs = results("rectangle-7x4")
+    assert len(runs["ipec"]) == 20
+    assert max(r.distance_m for r in runs["ipec"]) < 0.03  # target 2 cm
+    avg = {m: sum(abs(r.dtheta_rad) for r in rs) / len(rs) for m, rs in runs.items()}
+    assert avg["ipec"] < math.radians(0.2)  # target 0.1 deg
+    assert avg["dead-reckoning"] > 20 * avg["ipec"]  # the paper's "more than 20-fold"
+    assert avg["ipec"] <= avg["ipec-1994"]
+    assert max(r.distance_m for r in runs["ipec"]) <= max(r.distance_m for r in runs["ipec-1994"])
+
+
+def test_umbmark(results):
+    runs = results("umbmark")
+
+    def emax(rs):
+        cw = [metrics.PoseError(r.dx_m, r.dy_m, r.dtheta_rad) for r in rs if r.sense == "cw"]
+        ccw = [metrics.PoseError(r.dx_m, r.dy_m, r.dtheta_rad) for r in rs if r.sense == "ccw"]
+        return metrics.umbmark_emax_syst(cw, ccw)
+
+    e = {m: emax(rs) for m, rs in runs.items()}
+    assert e["dead-reckoning"] > 20 * e["ipec"]
+    assert e["ipec"] <= e["ipec-1994"]
+
+
+def test_random_50m_with_bumps_on_all_four_wheels(results):
+    r = {m: runs[0] for m, runs in results("random-50m").items()}
+    dr, old, new = r["dead-reckoning"], r["ipec-1994"], r["ipec"]
+    assert dr.rms_m > 10 * new.rms_m
+    assert abs(dr.dtheta_rad) > 20 * abs(new.dtheta_rad)
+    assert new.rms_m <= old.rms_m and new.distance_m <= old.distance_m
+    assert abs(new.dtheta_rad) <= abs(old.dtheta_rad)
+
+
+def test_ipec_learns_the_robots_systematic_errors_on_umbmark():
+    # UMBmark's robot: E_d = 1.01 (D_R / D_L, mean kept), E_b = 1.02. The wheel difference then reads
+    # alpha = -(E_d - 1/E_d)/2 = -0.00995 per metre driven and beta = E_b - 1 = 0.02 per b*dtheta
+    from ipecd.core import make_estimator
+    from ipecd.world import WorldSim
+
+    scenario = load_scenario("umbmark", CFG)
+    data = list(WorldSim(scenario, CFG, run=0))
+    est = make_estimator(CFG, "ipec", start=data[0][1].robot)
+    for sample, _ in data:
+        est.step(sample)
+    alpha, beta = est.learned_systematic
+    assert alpha == pytest.approx(-(1.01 - 1 / 1.01) / 2, abs=5e-4)
+    assert beta == pytest.approx(0.02, abs=2e-3)
