@@ -1,13 +1,18 @@
-"""Placeholder until its issue lands: `ipecd daemon`."""
+"""`ipecd [--config FILE] [--iface CH] [--interface NAME] [--estimator M]`: the daemon (no subcommand).
+
+The options are the top-level ones (ipecd.cli.common.add_daemon_options). SIGHUP re-reads the same
+configuration file with the same command-line overrides.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    return subparsers.add_parser("daemon", help="(not yet built)")
+from ipecd.cli import common
 
 
 def run(args: argparse.Namespace) -> int:
-    raise SystemExit("ipecd daemon: not yet built")
+    from ipecd import daemon
+
+    cfg = common.load_config(args)
+    return daemon.run(cfg, reload=lambda: common.load_config(args))

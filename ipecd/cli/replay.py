@@ -1,13 +1,142 @@
-"""Placeholder until its issue lands: `ipecd replay`."""
+"""`ipecd replay LOG`: the daemon's pipeline over a recorded CAN log, as fast as it goes.
+
+The same `ipecd.pipeline.Pipeline` the daemon runs, fed the log's frames in order with their recorded
+timestamps, so a log recorded next to a live run gives that run's poses. The SYNC frames in the log
+open the samples whatever `sync.produce` says (a recording holds the SYNCs whoever sent them).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from ipecd.cli import common
+from ipecd.errors import IpecdError
+
+PROGRESS_INTERVAL_S = 0.25
+
+
+class LogReadError(IpecdError):
+    """The log cannot be opened or a record in it cannot be parsed."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    return subparsers.add_parser("replay", help="(not yet built)")
+    parser = subparsers.add_parser(
+        "replay", help="run the estimator over a recorded CAN log, one pose JSON per line",
+        description="Feed a recorded CAN log (candump -L .log, .asc, .blf, .trc, .csv, ...: any format "
+        "python-can's LogReader reads) through the daemon's pipeline as fast as possible and write one "
+        "pose JSON object per sample (the ipecd/<name>/pose schema). The log's SYNC frames open the "
+        "samples, whatever sync.produce says. A summary goes to stderr.",
+        epilog="Example: candump -L can0 > run.log; ipecd replay run.log --output poses.jsonl")
+    parser.add_argument("log", metavar="LOG", help="the recorded CAN log")
+    common.add_config_option(parser)
+    parser.add_argument("--estimator", choices=common.METHODS, help="estimation method (overrides estimator.method)")
+    parser.add_argument("--output", metavar="FILE.jsonl", help="write the poses here (default: stdout)")
+    return parser
+
+
+def _reader(path: str) -> Any:
+    import can
+
+    if not Path(path).is_file():
+        raise LogReadError(f"{path}: no such log file")
+    try:
+        return can.LogReader(path)
+    except (ValueError, OSError) as exc:
+        raise LogReadError(f"{path}: cannot read as a CAN log: {exc}") from exc
+
+
+class _Progress:
+    """A one-line counter on a terminal's stderr; silent otherwise."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.stream = stream
+        self.enabled = stream.isatty()
+        self._next = time.monotonic() + PROGRESS_INTERVAL_S
+        self._t0 = time.monotonic()
+
+    def tick(self, frames: int, poses: int) -> None:
+        if not self.enabled or time.monotonic() < self._next:
+            return
+        self._next = time.monotonic() + PROGRESS_INTERVAL_S
+        rate = frames / max(time.monotonic() - self._t0, 1e-9)
+        self.stream.write(f"\rreplay: {frames} frames, {poses} poses ({rate:,.0f} frames/s)")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self.stream.write("\r\033[K")
+
+
+def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None = None) -> tuple[int, int]:
+    """Feed every frame of `reader` through `pipeline`, writing pose lines to `out`: (frames, poses)."""
+    from ipecd import pose
+
+    def write(estimates: list[Any]) -> int:
+        for est in estimates:
+            out.write(pose.dumps(pose.estimate_message(est)) + "\n")
+        return len(estimates)
+
+    frames = poses = 0
+    try:
+        for msg in reader:
+            frames += 1
+            poses += write(pipeline.on_frame(msg))
+            if progress is not None and frames % 512 == 0:
+                progress.tick(frames, poses)
+    except (ValueError, OSError, IndexError, KeyError) as exc:  # python-can readers raise these on bad records
+        write(pipeline.flush())
+        raise LogReadError(f"log record after frame {frames}: {exc!r} (the poses up to it were written)") from exc
+    poses += write(pipeline.flush())
+    return frames, poses
+
+
+def summary(counters: dict[str, Any], frames: int, poses: int, seconds: float) -> str:
+    s = counters["sampler"]
+    rejected = sum(counters["decode_errors"].values())
+    kinds = ", ".join(f"{k} {v}" for k, v in counters["decode_errors"].items())
+    est = counters["estimator"]
+    lines = [
+        f"replay: {frames} frames in {seconds:.2f} s ({frames / max(seconds, 1e-9):,.0f} frames/s)",
+        f"  samples {s['samples']} ({s['complete']} complete), poses {poses}, counter gaps {s['counter_gaps']}",
+        f"  incomplete: robot {s['incomplete']['robot']}, trailer {s['incomplete']['trailer']}, "
+        f"joint {s['incomplete']['joint']}; duplicates {s['duplicates']}, late {s['late']}, orphans {s['orphans']}",
+        f"  rejected frames {rejected}" + (f" ({kinds})" if kinds else "")
+        + f", error frames {counters['bus']['error_frames']}",
+        f"  estimator: rejected deltas {est.get('rejected_deltas', 0)}, rejected joint {est.get('rejected_joint', 0)}",
+    ]
+    return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise SystemExit("ipecd replay: not yet built")
+    from ipecd.core import make_estimator
+    from ipecd.pipeline import Pipeline
+
+    cfg = common.load_config(args)
+    pipeline = Pipeline.from_config(cfg, make_estimator(cfg), own_sync=False)
+    reader = _reader(args.log)
+    t0 = time.monotonic()
+    try:
+        if args.output:
+            try:
+                out: IO[str] = open(args.output, "w", encoding="utf-8")  # noqa: SIM115 (closed below)
+            except OSError as exc:
+                raise LogReadError(f"--output {args.output}: cannot write: {exc.strerror}") from exc
+        else:
+            out = sys.stdout
+        progress = _Progress(sys.stderr)
+        try:
+            frames, poses = replay(reader, pipeline, out, progress)
+        finally:
+            progress.done()
+            if out is not sys.stdout:
+                out.close()
+            else:
+                out.flush()
+    finally:
+        reader.stop()
+    print(summary(pipeline.counters(), frames, poses, time.monotonic() - t0), file=sys.stderr)
+    return 0

@@ -1,0 +1,188 @@
+"""The python-can adapter: open with kernel filters, receive, send with bounded retry, reopen with backoff.
+
+python-can's errors are translated here into `BusIOError` (an `ipecd.errors.BusError`) carrying the
+errno where the kernel gave one, and the daemon only ever sees three situations:
+- the bus is open and working;
+- the link is down (ENETDOWN): a bound CAN_RAW socket stays bound and works again when the link
+  returns, so it is kept open and the state clears with the next frame received or sent;
+- the bus is lost (ENODEV: the adapter went away, or any other failure): it is closed and reopened
+  with exponential backoff up to `can.reopen_max_s`. A bus that cannot be opened at start is the
+  same situation (status `waiting`), never an exit, unless the configuration itself is wrong.
+
+On socketcan, kernel filters pass only the four configured standard (11-bit) identifiers; error
+frames are not subject to them and are still received; frames with other identifiers, and extended
+frames, are dropped by the kernel and never reach the decoder. Other interfaces get no filters:
+python-can would filter there in software, and would drop error frames with the rest, so every
+frame reaches the decoder instead, which counts the strangers (`unknown_id`, `extended`).
+"""
+
+from __future__ import annotations
+
+import errno as errno_codes
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import TYPE_CHECKING, Any
+
+from ipecd.config import Can, CanIds
+from ipecd.errors import BusError, ConfigError
+
+if TYPE_CHECKING:
+    import can
+
+log = logging.getLogger(__name__)
+
+FIRST_RETRY_S = 0.1
+RETRY_SLEEP_S = 0.0002
+_MEANING = {
+    errno_codes.ENETDOWN: "link down",
+    errno_codes.ENODEV: "no such device",
+    errno_codes.ENOBUFS: "transmit queue full",
+    errno_codes.ENXIO: "no such device",
+    errno_codes.EMSGSIZE: "frame too large for the interface",
+    errno_codes.EAFNOSUPPORT: "this kernel has no SocketCAN",
+}
+
+
+class BusIOError(BusError):
+    """A bus operation failed; `errno` is the kernel's error number where there is one."""
+
+    def __init__(self, message: str, errno: int | None = None) -> None:
+        meaning = _MEANING.get(errno) if errno is not None else None
+        super().__init__(f"{message} ({meaning})" if meaning else message)
+        self.errno = errno
+
+
+def can_filters(ids: CanIds) -> list[dict[str, Any]]:
+    """One exact-match filter per configured identifier, standard frames only."""
+    return [{"can_id": value, "can_mask": 0x7FF, "extended": False} for value in asdict(ids).values()]
+
+
+def _errno_of(exc: BaseException) -> int | None:
+    if isinstance(exc, OSError):
+        return exc.errno
+    code = getattr(exc, "error_code", None)
+    if code is None and isinstance(exc.__cause__, OSError):
+        code = exc.__cause__.errno
+    return code if isinstance(code, int) else None
+
+
+def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
+    """Open the configured python-can bus; BusIOError if it cannot be opened now, ConfigError if never."""
+    import can
+
+    try:
+        filters = can_filters(ids) if can_cfg.interface == "socketcan" else None
+        return can.Bus(interface=can_cfg.interface, channel=can_cfg.channel, can_filters=filters)
+    except can.CanInterfaceNotImplementedError as exc:
+        raise ConfigError(f"can.interface: {can_cfg.interface!r} is not usable here: {exc}") from exc
+    except (can.CanError, OSError, ValueError) as exc:
+        raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc}", _errno_of(exc)) from exc
+
+
+class ManagedBus:
+    """A bus that is opened, lost and reopened behind one object; every call returns, none raises
+    for a bus fault. `opener` is `open_bus` except in tests of faults a real bus cannot produce."""
+
+    def __init__(self, can_cfg: Can, ids: CanIds, *, clock: Callable[[], float] = time.monotonic,
+                 opener: Callable[[Can, CanIds], Any] = open_bus) -> None:
+        self._cfg = can_cfg
+        self._ids = ids
+        self._clock = clock
+        self._opener = opener
+        self._bus: Any = None
+        self._next_attempt = clock()
+        self._backoff_s = FIRST_RETRY_S
+        self.link_down = False
+        self.last_error: str | None = None
+        self.opens = 0
+        self.losses = 0
+        self.send_retries = 0
+        self.send_dropped = 0
+
+    @property
+    def is_open(self) -> bool:
+        return self._bus is not None
+
+    @property
+    def working(self) -> bool:
+        return self._bus is not None and not self.link_down
+
+    def ensure_open(self) -> bool:
+        """Try to (re)open when the backoff allows; True if the bus is open."""
+        if self._bus is not None:
+            return True
+        now = self._clock()
+        if now < self._next_attempt:
+            return False
+        try:
+            self._bus = self._opener(self._cfg, self._ids)
+        except BusIOError as exc:
+            if self.last_error != str(exc):
+                log.warning("%s; retrying with backoff up to %.1f s", exc, self._cfg.reopen_max_s)
+            self.last_error = str(exc)
+            self._next_attempt = now + self._backoff_s
+            self._backoff_s = min(2 * self._backoff_s, self._cfg.reopen_max_s)
+            return False
+        self.opens += 1
+        self._backoff_s = FIRST_RETRY_S
+        self.link_down = False
+        self.last_error = None
+        log.info("CAN %s %s open", self._cfg.interface, self._cfg.channel)
+        return True
+
+    def recv(self, timeout_s: float) -> can.Message | None:
+        """One frame, or None after `timeout_s` (at once if the bus is not open: the caller waits)."""
+        if self._bus is None:
+            return None
+        try:
+            msg = self._bus.recv(timeout_s)
+        except Exception as exc:  # python-can backends raise CanError, OSError or their own: all a bus fault
+            self._fault("receive", exc)
+            return None
+        if msg is not None:
+            self.link_down = False
+        return msg
+
+    def send(self, msg: can.Message, budget_s: float) -> bool:
+        """Send, retrying a full queue for at most `budget_s`; False if the frame was not sent."""
+        if self._bus is None:
+            return False
+        deadline = time.monotonic() + budget_s
+        while True:
+            try:
+                self._bus.send(msg, timeout=0)
+            except Exception as exc:  # see recv
+                code = _errno_of(exc)
+                if code in (errno_codes.ENOBUFS, None) and time.monotonic() + RETRY_SLEEP_S < deadline:
+                    self.send_retries += 1
+                    time.sleep(RETRY_SLEEP_S)
+                    continue
+                self.send_dropped += 1
+                if code not in (errno_codes.ENOBUFS, None):
+                    self._fault("send", exc)
+                return False
+            self.link_down = False
+            return True
+
+    def close(self) -> None:
+        if self._bus is not None:
+            bus, self._bus = self._bus, None
+            try:
+                bus.shutdown()
+            except Exception as exc:  # closing a broken bus may fail again; nothing is left to save
+                log.debug("closing the bus: %s", exc)
+
+    def _fault(self, what: str, exc: BaseException) -> None:
+        code = _errno_of(exc)
+        error = BusIOError(f"CAN {self._cfg.channel}: {what} failed: {exc}", code)
+        if self.last_error != str(error):
+            log.warning("%s", error)
+        self.last_error = str(error)
+        if code == errno_codes.ENETDOWN:
+            self.link_down = True
+            return
+        self.losses += 1
+        self.close()
+        self._next_attempt = self._clock() + self._backoff_s

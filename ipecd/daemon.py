@@ -1,0 +1,585 @@
+"""The real-time loop: CAN frames in, SYNC out on a steady schedule, IPEC poses out over Zenoh.
+
+One thread does everything that touches the estimator: `bus.recv(timeout)` (no can.Notifier, whose
+thread dies silently), SYNC production, the pipeline, publishing, status, state saving and the
+systemd watchdog. Other threads only hand work to it: Zenoh's queryable threads put `set_pose`
+requests on a queue and wait briefly for the answer; the Zenoh session is opened in a helper thread
+so that a slow or absent router never holds the loop; the state file is written by a one-thread
+executor so that an fsync on slow storage never delays a frame.
+
+Behaviour the operator sees (README reliability section):
+- SYNC (sync.produce true) is sent at start + k * period on the monotonic clock: no drift. A slot the
+  loop was too late for is skipped and counted (`sync.missed_slots`), never sent late in a burst.
+  A full transmit queue is retried for at most a tenth of a period, then that SYNC is dropped and
+  counted (`sync.send_failed`).
+- A bus that is missing, down or lost: status `waiting` (never open yet) or `degraded`, reopened
+  with backoff; the loop, the status and the watchdog keep going. A silent bus is a status, never a
+  watchdog failure. READY=1 is sent once the bus is open and Zenoh is up. A link that is down
+  (ENETDOWN) keeps its socket; one SYNC every LINK_PROBE_S finds out when it is up again, and the
+  schedule restarts from there. SYNC production starts once Zenoh is up (at most
+  ZENOH_START_GRACE_S after start), so that every SYNC'd sample is published.
+- Zenoh that cannot be opened (client mode without its router): estimation goes on, the status says
+  why, the session is retried every ZENOH_RETRY_S in a helper thread; poses estimated meanwhile are
+  counted as `unpublished`.
+- A node silent for sync.stale_after_s: status `stale`, `stale_nodes` names it. Poses keep flowing
+  (IPEC without a joint reading is dead reckoning; lost wheel frames cost no distance because the
+  counts are cumulative) and are *marked*: each pose published meanwhile carries
+  `"stale": [nodes]`. A sample that no node answered gives no pose at all (its seq is missing).
+- WATCHDOG=1 is sent from this loop only, after an iteration that completed without an internal
+  error: a hung or failing loop stops the pings and systemd restarts the unit.
+- SIGTERM/SIGINT: STOPPING=1, drain the frames already received, estimate the open samples, save
+  the state, publish a final status, undeclare, close the bus, exit 0.
+- SIGHUP reloads the configuration file and applies what ipecd.hot_reload says is safe while running
+  (publish.rate_hz, sync.stale_after_s, state_save_interval_s); other changed keys are named in a
+  warning and need a restart. The health rules (states, stale nodes, rates) are ipecd.health's.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from ipecd import health, hot_reload, pose, state_file
+from ipecd.bus import ManagedBus
+from ipecd.config import Config
+from ipecd.core.geometry import trailer_from_robot
+from ipecd.core.types import Estimate, Pose2D
+from ipecd.errors import ConfigError, IpecdError
+from ipecd.pipeline import Pipeline
+from ipecd.sampler import NODES
+from ipecd.systemd import Notifier
+
+log = logging.getLogger(__name__)
+
+MAX_WAIT_S = 0.05  # longest the loop sleeps in recv: bounds the reaction to signals and requests
+STATUS_INTERVAL_S = 1.0
+ZENOH_RETRY_S = 2.0
+ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, then estimation goes on without
+SET_POSE_WAIT_S = 2.0
+LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
+DRAIN_MAX_FRAMES = 1000  # at shutdown
+DRAIN_BATCH = 256  # frames taken in one pass of the loop at most
+HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
+
+
+class Daemon:
+    """The daemon; `run()` returns the exit code. Collaborators are injectable for tests:
+    `link_factory(cfg)` -> a DaemonLink-like object (default: a Zenoh session and DaemonLink),
+    `estimator_factory(cfg)` (default: ipecd.core.make_estimator), `bus` (default: ManagedBus)."""
+
+    def __init__(self, cfg: Config, *, reload: Callable[[], Config] | None = None,
+                 notifier: Notifier | None = None, bus: ManagedBus | None = None,
+                 link_factory: Callable[[Config], Any] | None = None,
+                 estimator_factory: Callable[[Config], Any] | None = None) -> None:
+        self.cfg = cfg
+        self._reload_config = reload
+        self.notifier = notifier or Notifier()
+        self.bus = bus or ManagedBus(cfg.can, cfg.can.ids)
+        self._link_factory = link_factory or _zenoh_link
+        if estimator_factory is None:
+            from ipecd.core import make_estimator
+
+            estimator_factory = make_estimator
+        self.estimator = estimator_factory(cfg)
+        self.pipeline = Pipeline.from_config(cfg, self.estimator, own_sync=cfg.sync.produce)
+        self.state_path = state_file.default_path(cfg.state_file)
+
+        self._stop = threading.Event()
+        self._reload_requested = False
+        self._requests: queue.Queue[tuple[Pose2D, queue.Queue[str | Exception]]] = queue.Queue()
+        self._link: Any = None
+        self._link_error: str | None = None
+        self._link_thread: threading.Thread | None = None
+        self._next_link_attempt = 0.0
+        self._saver = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ipecd-state")
+        self._save_future: concurrent.futures.Future[None] | None = None
+
+        self.latest_json: str | None = None
+        self._latest_msg: dict[str, Any] | None = None
+        self._saved_msg: dict[str, Any] | None = None
+        self.poses = 0
+        self.decimated = 0
+        self.unpublished = 0  # estimated while Zenoh was not up
+        self.internal_errors = 0
+        self.latency = health.Latency()
+        self._last_published_seq: int | None = None
+        self._decimate_every = 1
+        self._configure_runtime(cfg)
+
+        self.sync_sent = 0
+        self.sync_missed_slots = 0
+        self.sync_send_failed = 0
+        self._sync_counter = 0
+        self._sync_k = 0
+        self._sync_start: float | None = None
+        self._next_link_probe = 0.0
+        self._period_s = 1.0 / cfg.sync.rate_hz
+
+        self._started = time.monotonic()
+        self._stale_watch = health.StaleWatch(NODES)
+        self.stale_nodes: list[str] = []
+        self._ready_sent = False
+        self._last_watchdog = 0.0
+        self._next_status = 0.0
+        self._next_save = 0.0
+        self._next_housekeeping = 0.0
+        self._last_state: str | None = None
+        self._rates = health.FrameRates(self._started)
+        self.resumed_from: dict[str, Any] | None = None
+
+    # --- public ----------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Run until stop(); returns 0 after a clean shutdown."""
+        self._install_signals()
+        self._resume()
+        self._started = time.monotonic()
+        self._next_status = self._next_save = time.monotonic()
+        self._next_save += self.cfg.state_save_interval_s
+        try:
+            while not self._stop.is_set():
+                ok = self._iterate()
+                self._watchdog(ok)
+                if not ok:
+                    self._stop.wait(MAX_WAIT_S)  # a persistent fault must not spin the CPU
+        finally:
+            self._shutdown()
+        return 0
+
+    @property
+    def ready(self) -> bool:
+        """The bus is open and Zenoh is up (READY=1 has been sent)."""
+        return self._ready_sent
+
+    def stop(self) -> None:
+        """Ask the loop to finish (thread-safe; what SIGTERM does)."""
+        self._stop.set()
+
+    def request_reload(self) -> None:
+        """Ask the loop to reload its configuration (what SIGHUP does)."""
+        self._reload_requested = True
+
+    def set_pose(self, request: Mapping[str, float]) -> str:
+        """The `<p>/set_pose` handler, called on a Zenoh thread: the loop applies it and answers."""
+        reply: queue.Queue[str | Exception] = queue.Queue(maxsize=1)
+        self._requests.put((Pose2D(request["x"], request["y"], request["theta"]), reply))
+        try:
+            answer = reply.get(timeout=SET_POSE_WAIT_S)
+        except queue.Empty:
+            raise ValueError(f"the daemon did not apply set_pose within {SET_POSE_WAIT_S:g} s") from None
+        if isinstance(answer, Exception):
+            raise ValueError(f"set_pose failed: {answer}") from answer
+        return answer
+
+    # --- the loop --------------------------------------------------------------------------------
+
+    def _iterate(self) -> bool:
+        """One pass; False if something went wrong inside (the watchdog is then not fed)."""
+        ok = True
+        try:
+            if self._reload_requested:
+                self._reload_requested = False
+                self._reload()
+            self._ensure_link()
+            self.bus.ensure_open()
+            now = time.monotonic()
+            if self.cfg.sync.produce and (self._link is not None or now - self._started > ZENOH_START_GRACE_S):
+                self._produce_sync(now)  # once poses can go out, so that every SYNC'd sample is published
+            wait = self._wait_s(now)
+            if self.bus.is_open:
+                ok = self._receive(wait, now + wait)
+            else:
+                self._stop.wait(wait)
+            now = time.monotonic()
+            if now >= self._next_housekeeping:
+                self._next_housekeeping = now + HOUSEKEEPING_S
+                self._housekeeping(now)
+        except Exception:  # a bug must not kill the loop; the watchdog notices if it persists
+            self.internal_errors += 1
+            if self.internal_errors & (self.internal_errors - 1) == 0:
+                log.exception("internal error in the main loop (%d so far)", self.internal_errors)
+            return False
+        return ok
+
+    def _receive(self, wait_s: float, until: float) -> bool:
+        """Wait up to `wait_s` for a frame, then take every frame already queued until `until` (the
+        next SYNC): a backlog is worked off before the next SYNC opens another sample."""
+        msg = self.bus.recv(wait_s)
+        if msg is None:
+            return True
+        ok = self._on_frame(msg)
+        for _ in range(DRAIN_BATCH - 1):
+            if time.monotonic() >= until:
+                break
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                break
+            ok = self._on_frame(msg) and ok
+        return ok
+
+    def _housekeeping(self, now: float) -> None:
+        """What does not need doing per frame: requests, stale nodes, status, state file, READY."""
+        self._serve_requests()
+        self._check_stale(now)
+        if now >= self._next_status or self._state() != self._last_state:
+            self._publish_status(now)
+        if now >= self._next_save:
+            self._next_save = now + self.cfg.state_save_interval_s
+            self._save_state(wait=False)
+        self._maybe_ready()
+
+    def _wait_s(self, now: float) -> float:
+        wait = min(MAX_WAIT_S, self._next_status - now)
+        if self.cfg.sync.produce and self._sync_start is not None:
+            wait = min(wait, self._sync_start + self._sync_k * self._period_s - now)
+        return max(0.0, wait)
+
+    def _produce_sync(self, now: float) -> None:
+        if not self.bus.is_open:
+            self._sync_start = None  # restart the schedule when the bus is back
+            return
+        if self.bus.link_down:  # a SYNC now and then is the probe: its success says the link is back
+            if now < self._next_link_probe:
+                return
+            self._next_link_probe = now + LINK_PROBE_S
+            self._sync_start = None
+        if self._sync_start is None:
+            self._sync_start, self._sync_k = now, 0
+        due = self._sync_start + self._sync_k * self._period_s
+        if now < due:
+            return
+        k_now = int((now - self._sync_start) / self._period_s)
+        self.sync_missed_slots += k_now - self._sync_k
+        self._sync_k = k_now + 1
+        msg = self.pipeline.codec.encode_sync(self._sync_counter)
+        if not self.bus.send(msg, budget_s=0.1 * self._period_s):
+            self.sync_send_failed += 1
+            return
+        self.sync_sent += 1
+        t0 = time.perf_counter()
+        estimates = self.pipeline.on_own_sync(self._sync_counter, time.time())
+        self._sync_counter = (self._sync_counter + 1) % 256
+        if estimates:
+            self._publish_all(estimates, t0)
+
+    def _on_frame(self, msg: Any) -> bool:
+        t0 = time.perf_counter()
+        try:
+            estimates = self.pipeline.on_frame(msg)
+        except Exception:  # never let one frame stop the loop: counted, logged at 1, 2, 4, 8, ... occurrences
+            self.internal_errors += 1
+            if self.internal_errors & (self.internal_errors - 1) == 0:
+                log.exception("internal error on frame %s (%d so far)", msg, self.internal_errors)
+            return False
+        if estimates:
+            self._publish_all(estimates, t0)
+        return True
+
+    def _publish_all(self, estimates: list[Estimate], t0: float) -> None:
+        for est in estimates:
+            self._publish(est)
+        self.latency.add(time.perf_counter() - t0)
+
+    def _publish(self, est: Estimate) -> None:
+        msg = pose.estimate_message(est)
+        if self.stale_nodes:
+            msg["stale"] = list(self.stale_nodes)
+        text = pose.dumps(msg)
+        self.latest_json = text
+        self._latest_msg = msg
+        last = self._last_published_seq
+        if last is not None and est.seq - last < self._decimate_every:
+            self.decimated += 1
+            return
+        self._last_published_seq = est.seq
+        if self._link is not None:
+            self._link.put_pose(text)
+            self.poses += 1
+        else:
+            self.unpublished += 1
+
+    def _serve_requests(self) -> None:
+        while True:
+            try:
+                new_pose, reply = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                reply.put(self._apply_set_pose(new_pose))
+            except (ValueError, IpecdError) as exc:
+                reply.put(exc)
+
+    def _apply_set_pose(self, new_pose: Pose2D) -> str:
+        """Set the robot pose; the answer is the pose message as it now stands (trailer from phi)."""
+        self.estimator.set_pose(new_pose)
+        last = self._latest_msg or {}
+        phi = last.get("phi")
+        trailer = trailer_from_robot(new_pose, phi or 0.0, self.cfg.hitch.offset_m, self.cfg.hitch.link_length_m)
+        msg = {**last, "seq": last.get("seq"), "stamp": last.get("stamp"), "frame_id": pose.FRAME_ID,
+               "robot": {"x": new_pose.x, "y": new_pose.y, "theta": new_pose.theta},
+               "trailer": {"x": trailer.x, "y": trailer.y, "theta": trailer.theta}, "phi": phi,
+               "correction": {"robot": 0.0, "trailer": 0.0}, "method": self.estimator.method}
+        msg.pop("stale", None)
+        text = pose.dumps(msg)
+        self.latest_json, self._latest_msg = text, msg
+        self._save_state(wait=False)
+        log.info("pose set to x=%.3f y=%.3f theta=%.4f", *new_pose)
+        return text
+
+    # --- health ----------------------------------------------------------------------------------
+
+    def _check_stale(self, now: float) -> None:
+        stale = self._stale_watch.update(self.pipeline.node_frames, self.bus.working, now,
+                                         self.cfg.sync.stale_after_s)
+        if stale != self.stale_nodes:
+            if stale:
+                log.warning("no frames from %s for %.2f s: stale", ", ".join(stale), self.cfg.sync.stale_after_s)
+            else:
+                log.info("all nodes answering again")
+            self.stale_nodes = stale
+
+    def _state(self) -> str:
+        return health.state(bus_open=self.bus.is_open, bus_ever_opened=self.bus.opens > 0,
+                            link_down=self.bus.link_down, controller=self.pipeline.bus_state.state,
+                            any_node_heard=any(self.pipeline.node_frames.values()), stale_nodes=self.stale_nodes,
+                            zenoh_up=self._link is not None)
+
+    def status(self, now: float | None = None) -> dict[str, Any]:
+        """The `<p>/status` message."""
+        now = time.monotonic() if now is None else now
+        counters = self.pipeline.counters()
+        sampler = counters.pop("sampler")
+        return {
+            "state": self._state(),
+            "stamp": time.time(),
+            "uptime_s": round(now - self._started, 3),
+            "fps": self._rates.fps,
+            "samples": sampler["samples"],
+            "poses": self.poses,
+            "counter_gaps": sampler["counter_gaps"],
+            "duplicates": sampler["duplicates"],
+            "late": sampler["late"],
+            "orphans": sampler["orphans"],
+            "incomplete": sampler["incomplete"],
+            "decode_errors": counters.pop("decode_errors"),
+            "error_frames": counters["bus"]["error_frames"],
+            "bus": {**counters.pop("bus"), "interface": self.cfg.can.interface, "channel": self.cfg.can.channel,
+                    "open": self.bus.is_open, "link_down": self.bus.link_down, "last_error": self.bus.last_error,
+                    "opens": self.bus.opens, "losses": self.bus.losses, "send_retries": self.bus.send_retries,
+                    "send_dropped": self.bus.send_dropped},
+            "rejected_deltas": health.rejected_deltas(counters["estimator"]),
+            "corrections": counters.pop("corrections"),
+            "latency_ms": self.latency.as_dict(),
+            "stale_nodes": self.stale_nodes,
+            "sync": {"produce": self.cfg.sync.produce, "rate_hz": self.cfg.sync.rate_hz, "sent": self.sync_sent,
+                     "missed_slots": self.sync_missed_slots, "send_failed": self.sync_send_failed},
+            "sampler": sampler,
+            "zenoh": {"up": self._link is not None, "error": self._link_error},
+            "decimated": self.decimated,
+            "unpublished": self.unpublished,
+            "internal_errors": self.internal_errors,
+            "method": self.cfg.estimator.method,
+            **counters,
+        }
+
+    def _publish_status(self, now: float) -> None:
+        self._update_fps(now)
+        message = self.status(now)
+        self._last_state = message["state"]
+        self._next_status = now + STATUS_INTERVAL_S
+        if self._link is not None:
+            self._link.put_status(pose.dumps(message))
+        self.notifier.status(f"{message['state']}: {message['samples']} samples, {message['poses']} poses, "
+                             f"{message['counter_gaps']} gaps" + (f", stale {','.join(self.stale_nodes)}"
+                                                                  if self.stale_nodes else ""))
+
+    def _update_fps(self, now: float) -> None:
+        counts = {f"0x{k:03X}": v for k, v in self.pipeline.frames_by_id.items()}
+        if self.cfg.sync.produce:
+            counts[f"0x{self.cfg.can.ids.sync:03X}"] = self.sync_sent
+        self._rates.update(counts, now)
+
+    def _maybe_ready(self) -> None:
+        if not self._ready_sent and self.bus.is_open and self._link is not None:
+            self._ready_sent = True
+            self.notifier.ready(f"running on {self.cfg.can.interface} {self.cfg.can.channel}")
+            log.info("ready: CAN %s %s, poses on %s/pose", self.cfg.can.interface, self.cfg.can.channel,
+                     self.cfg.key_prefix)
+
+    def _watchdog(self, good_iteration: bool) -> None:
+        interval = self.notifier.watchdog_interval_s
+        if interval is None or not good_iteration:
+            return
+        now = time.monotonic()
+        if now - self._last_watchdog >= interval:
+            self._last_watchdog = now
+            self.notifier.watchdog_ping()
+
+    # --- Zenoh -----------------------------------------------------------------------------------
+
+    def _ensure_link(self) -> None:
+        """Open the Zenoh side in a helper thread, retrying; the loop never waits for it."""
+        if self._link is not None or (self._link_thread is not None and self._link_thread.is_alive()):
+            return
+        if time.monotonic() < self._next_link_attempt:
+            return
+        self._next_link_attempt = time.monotonic() + ZENOH_RETRY_S
+        self._link_thread = threading.Thread(target=self._open_link, name="ipecd-zenoh-open", daemon=True)
+        self._link_thread.start()
+
+    def _open_link(self) -> None:
+        try:
+            link = self._link_factory(self.cfg)
+            link.serve_state(lambda: self.latest_json)
+            link.serve_set_pose(self.set_pose)
+        except IpecdError as exc:
+            if self._link_error != str(exc):
+                log.warning("%s; retrying every %.0f s, estimating meanwhile", exc, ZENOH_RETRY_S)
+            self._link_error = str(exc)
+            return
+        self._link_error = None
+        if self._stop.is_set():
+            link.close()
+            return
+        self._link = link
+
+    # --- configuration, state, signals -------------------------------------------------------------
+
+    def _configure_runtime(self, cfg: Config) -> None:
+        rate = cfg.publish.rate_hz
+        self._decimate_every = 1 if rate is None else max(1, round(cfg.sync.rate_hz / rate))
+
+    def _reload(self) -> None:
+        if self._reload_config is None:
+            log.warning("SIGHUP: no configuration file to reload")
+            return
+        try:
+            new = self._reload_config()
+        except ConfigError as exc:
+            log.error("SIGHUP: configuration not reloaded, keeping the running one: %s", exc)
+            return
+        safe, unsafe = hot_reload.changes(self.cfg, new)
+        if unsafe:
+            log.warning("SIGHUP: %s changed but need a restart; not applied", ", ".join(unsafe))
+        if not safe:
+            log.info("SIGHUP: nothing to apply")
+            return
+        self.cfg = hot_reload.apply(self.cfg, safe)
+        self._configure_runtime(self.cfg)
+        log.info("SIGHUP: applied %s", ", ".join(f"{k}={v!r}" for k, v in safe.items()))
+
+    def _resume(self) -> None:
+        if not self.cfg.resume:
+            return
+        if self.state_path is None:
+            log.warning("resume: true but no state_file (and no $STATE_DIRECTORY): starting at the origin")
+            return
+        try:
+            saved = state_file.load(self.state_path)
+        except state_file.StateFileError as exc:
+            log.error("%s; starting at the origin", exc)
+            return
+        if saved is None:
+            log.info("resume: no saved pose at %s yet: starting at the origin", self.state_path)
+            return
+        robot = state_file.robot_pose(saved)
+        self.estimator.set_pose(robot)
+        self.resumed_from = saved
+        self._latest_msg = self._saved_msg = saved
+        log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f", self.state_path, *robot)
+
+    def _save_state(self, wait: bool) -> None:
+        msg = self._latest_msg
+        if self.state_path is None or msg is None or msg is self._saved_msg:
+            return
+        if self._save_future is not None and not self._save_future.done():
+            if not wait:
+                return
+            self._save_future.result()
+        self._saved_msg = msg
+        self._save_future = self._saver.submit(state_file.save, self.state_path, msg)
+        self._save_future.add_done_callback(_log_save_failure)
+        if wait:
+            concurrent.futures.wait([self._save_future])
+
+    def _install_signals(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return  # embedded (tests, demo): the owner calls stop() / request_reload()
+        signal.signal(signal.SIGTERM, lambda *_: self.stop())
+        signal.signal(signal.SIGINT, lambda *_: self.stop())
+        signal.signal(signal.SIGHUP, lambda *_: self.request_reload())
+
+    def _shutdown(self) -> None:
+        self.notifier.stopping("stopping")
+        for _ in range(DRAIN_MAX_FRAMES):
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                break
+            self._on_frame(msg)
+        estimates = self.pipeline.flush()
+        if estimates:
+            self._publish_all(estimates, time.perf_counter())
+        self._save_state(wait=True)
+        self._saver.shutdown(wait=True)
+        if self._link_thread is not None:
+            self._link_thread.join(timeout=0.5)
+        if self._link is not None:
+            final = self.status()
+            final["final"] = True
+            self._link.put_status(pose.dumps(final))
+            link, self._link = self._link, None
+            link.close()
+        self.bus.close()
+        self.notifier.close()
+        log.info("stopped: %d samples, %d poses", self.pipeline.sampler.stats.samples, self.poses)
+
+
+def _log_save_failure(future: concurrent.futures.Future[None]) -> None:
+    exc = future.exception()
+    if exc is not None:
+        log.error("cannot save the pose: %s", exc)
+
+
+class _ZenohLink:
+    """DaemonLink plus the session it lives on, closed together."""
+
+    def __init__(self, cfg: Config) -> None:
+        from ipecd import zenoh_io
+
+        self._session = zenoh_io.open_session(cfg.zenoh)
+        try:
+            self._link = zenoh_io.DaemonLink(self._session, cfg.key_prefix)
+        except IpecdError:
+            self._session.close()
+            raise
+        self.put_pose = self._link.put_pose
+        self.put_status = self._link.put_status
+        self.serve_state = self._link.serve_state
+        self.serve_set_pose = self._link.serve_set_pose
+
+    def close(self) -> None:
+        self._link.close()
+        self._session.close()
+
+
+def _zenoh_link(cfg: Config) -> _ZenohLink:
+    return _ZenohLink(cfg)
+
+
+def run(cfg: Config, reload: Callable[[], Config] | None = None) -> int:
+    """Run the daemon with this configuration until SIGTERM; the exit code."""
+    return Daemon(cfg, reload=reload).run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`ipecd [options]` as a function (what `python -m ipecd` runs when no subcommand is given)."""
+    from ipecd.cli import main as cli_main
+
+    return cli_main(argv)
+

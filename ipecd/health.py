@@ -1,0 +1,101 @@
+"""How the daemon judges its own health: stale nodes, frame rates, processing latency, the state.
+
+Pure bookkeeping with the time passed in, so the rules can be read (and tested) apart from the loop.
+The states, as `<p>/status` reports them:
+- `waiting`: the bus has never been open, or no node has answered yet;
+- `degraded`: the bus was lost or its link is down, the controller is bus-off or error-passive, or
+  Zenoh is not up (poses are estimated but not published);
+- `stale`: the bus works but a node has been silent for sync.stale_after_s;
+- `ok`: otherwise.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+
+class StaleWatch:
+    """A node is stale when its frame count has not grown for `stale_after_s` while the bus works; a
+    bus that is not working is its own state, and the timers start again when it is back."""
+
+    def __init__(self, nodes: Iterable[str]) -> None:
+        self.nodes = tuple(nodes)
+        self._seen: dict[str, tuple[int, float]] = {}  # node -> (frames counted, time the count last grew)
+
+    def update(self, counts: Mapping[str, int], bus_working: bool, now: float, stale_after_s: float) -> list[str]:
+        if not bus_working:
+            self._seen.clear()
+            return []
+        stale = []
+        for node in self.nodes:
+            count = counts.get(node, 0)
+            seen = self._seen.get(node)
+            if seen is None or count != seen[0]:
+                seen = self._seen[node] = (count, now)
+            if now - seen[1] > stale_after_s:
+                stale.append(node)
+        return stale
+
+
+class Latency:
+    """The last `window` frame -> publish processing times, as p50/p99 in milliseconds."""
+
+    def __init__(self, window: int = 2048) -> None:
+        self._values: deque[float] = deque(maxlen=window)
+
+    def add(self, seconds: float) -> None:
+        self._values.append(seconds)
+
+    def as_dict(self) -> dict[str, Any]:
+        ordered = sorted(self._values)
+
+        def pick(q: float) -> float | None:
+            return 1000.0 * ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else None
+
+        return {"p50": pick(0.50), "p99": pick(0.99), "n": len(ordered)}
+
+
+class FrameRates:
+    """Frames per second per identifier, over the interval between two updates at least `min_s` apart."""
+
+    def __init__(self, now: float, min_s: float = 0.5) -> None:
+        self._t0 = now
+        self._base: dict[str, int] = {}
+        self._min_s = min_s
+        self.fps: dict[str, float] = {}
+
+    def update(self, counts: Mapping[str, int], now: float) -> dict[str, float]:
+        dt = now - self._t0
+        if dt >= self._min_s:
+            self.fps = {k: round((v - self._base.get(k, 0)) / dt, 2) for k, v in counts.items()}
+            self._t0, self._base = now, dict(counts)
+        return self.fps
+
+
+def state(*, bus_open: bool, bus_ever_opened: bool, link_down: bool, controller: str, any_node_heard: bool,
+          stale_nodes: list[str], zenoh_up: bool) -> str:
+    """The one-word state of the status message (see the module docstring)."""
+    if not bus_open:
+        return "degraded" if bus_ever_opened else "waiting"
+    if link_down or controller == "bus-off":
+        return "degraded"
+    if not any_node_heard:
+        return "waiting"
+    if stale_nodes:
+        return "stale"
+    if controller == "error-passive" or not zenoh_up:
+        return "degraded"
+    return "ok"
+
+
+def rejected_deltas(estimator_stats: Mapping[str, Any]) -> int | None:
+    """The estimator's count of rejected wheel deltas, whatever its stats call it."""
+    for name in ("rejected_deltas", "rejected"):
+        value = estimator_stats.get(name)
+        if isinstance(value, int):
+            return value
+        if isinstance(value, Mapping):
+            return sum(v for v in value.values() if isinstance(v, int))
+    return None

@@ -1,0 +1,44 @@
+"""What SIGHUP may change in a running daemon, and what needs a restart.
+
+Safe: publish.rate_hz (decimation), sync.stale_after_s (the stale timer), state_save_interval_s.
+Everything else would change the bus, the SYNC schedule, the geometry or the estimator under a
+running estimate, so a changed value is named in a warning and left for a restart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from ipecd import config
+from ipecd.config import Config
+
+SAFE_TO_RELOAD = ("publish.rate_hz", "sync.stale_after_s", "state_save_interval_s")
+
+
+def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        path = f"{prefix}.{k}" if prefix else k
+        out.update(_flatten(v, path) if isinstance(v, Mapping) else {path: v})
+    return out
+
+
+def changes(running: Config, new: Config) -> tuple[dict[str, Any], list[str]]:
+    """(the safe changes as dotted key -> new value, the dotted keys that changed but need a restart)."""
+    old_keys, new_keys = _flatten(config.to_mapping(running)), _flatten(config.to_mapping(new))
+    changed = [k for k in new_keys if new_keys[k] != old_keys.get(k)]
+    safe = {k: new_keys[k] for k in changed if k in SAFE_TO_RELOAD}
+    return safe, [k for k in changed if k not in SAFE_TO_RELOAD]
+
+
+def apply(running: Config, safe: Mapping[str, Any]) -> Config:
+    """The running configuration with the safe changes applied (validated again)."""
+    data = config.to_mapping(running)
+    for dotted, value in safe.items():
+        *parents, last = dotted.split(".")
+        node = data
+        for p in parents:
+            node = node[p]
+        node[last] = value
+    return config.from_mapping(data)

@@ -1,0 +1,221 @@
+"""Frames in, estimates out: the one path from CAN frame to pose, shared by the daemon and replay.
+
+    can.Message -> error frame? (counted, bus state learnt, never decoded)
+                -> Codec.decode (ProtocolError counted by `.kind`, never raised out)
+                -> Sampler (SYNC samples)
+                -> estimator.step -> Estimate
+
+Replay and the live daemon give the same poses because both feed the same frames, in the same order,
+through this class. Nothing here reads a clock: every frame comes with its stamp.
+
+SYNC frames: in follow mode and replay they come from the bus and open samples. When the daemon
+produces SYNC itself it calls `on_own_sync` at send time (socketcan does not deliver a socket's own
+frames back to it, and counting on `receive_own_messages` would tie correctness to a bus option);
+SYNCs then received from the bus are not used: those that carry a counter the daemon just sent are
+its own echo (udp_multicast loops sends back), the others are another master's and counted as
+`foreign_syncs` (two masters on one bus is a configuration error worth seeing in the status).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import Counter, deque
+from typing import TYPE_CHECKING, Any, Protocol
+
+from ipecd.core.types import Estimate, Sample
+from ipecd.errors import ProtocolError
+from ipecd.protocol import SyncFrame
+from ipecd.sampler import Sampler
+
+if TYPE_CHECKING:
+    import can
+
+    from ipecd.config import Config
+
+# Linux include/uapi/linux/can/error.h
+CAN_ERR_CRTL = 0x004
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_RX_OVERFLOW = 0x01
+CAN_ERR_CRTL_TX_OVERFLOW = 0x02
+CAN_ERR_CRTL_WARNING = 0x04 | 0x08
+CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+_OWN_SYNC_MEMORY = 8
+
+
+class Estimator(Protocol):
+    def step(self, sample: Sample) -> Estimate: ...
+
+
+class BusStateMonitor:
+    """The controller state learnt from error frames (python-can's `bus.state` is always ACTIVE on
+    socketcan). `state` is the latest: error-active, error-warning, error-passive or bus-off."""
+
+    def __init__(self) -> None:
+        self.state = "error-active"
+        self.error_frames = 0
+        self.error_passive_seen = 0
+        self.bus_off_seen = 0
+        self.restarts = 0
+        self.controller_overflows = 0
+
+    def on_error_frame(self, msg: can.Message) -> None:
+        self.error_frames += 1
+        cls = msg.arbitration_id
+        ctrl = msg.data[1] if len(msg.data) > 1 else 0
+        if cls & CAN_ERR_BUSOFF:
+            self.state = "bus-off"
+            self.bus_off_seen += 1
+        elif cls & CAN_ERR_RESTARTED:
+            self.state = "error-active"
+            self.restarts += 1
+        if cls & CAN_ERR_CRTL:
+            if ctrl & (CAN_ERR_CRTL_RX_OVERFLOW | CAN_ERR_CRTL_TX_OVERFLOW):
+                self.controller_overflows += 1
+            if ctrl & CAN_ERR_CRTL_PASSIVE:
+                self.state = "error-passive"
+                self.error_passive_seen += 1
+            elif ctrl & CAN_ERR_CRTL_WARNING:
+                self.state = "error-warning"
+            elif ctrl & CAN_ERR_CRTL_ACTIVE:
+                self.state = "error-active"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"state": self.state, "error_frames": self.error_frames,
+                "error_passive_seen": self.error_passive_seen, "bus_off_seen": self.bus_off_seen,
+                "restarts": self.restarts, "controller_overflows": self.controller_overflows}
+
+
+class CorrectionStats:
+    """How often and how much the estimator corrected the headings (rad)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.sum_abs_robot = 0.0
+        self.sum_abs_trailer = 0.0
+        self.max_abs = 0.0
+
+    def add(self, est: Estimate) -> None:
+        r, t = abs(est.correction_robot), abs(est.correction_trailer)
+        if r or t:
+            self.count += 1
+            self.sum_abs_robot += r
+            self.sum_abs_trailer += t
+            self.max_abs = max(self.max_abs, r, t)
+
+    def as_dict(self) -> dict[str, Any]:
+        n = max(self.count, 1)
+        return {"count": self.count, "mean_abs_robot_rad": self.sum_abs_robot / n,
+                "mean_abs_trailer_rad": self.sum_abs_trailer / n, "max_abs_rad": self.max_abs}
+
+
+def _finite(est: Estimate) -> bool:
+    return all(math.isfinite(v) for v in (*est.robot, *est.trailer))
+
+
+class Pipeline:
+    """One frame at a time: `on_frame(msg)` returns the estimates that frame completed, in seq order."""
+
+    def __init__(self, codec: Any, estimator: Estimator, *, own_sync: bool = False,
+                 sampler: Sampler | None = None) -> None:
+        self.codec = codec
+        self.estimator = estimator
+        self.own_sync = own_sync
+        self.sampler = sampler or Sampler()
+        self.bus_state = BusStateMonitor()
+        self.corrections = CorrectionStats()
+        self.frames_by_id: Counter[int] = Counter()
+        self.decode_errors: Counter[str] = Counter()
+        self.node_frames: Counter[str] = Counter()  # decoded frames per node, for the stale check
+        self.empty_samples = 0
+        self.nonfinite_estimates = 0
+        self.own_sync_echoes = 0
+        self.foreign_syncs = 0
+        self.estimates = 0
+        self._own_counters: deque[int] = deque(maxlen=_OWN_SYNC_MEMORY)
+
+    @classmethod
+    def from_config(cls, cfg: Config, estimator: Estimator, *, own_sync: bool = False) -> Pipeline:
+        """The pipeline the daemon, replay and the demo all build, so that they give the same poses."""
+        from ipecd.protocol import Codec
+
+        return cls(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=own_sync,
+                   sampler=Sampler.for_rate(cfg.sync.rate_hz))
+
+    def on_frame(self, msg: can.Message, stamp: float | None = None) -> list[Estimate]:
+        """Feed one received frame; `stamp` defaults to the frame's timestamp."""
+        when = msg.timestamp if stamp is None else stamp
+        if msg.is_error_frame:
+            self.bus_state.on_error_frame(msg)
+            return []
+        self.frames_by_id[msg.arbitration_id] += 1
+        try:
+            frame = self.codec.decode(msg)
+        except ProtocolError as exc:
+            self.decode_errors[exc.kind] += 1
+            return []
+        if isinstance(frame, SyncFrame):
+            if self.own_sync:
+                if frame.counter in self._own_counters:
+                    self.own_sync_echoes += 1
+                else:
+                    self.foreign_syncs += 1
+                return []
+            return self._estimate(self.sampler.on_sync(frame.counter, when))
+        self.node_frames[frame.node] += 1
+        return self._estimate(self.sampler.on_node(frame, when))
+
+    def on_own_sync(self, counter: int, stamp: float) -> list[Estimate]:
+        """The daemon sent this SYNC: it opens a sample exactly as a received one would."""
+        self._own_counters.append(counter)
+        return self._estimate(self.sampler.on_sync(counter, stamp))
+
+    def flush(self) -> list[Estimate]:
+        """Estimate the samples still open (end of a log, shutdown)."""
+        return self._estimate(self.sampler.flush())
+
+    def _estimate(self, samples: list[Sample]) -> list[Estimate]:
+        out = []
+        for sample in samples:
+            if sample.robot is None and sample.trailer is None and sample.joint is None:
+                self.empty_samples += 1  # nobody answered: nothing to estimate, the seq gap shows it
+                continue
+            est = self.estimator.step(sample)
+            if not _finite(est):
+                self.nonfinite_estimates += 1
+                continue
+            self.estimates += 1
+            self.corrections.add(est)
+            out.append(est)
+        return out
+
+    def counters(self) -> dict[str, Any]:
+        """Everything counted so far, as plain data for the status message and replay's summary."""
+        return {
+            "sampler": self.sampler.stats.as_dict(),
+            "frames_by_id": {f"0x{k:03X}": v for k, v in sorted(self.frames_by_id.items())},
+            "decode_errors": dict(sorted(self.decode_errors.items())),
+            "bus": self.bus_state.as_dict(),
+            "estimator": plain_stats(getattr(self.estimator, "stats", None)),
+            "corrections": self.corrections.as_dict(),
+            "empty_samples": self.empty_samples,
+            "nonfinite_estimates": self.nonfinite_estimates,
+            "own_sync_echoes": self.own_sync_echoes,
+            "foreign_syncs": self.foreign_syncs,
+            "estimates": self.estimates,
+        }
+
+
+def plain_stats(stats: Any) -> dict[str, Any]:
+    """An estimator's stats object (a dataclass, a mapping, or anything with `as_dict`) as a dict."""
+    if stats is None:
+        return {}
+    if hasattr(stats, "as_dict"):
+        return dict(stats.as_dict())
+    if dataclasses.is_dataclass(stats) and not isinstance(stats, type):
+        return dataclasses.asdict(stats)
+    if isinstance(stats, dict):
+        return dict(stats)
+    return {k: v for k, v in vars(stats).items() if not k.startswith("_")}

@@ -1,0 +1,179 @@
+"""Assemble SYNC samples: the three node frames that answer one SYNC counter become one `Sample`.
+
+Pure: no clock, no bus. The caller passes every SYNC (received in follow mode and replay, or the
+daemon's own sent SYNC when it produces them) and every decoded node frame, each with its stamp.
+
+Rules (protocol v1):
+- `Sample.seq` is the 8-bit SYNC counter unwrapped by a running count. A forward step of d > 1 means
+  d - 1 SYNCs were lost (`counter_gaps`). A repeated counter is a duplicate SYNC and is ignored. A
+  step backwards (d >= 128 modulo 256: the SYNC master restarted) is counted as a `sync_jump`; seq
+  then advances by one so that it stays strictly increasing, and every open sample is closed.
+- A sample is emitted as soon as its three node frames are in. A sample still incomplete when a newer
+  one completes, or older than `window_syncs` SYNCs, is emitted incomplete (missing node = None).
+  Samples always leave in seq order.
+- Every node frame is counted exactly once: `used` (placed in a sample), `duplicates` (the node
+  already answered that counter), `late` (for a recent sample already emitted without that node) or
+  `orphans` (its counter matches no recent SYNC). The cumulative encoder counts make a lost or late
+  wheel frame cost no distance: the next sample's delta spans both periods.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from ipecd.core.types import JointReading, Sample, WheelReading
+
+NODES = ("robot", "trailer", "joint")
+COUNTER_MODULUS = 256
+_BACKWARDS = COUNTER_MODULUS // 2
+
+
+class NodeFrameLike(Protocol):
+    """What the sampler needs of protocol.NodeFrame."""
+
+    node: str
+    counter: int
+    reading: WheelReading | JointReading
+
+
+@dataclass
+class SamplerStats:
+    """Cumulative counts; `node_frames == used + duplicates + late + orphans` always holds."""
+
+    syncs: int = 0
+    sync_duplicates: int = 0
+    sync_jumps: int = 0
+    counter_gaps: int = 0  # SYNCs lost between two received ones
+    node_frames: int = 0
+    used: int = 0
+    duplicates: int = 0
+    late: int = 0
+    orphans: int = 0
+    samples: int = 0
+    complete: int = 0
+    incomplete: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "syncs": self.syncs, "sync_duplicates": self.sync_duplicates, "sync_jumps": self.sync_jumps,
+            "counter_gaps": self.counter_gaps, "node_frames": self.node_frames, "used": self.used,
+            "duplicates": self.duplicates, "late": self.late, "orphans": self.orphans,
+            "samples": self.samples, "complete": self.complete, "incomplete": dict(self.incomplete),
+        }
+
+
+@dataclass
+class _Open:
+    seq: int
+    counter: int
+    stamp: float
+    readings: dict[str, Any] = field(default_factory=dict)
+
+    def complete(self) -> bool:
+        return len(self.readings) == len(NODES)
+
+
+class Sampler:
+    """Frames in, samples out. `window_syncs`: how many SYNCs a sample waits for its late frames;
+    `recent_syncs`: how far back a frame counts as `late` rather than `orphan`."""
+
+    def __init__(self, window_syncs: int = 3, recent_syncs: int = 32) -> None:
+        if not 1 <= window_syncs < recent_syncs < _BACKWARDS:
+            raise ValueError(f"need 1 <= window_syncs < recent_syncs < {_BACKWARDS}")
+        self.window_syncs = window_syncs
+        self.recent_syncs = recent_syncs
+        self.stats = SamplerStats()
+        self._last_counter: int | None = None
+        self._last_seq = -1
+        self._open: OrderedDict[int, _Open] = OrderedDict()  # by counter, oldest first
+        self._emitted: OrderedDict[int, tuple[int, frozenset[str]]] = OrderedDict()  # counter -> (seq, nodes)
+
+    @classmethod
+    def for_rate(cls, rate_hz: float, window_s: float = 0.05) -> Sampler:
+        """A sampler whose window is `window_s` of SYNCs at `rate_hz` (at least 3, at most 100): answers
+        delayed by a busy host still make their sample; complete samples leave at once regardless."""
+        window = min(100, max(3, round(window_s * rate_hz)))
+        return cls(window_syncs=window, recent_syncs=min(_BACKWARDS - 1, max(32, 2 * window)))
+
+    def on_sync(self, counter: int, stamp: float) -> list[Sample]:
+        """A SYNC with this 8-bit counter: opens a sample; returns the samples it closes."""
+        counter &= COUNTER_MODULUS - 1
+        self.stats.syncs += 1
+        out: list[Sample] = []
+        if self._last_counter is None:
+            seq = counter
+        else:
+            step = (counter - self._last_counter) % COUNTER_MODULUS
+            if step == 0:
+                self.stats.sync_duplicates += 1
+                return out
+            if step >= _BACKWARDS:
+                self.stats.sync_jumps += 1
+                out.extend(self._close_all())
+                self._emitted.clear()
+                seq = self._last_seq + 1
+            else:
+                self.stats.counter_gaps += step - 1
+                seq = self._last_seq + step
+        self._last_counter = counter
+        self._last_seq = seq
+        self._emitted.pop(counter, None)
+        self._open[counter] = _Open(seq, counter, stamp)
+        while self._open and next(iter(self._open.values())).seq <= seq - self.window_syncs:
+            out.append(self._emit(self._open.popitem(last=False)[1]))
+        self._forget_old(seq)
+        return out
+
+    def on_node(self, frame: NodeFrameLike, stamp: float) -> list[Sample]:
+        """A node's answer; returns the samples this completes (and older ones it forces out)."""
+        del stamp  # a sample is stamped by its SYNC; the node frame's own time carries no information
+        self.stats.node_frames += 1
+        counter = frame.counter & (COUNTER_MODULUS - 1)
+        pending = self._open.get(counter)
+        if pending is None:
+            emitted = self._emitted.get(counter)
+            if emitted is None:
+                self.stats.orphans += 1
+            elif frame.node in emitted[1]:
+                self.stats.duplicates += 1
+            else:
+                self.stats.late += 1
+            return []
+        if frame.node in pending.readings:
+            self.stats.duplicates += 1
+            return []
+        self.stats.used += 1
+        pending.readings[frame.node] = frame.reading
+        if not pending.complete():
+            return []
+        out = []
+        while True:
+            oldest = self._open.popitem(last=False)[1]
+            out.append(self._emit(oldest))
+            if oldest is pending:
+                return out
+
+    def flush(self) -> list[Sample]:
+        """Emit every open sample (end of a log, shutdown)."""
+        return self._close_all()
+
+    def _close_all(self) -> list[Sample]:
+        out = [self._emit(s) for s in self._open.values()]
+        self._open.clear()
+        return out
+
+    def _emit(self, s: _Open) -> Sample:
+        self.stats.samples += 1
+        if s.complete():
+            self.stats.complete += 1
+        for node in NODES:
+            if node not in s.readings:
+                self.stats.incomplete[node] += 1
+        self._emitted[s.counter] = (s.seq, frozenset(s.readings))
+        return Sample(s.seq, s.stamp, s.readings.get("robot"), s.readings.get("trailer"), s.readings.get("joint"))
+
+    def _forget_old(self, seq: int) -> None:
+        while self._emitted and next(iter(self._emitted.values()))[0] <= seq - self.recent_syncs:
+            self._emitted.popitem(last=False)

@@ -1,0 +1,80 @@
+"""The last pose on disk, so that a restarted daemon can resume where it was (`resume: true`).
+
+Written atomically: a temporary file in the same directory, fsync, rename over the old one, fsync of
+the directory. A crash at any moment leaves either the old file or the new one, never a torn one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ipecd.core.types import Pose2D
+from ipecd.errors import IpecdError
+
+FORMAT_VERSION = 1
+
+
+class StateFileError(IpecdError):
+    """The state file exists but cannot be read or does not hold a pose."""
+
+
+def default_path(configured: str | None, environ: Mapping[str, str] | None = None) -> Path | None:
+    """`state_file` if set, else $STATE_DIRECTORY/pose.json under systemd (StateDirectory=), else None."""
+    if configured:
+        return Path(configured)
+    env = os.environ if environ is None else environ
+    state_dir = env.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(state_dir) / "pose.json" if state_dir else None
+
+
+def save(path: Path, message: dict[str, Any]) -> None:
+    """Save a pose message (ipecd.pose schema) atomically."""
+    payload = {"version": FORMAT_VERSION, "pose": message}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(payload, f, separators=(",", ":"), allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def load(path: Path) -> dict[str, Any] | None:
+    """The saved pose message, or None if there is no file; StateFileError if it is unusable."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise StateFileError(f"{path}: cannot read the saved pose: {exc.strerror}") from exc
+    try:
+        payload = json.loads(text)
+        message = payload["pose"]
+        robot_pose(message)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise StateFileError(f"{path}: not a saved ipecd pose ({exc!r})") from exc
+    return message
+
+
+def robot_pose(message: dict[str, Any]) -> Pose2D:
+    """The robot pose of a saved message, checked finite."""
+    r = message["robot"]
+    pose = Pose2D(float(r["x"]), float(r["y"]), float(r["theta"]))
+    if not all(math.isfinite(v) for v in pose):
+        raise ValueError(f"non-finite pose {pose}")
+    return pose

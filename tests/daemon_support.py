@@ -1,0 +1,95 @@
+"""Shared parts of the daemon tests: encoder nodes that answer SYNC with known counts, Zenoh peers."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from typing import Any
+
+import can
+
+from ipecd import config, zenoh_io
+from ipecd.core.types import JointReading, WheelReading
+from ipecd.protocol import Codec, SyncFrame
+
+M_PER_TICK = 2 * math.pi * 0.075 / 8000
+TICKS_PER_SAMPLE = 100
+
+
+class Nodes:
+    """The three encoder nodes, driving straight: at the SYNC of sample n both robot and trailer wheels
+    read n * TICKS_PER_SAMPLE, the hitch reads 0. So dead reckoning puts the robot at
+    x = (seq - first seq) * TICKS_PER_SAMPLE * M_PER_TICK. `silent` names nodes that stop answering."""
+
+    def __init__(self, bus_kwargs: dict[str, Any], cfg: config.Config | None = None) -> None:
+        cfg = cfg or config.Config()
+        self.codec = Codec(cfg.can.ids, cfg.joint.bits)
+        self.bus = can.Bus(**bus_kwargs)
+        self.silent: set[str] = set()
+        self.answered = 0
+        self._seq = -1
+        self._last: int | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> Nodes:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.bus.shutdown()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.02)
+            if msg is None or msg.arbitration_id != self.codec.layouts["sync"].frame_id:
+                continue
+            frame = self.codec.decode(msg)
+            assert isinstance(frame, SyncFrame)
+            self._seq = frame.counter if self._last is None else self._seq + (frame.counter - self._last) % 256
+            self._last = frame.counter
+            ticks = (self._seq * TICKS_PER_SAMPLE) % 2**24
+            for node in ("robot", "trailer"):
+                if node not in self.silent:
+                    self.bus.send(self.codec.encode_wheels(node, WheelReading(ticks, ticks), frame.counter))
+            if "joint" not in self.silent:
+                self.bus.send(self.codec.encode_joint(JointReading(0), frame.counter))
+            self.answered += 1
+
+
+def zenoh_keys(endpoint: str) -> dict[str, Any]:
+    """The daemon's zenoh section: a peer listening on `endpoint`, no multicast scouting."""
+    return {"mode": "peer", "listen": [endpoint], "connect": [], "multicast_scouting": False}
+
+
+class Subscriber:
+    """A second Zenoh peer connected to the daemon's endpoint, collecting poses and statuses."""
+
+    def __init__(self, endpoint: str, prefix: str = "ipecd/robot1") -> None:
+        self.session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[endpoint], multicast_scouting=False))
+        self.prefix = prefix
+        self.poses: list[dict[str, Any]] = []
+        self.statuses: list[dict[str, Any]] = []
+        self._subs = [zenoh_io.subscribe_poses(self.session, prefix, self.poses.append),
+                      zenoh_io.subscribe_poses(self.session, prefix, self.statuses.append, key="status")]
+
+    def query(self, name: str, payload: dict[str, float] | None = None) -> dict[str, Any]:
+        return json.loads(zenoh_io.query(self.session, self.prefix, name,
+                                         None if payload is None else json.dumps(payload)))
+
+    def wait_for(self, predicate, timeout_s: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.02)
+        return False
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()

@@ -1,0 +1,317 @@
+"""The daemon's thin adapters: sd_notify, the state file, the managed CAN bus."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import socket
+import time
+
+import can
+import pytest
+
+from ipecd import config, state_file
+from ipecd.bus import FIRST_RETRY_S, BusIOError, ManagedBus, can_filters, open_bus
+from ipecd.core.types import Pose2D
+from ipecd.errors import ConfigError
+from ipecd.systemd import Notifier
+
+# --- systemd -------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def notify_socket(tmp_path):
+    path = tmp_path / "notify"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(2.0)
+    yield str(path), sock
+    sock.close()
+
+
+def test_notifier_sends_ready_watchdog_stopping_and_status(notify_socket):
+    path, sock = notify_socket
+    n = Notifier({"NOTIFY_SOCKET": path})
+    assert n.ready("up") and n.watchdog_ping() and n.status("fine") and n.stopping()
+    got = [sock.recv(4096).decode() for _ in range(4)]
+    assert got == ["READY=1\nSTATUS=up", "WATCHDOG=1", "STATUS=fine", "STOPPING=1"]
+    n.close()
+
+
+def test_notifier_abstract_socket():
+    name = f"ipecd-test-{os.getpid()}"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind("\0" + name)
+    sock.settimeout(2.0)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": "@" + name})
+        assert n.ready()
+        assert sock.recv(100) == b"READY=1"
+        n.close()
+    finally:
+        sock.close()
+
+
+def test_notifier_without_socket_does_nothing():
+    n = Notifier({})
+    assert not n.enabled and not n.ready() and n.watchdog_interval_s is None
+
+
+def test_watchdog_interval_is_half_of_watchdog_usec_and_only_for_this_pid():
+    assert Notifier({"WATCHDOG_USEC": "3000000"}).watchdog_interval_s == 1.5
+    assert Notifier({"WATCHDOG_USEC": "3000000", "WATCHDOG_PID": str(os.getpid())}).watchdog_interval_s == 1.5
+    assert Notifier({"WATCHDOG_USEC": "3000000", "WATCHDOG_PID": "1"}).watchdog_interval_s is None
+    assert Notifier({"WATCHDOG_USEC": "junk"}).watchdog_interval_s is None
+
+
+def test_notifier_ignores_a_vanished_socket(tmp_path):
+    n = Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone")})
+    assert n.enabled and not n.ready()
+
+
+# --- state file ----------------------------------------------------------------------------------
+
+MSG = {"stamp": 1.5, "seq": 7, "frame_id": "odom", "robot": {"x": 1.0, "y": -2.0, "theta": 0.5},
+       "trailer": {"x": 0.2, "y": -2.1, "theta": 0.4}, "phi": 0.1,
+       "correction": {"robot": 0.0, "trailer": 0.0}, "method": "ipec"}
+
+
+def test_state_file_round_trip_leaves_no_temporary_files(tmp_path):
+    path = tmp_path / "sub" / "pose.json"
+    state_file.save(path, MSG)
+    state_file.save(path, {**MSG, "seq": 8})
+    assert state_file.load(path)["seq"] == 8
+    assert state_file.robot_pose(state_file.load(path)) == Pose2D(1.0, -2.0, 0.5)
+    assert [p.name for p in path.parent.iterdir()] == ["pose.json"]
+
+
+def test_state_file_missing_is_none_and_corrupt_is_a_clear_error(tmp_path):
+    assert state_file.load(tmp_path / "none.json") is None
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"version": 1, "pose": {"robot": {"x": 1}}}')
+    with pytest.raises(state_file.StateFileError, match="bad.json: not a saved ipecd pose"):
+        state_file.load(bad)
+    bad.write_text("{not json")
+    with pytest.raises(state_file.StateFileError):
+        state_file.load(bad)
+
+
+def test_state_file_refuses_nan(tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"version": 1, "pose": {**MSG, "robot": {"x": 1e400, "y": 0, "theta": 0}}}))
+    with pytest.raises(state_file.StateFileError):
+        state_file.load(path)
+
+
+def test_state_file_default_path():
+    assert state_file.default_path("/x/p.json", {}) == state_file.Path("/x/p.json")
+    assert state_file.default_path(None, {"STATE_DIRECTORY": "/var/lib/ipecd"}) == state_file.Path(
+        "/var/lib/ipecd/pose.json")
+    assert state_file.default_path(None, {}) is None
+
+
+# --- bus -----------------------------------------------------------------------------------------
+
+def virtual_cfg(channel: str) -> config.Can:
+    return config.from_mapping({"can": {"interface": "virtual", "channel": channel}}).can
+
+
+def test_kernel_filters_pass_only_the_four_standard_ids():
+    assert can_filters(config.CanIds()) == [
+        {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x080, 0x181, 0x182, 0x183)]
+
+
+def test_open_bus_on_virtual_passes_every_frame_to_the_decoder_including_error_frames():
+    # python-can filters in software on non-kernel interfaces and would drop error frames with the
+    # strangers; the decoder counts the strangers instead
+    cfg = virtual_cfg("adapters-filters")
+    bus = open_bus(cfg, config.CanIds())
+    peer = can.Bus(interface="virtual", channel="adapters-filters")
+    try:
+        peer.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\0"))
+        peer.send(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes(8)))
+        peer.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\1"))
+        got = [bus.recv(1.0) for _ in range(3)]
+        assert [(m.arbitration_id, m.is_error_frame) for m in got] == [(0x123, False), (0x004, True), (0x181, False)]
+        assert bus.filters is None
+    finally:
+        peer.shutdown()
+        bus.shutdown()
+
+
+def test_unknown_interface_is_a_config_error():
+    cfg = config.from_mapping({"can": {"interface": "no-such-interface"}}).can
+    with pytest.raises(ConfigError, match="can.interface"):
+        open_bus(cfg, config.CanIds())
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_missing_bus_is_retried_with_exponential_backoff_up_to_reopen_max():
+    # a fake opener: a CAN interface that appears after some attempts cannot be produced on this kernel
+    attempts = []
+    cfg = config.from_mapping({"can": {"interface": "virtual", "channel": "adapters-backoff",
+                                       "reopen_max_s": 0.5}}).can
+    clock = Clock()
+
+    def opener(c, ids):
+        attempts.append(clock.t)
+        if len(attempts) < 6:
+            raise BusIOError("cannot open CAN socketcan can9", errno.ENODEV)
+        return open_bus(c, ids)
+
+    bus = ManagedBus(cfg, config.CanIds(), clock=clock, opener=opener)
+    for _ in range(5000):
+        if bus.ensure_open():
+            break
+        clock.t += 0.001
+    try:
+        gaps = [b - a for a, b in zip(attempts, attempts[1:], strict=False)]
+        assert gaps == pytest.approx([0.1, 0.2, 0.4, 0.5, 0.5], abs=0.0015)
+        assert bus.is_open and bus.opens == 1 and bus.last_error is None
+    finally:
+        bus.close()
+
+
+def test_missing_bus_error_names_the_channel_and_errno_meaning():
+    err = BusIOError("cannot open CAN socketcan can9", errno.ENODEV)
+    assert str(err) == "cannot open CAN socketcan can9 (no such device)" and err.errno == errno.ENODEV
+
+
+class FlakyBus:
+    """A python-can bus double whose send/recv raise chosen OS errors: ENOBUFS, ENETDOWN and ENODEV
+    cannot be produced on demand without a real SocketCAN interface, which this kernel does not have."""
+
+    def __init__(self, send_errors=(), recv_errors=()) -> None:
+        self.send_errors = list(send_errors)
+        self.recv_errors = list(recv_errors)
+        self.sent = []
+        self.shut = False
+
+    def send(self, msg, timeout=None):
+        if self.send_errors:
+            code = self.send_errors.pop(0)
+            raise can.CanOperationError(f"Failed to transmit: {os.strerror(code)}", code)
+        self.sent.append(msg)
+
+    def recv(self, timeout=None):
+        if self.recv_errors:
+            code = self.recv_errors.pop(0)
+            raise can.CanOperationError(f"Failed to receive: {os.strerror(code)}", code)
+        return can.Message(arbitration_id=0x181)
+
+    def shutdown(self):
+        self.shut = True
+
+
+def managed(fake) -> ManagedBus:
+    bus = ManagedBus(virtual_cfg("unused"), config.CanIds(), opener=lambda c, i: fake)
+    assert bus.ensure_open()
+    return bus
+
+
+def test_enobufs_on_send_is_retried_then_sent():
+    fake = FlakyBus(send_errors=[errno.ENOBUFS] * 3)
+    bus = managed(fake)
+    assert bus.send(can.Message(arbitration_id=0x80), budget_s=0.01)
+    assert len(fake.sent) == 1 and bus.send_retries == 3 and bus.send_dropped == 0
+
+
+def test_enobufs_that_persists_gives_up_within_the_budget_and_keeps_the_bus():
+    fake = FlakyBus(send_errors=[errno.ENOBUFS] * 100000)
+    bus = managed(fake)
+    t0 = time.monotonic()
+    assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.002)
+    assert time.monotonic() - t0 < 0.05  # loose safety bound; the budget is 2 ms
+    assert bus.send_dropped == 1 and bus.is_open and not fake.shut
+
+
+def test_enetdown_keeps_the_socket_and_marks_the_link_down_until_a_frame_arrives():
+    fake = FlakyBus(recv_errors=[errno.ENETDOWN])
+    bus = managed(fake)
+    assert bus.recv(0.01) is None
+    assert bus.link_down and bus.is_open and not bus.working and "link down" in bus.last_error
+    assert bus.recv(0.01) is not None and bus.working
+
+
+def test_enodev_closes_the_bus_and_it_is_reopened_after_the_backoff():
+    fake = FlakyBus(recv_errors=[errno.ENODEV])
+    clock = Clock()
+    bus = ManagedBus(virtual_cfg("unused"), config.CanIds(), clock=clock, opener=lambda c, i: fake)
+    assert bus.ensure_open()
+    assert bus.recv(0.01) is None
+    assert not bus.is_open and fake.shut and bus.losses == 1
+    assert not bus.ensure_open()
+    clock.t += FIRST_RETRY_S
+    assert bus.ensure_open() and bus.opens == 2
+
+
+def test_notifier_never_blocks_on_a_reader_that_does_not_read(notify_socket):
+    path, sock = notify_socket
+    n = Notifier({"NOTIFY_SOCKET": path})
+    t0 = time.monotonic()
+    sent = [n.watchdog_ping() for _ in range(1000)]  # far beyond net.unix.max_dgram_qlen
+    assert time.monotonic() - t0 < 5.0 and sent[0] and not all(sent)
+    n.close()
+
+
+# --- health and hot reload (pure) -------------------------------------------------------------------
+
+def test_stale_watch_times_each_node_and_restarts_when_the_bus_is_back():
+    from ipecd.health import StaleWatch
+
+    w = StaleWatch(("robot", "joint"))
+    assert w.update({"robot": 1, "joint": 1}, True, 10.0, 0.5) == []
+    assert w.update({"robot": 2, "joint": 1}, True, 10.4, 0.5) == []
+    assert w.update({"robot": 3, "joint": 1}, True, 10.6, 0.5) == ["joint"]
+    assert w.update({"robot": 3, "joint": 1}, False, 11.0, 0.5) == []  # bus down: its own state
+    assert w.update({"robot": 3, "joint": 1}, True, 11.1, 0.5) == []  # timers start again
+    assert w.update({"robot": 3, "joint": 1}, True, 11.7, 0.5) == ["robot", "joint"]
+
+
+def test_health_state_precedence():
+    from ipecd.health import state
+
+    ok = dict(bus_open=True, bus_ever_opened=True, link_down=False, controller="error-active",
+              any_node_heard=True, stale_nodes=[], zenoh_up=True)
+    assert state(**ok) == "ok"
+    assert state(**{**ok, "bus_open": False, "bus_ever_opened": False}) == "waiting"
+    assert state(**{**ok, "bus_open": False}) == "degraded"
+    assert state(**{**ok, "link_down": True, "stale_nodes": ["joint"]}) == "degraded"
+    assert state(**{**ok, "controller": "bus-off"}) == "degraded"
+    assert state(**{**ok, "any_node_heard": False}) == "waiting"
+    assert state(**{**ok, "stale_nodes": ["joint"]}) == "stale"
+    assert state(**{**ok, "controller": "error-passive"}) == "degraded"
+    assert state(**{**ok, "zenoh_up": False}) == "degraded"
+
+
+def test_latency_percentiles_and_frame_rates():
+    from ipecd.health import FrameRates, Latency
+
+    lat = Latency()
+    assert lat.as_dict() == {"p50": None, "p99": None, "n": 0}
+    for ms in range(1, 101):
+        lat.add(ms / 1000)
+    assert lat.as_dict() == {"p50": 51.0, "p99": 100.0, "n": 100}
+    rates = FrameRates(0.0)
+    assert rates.update({"0x181": 50}, 0.2) == {}  # too soon
+    assert rates.update({"0x181": 100}, 1.0) == {"0x181": 100.0}
+    assert rates.update({"0x181": 150}, 2.0) == {"0x181": 50.0}
+
+
+def test_hot_reload_splits_safe_and_unsafe_changes():
+    from ipecd import hot_reload
+
+    running = config.from_mapping({})
+    new = config.from_mapping({"publish": {"rate_hz": 10}, "hitch": {"offset_m": 0.4}, "sync": {"stale_after_s": 2}})
+    safe, unsafe = hot_reload.changes(running, new)
+    assert safe == {"publish.rate_hz": 10.0, "sync.stale_after_s": 2.0} and unsafe == ["hitch.offset_m"]
+    applied = hot_reload.apply(running, safe)
+    assert applied.publish.rate_hz == 10.0 and applied.sync.stale_after_s == 2.0 and applied.hitch.offset_m == 0.3

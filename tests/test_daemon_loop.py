@@ -1,0 +1,364 @@
+"""The daemon's loop in this process (python-can `virtual` bus, real Zenoh peers, real AF_UNIX notify
+socket): poses out in order with the right numbers, status, queryables, stale nodes, SIGHUP-style
+reload, a bus missing at start, the state file, and the watchdog of a hung loop."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import math
+import socket
+import threading
+import time
+
+import can
+import pytest
+from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, zenoh_keys
+
+from ipecd import config, state_file
+from ipecd.bus import BusIOError, ManagedBus, open_bus
+from ipecd.core import make_estimator
+from ipecd.daemon import Daemon
+from ipecd.systemd import Notifier
+
+
+def make_cfg(channel: str, endpoint: str, **extra) -> config.Config:
+    data = {"can": {"interface": "virtual", "channel": channel}, "zenoh": zenoh_keys(endpoint),
+            "estimator": {"method": "dead-reckoning"}, "sync": {"rate_hz": 100.0, "stale_after_s": 0.3}}
+    for k, v in extra.items():
+        data[k] = {**data.get(k, {}), **v} if isinstance(v, dict) else v
+    return config.from_mapping(data)
+
+
+@contextlib.contextmanager
+def running(daemon: Daemon):
+    thread = threading.Thread(target=daemon.run, name="daemon-under-test")
+    thread.start()
+    try:
+        yield daemon
+    finally:
+        daemon.stop()
+        thread.join(10)
+        assert not thread.is_alive(), "the daemon did not stop"
+
+
+def test_poses_arrive_in_order_with_the_distance_and_status_and_queryables_work(zenoh_endpoint):
+    cfg = make_cfg("loop-main", zenoh_endpoint)
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-main"}), running(Daemon(cfg)) as d:
+            assert sub.wait_for(lambda: len(sub.poses) >= 100 and sub.statuses)
+            state = sub.query("state")
+            assert state["frame_id"] == "odom" and state["method"] == "dead-reckoning"
+            answer = sub.query("set_pose", {"x": 10.0, "y": 5.0, "theta": 1.0})
+            assert answer["robot"] == {"x": 10.0, "y": 5.0, "theta": 1.0}
+            n = len(sub.poses)
+            assert sub.wait_for(lambda: len(sub.poses) >= n + 20)
+        seqs = [p["seq"] for p in sub.poses]
+        assert seqs == sorted(set(seqs))  # in order, each once (Zenoh DROP may shed a few on a loaded host)
+        assert len(seqs) >= 0.8 * (seqs[-1] - seqs[0] + 1) and d.poses == d.pipeline.estimates
+        # x = seq * distance per sample; a sample whose robot frame came too late (a starved thread on
+        # this shared machine) lags by its own motion, which the next sample brings back
+        step = TICKS_PER_SAMPLE * M_PER_TICK
+        before = [p for p in sub.poses if p["seq"] < answer["seq"]]
+        exact = [p for p in before if p["robot"]["x"] == pytest.approx(p["seq"] * step, rel=1e-9)]
+        assert len(exact) >= 0.9 * len(before)
+        assert all(p["robot"]["x"] <= p["seq"] * step + 1e-9 for p in before)
+        after = sub.poses[-1]  # driving straight along theta = 1 rad from the set pose
+        dx, dy = after["robot"]["x"] - 10.0, after["robot"]["y"] - 5.0
+        assert dy == pytest.approx(dx * 1.5574077246549023, rel=1e-6)  # tan(1 rad): on the line
+        assert 0 < math.hypot(dx, dy) <= (after["seq"] - answer["seq"]) * step + 1e-9
+        ok = [s for s in sub.statuses if s["state"] == "ok"]
+        assert ok and ok[-1]["counter_gaps"] == 0 and ok[-1]["decode_errors"] == {}
+        assert ok[-1]["fps"]["0x181"] > 20  # loose: 100 Hz nominal on a shared machine
+        assert ok[-1]["latency_ms"]["p99"] is not None
+        final = sub.statuses[-1]
+        assert final.get("final") is True and final["samples"] == d.pipeline.sampler.stats.samples
+    finally:
+        sub.close()
+
+
+def test_bad_set_pose_is_refused_with_a_reason(zenoh_endpoint):
+    from ipecd.zenoh_io import QueryRefused
+
+    cfg = make_cfg("loop-badpose", zenoh_endpoint)
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with running(Daemon(cfg)):
+            assert sub.wait_for(lambda: sub.statuses)
+            with pytest.raises(QueryRefused, match="theta"):
+                sub.query("set_pose", {"x": 1.0, "y": 2.0})
+    finally:
+        sub.close()
+
+
+def test_a_silent_node_makes_the_status_stale_and_poses_are_marked(zenoh_endpoint):
+    cfg = make_cfg("loop-stale", zenoh_endpoint)
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-stale"}) as nodes, running(Daemon(cfg)):
+            assert sub.wait_for(lambda: any(s["state"] == "ok" for s in sub.statuses))
+            nodes.silent.add("joint")
+            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "stale")
+            assert sub.statuses[-1]["stale_nodes"] == ["joint"]
+            assert sub.wait_for(lambda: sub.poses[-1].get("stale") == ["joint"])
+            assert sub.poses[-1]["phi"] is None
+            nodes.silent.clear()
+            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "ok")
+            assert sub.wait_for(lambda: "stale" not in sub.poses[-1])
+    finally:
+        sub.close()
+
+
+def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint, caplog):
+    cfg = make_cfg("loop-reload", zenoh_endpoint)
+    new = make_cfg("loop-reload", zenoh_endpoint, publish={"rate_hz": 10.0}, hitch={"offset_m": 0.4})
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-reload"}), running(Daemon(cfg, reload=lambda: new)) as d:
+            assert sub.wait_for(lambda: len(sub.poses) > 20)
+            d.request_reload()
+            assert sub.wait_for(lambda: d.cfg.publish.rate_hz == 10.0)
+            n = len(sub.poses)
+            assert sub.wait_for(lambda: len(sub.poses) > n + 5)
+        seqs = [p["seq"] for p in sub.poses[n:]]
+        gaps = [b - a for a, b in zip(seqs, seqs[1:], strict=False)]
+        assert gaps and all(g % 10 == 0 for g in gaps) and gaps.count(10) >= 0.8 * len(gaps)  # DROP may shed one
+        assert d.cfg.hitch.offset_m == 0.3
+        assert "hitch.offset_m changed but need a restart" in caplog.text
+    finally:
+        sub.close()
+
+
+def test_bus_missing_at_start_is_waiting_then_works_when_it_appears(zenoh_endpoint):
+    # the opener fails like a missing socketcan interface until `present` is set: this kernel has no CAN
+    present = threading.Event()
+    cfg = make_cfg("loop-missing", zenoh_endpoint)
+
+    def opener(c, ids):
+        if not present.is_set():
+            raise BusIOError("cannot open CAN socketcan can7", errno.ENODEV)
+        return open_bus(c, ids)
+
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        bus = ManagedBus(cfg.can, cfg.can.ids, opener=opener)
+        with Nodes({"interface": "virtual", "channel": "loop-missing"}), running(Daemon(cfg, bus=bus)):
+            assert sub.wait_for(lambda: sub.statuses and sub.statuses[-1]["state"] == "waiting")
+            assert "no such device" in sub.statuses[-1]["bus"]["last_error"]
+            present.set()
+            assert sub.wait_for(lambda: len(sub.poses) > 10 and sub.statuses[-1]["state"] == "ok")
+    finally:
+        sub.close()
+
+
+def test_state_is_saved_on_stop_and_resumed(zenoh_endpoint, tmp_path):
+    path = tmp_path / "pose.json"
+    cfg = make_cfg("loop-state", zenoh_endpoint, state_file=str(path), resume=True)
+    with Nodes({"interface": "virtual", "channel": "loop-state"}), running(Daemon(cfg)) as d:
+        deadline = time.monotonic() + 10
+        while d.poses < 30 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    saved = state_file.load(path)
+    assert saved == json.loads(d.latest_json) and saved["robot"]["x"] > 0
+    second = Daemon(cfg)
+    assert second.resumed_from is None
+    with Nodes({"interface": "virtual", "channel": "loop-state"}), running(second):
+        deadline = time.monotonic() + 10
+        while second.poses < 10 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    assert second.resumed_from == saved
+    assert json.loads(second.latest_json)["robot"]["x"] > saved["robot"]["x"]
+
+
+class GatedEstimator:
+    """The real estimator behind a gate: closing the gate hangs the loop inside `step`, the one way
+    to make a real loop hang on purpose."""
+
+    def __init__(self, cfg: config.Config) -> None:
+        self.inner = make_estimator(cfg)
+        self.method = self.inner.method
+        self.stats = self.inner.stats
+        self.gate = threading.Event()
+        self.gate.set()
+        self.blocked = threading.Event()
+
+    def step(self, sample):
+        if not self.gate.is_set():
+            self.blocked.set()
+            self.gate.wait(30)
+        return self.inner.step(sample)
+
+    def set_pose(self, p):
+        self.inner.set_pose(p)
+
+
+def test_a_hung_loop_stops_watchdog_pings_and_they_resume_after(zenoh_endpoint, tmp_path):
+    path = tmp_path / "notify"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(0.2)
+    estimators = []
+
+    def factory(c):
+        estimators.append(GatedEstimator(c))
+        return estimators[0]
+
+    cfg = make_cfg("loop-watchdog", zenoh_endpoint)
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})  # ping every 50 ms
+
+    def drain(seconds: float) -> list[str]:
+        got, deadline = [], time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                got.append(sock.recv(4096).decode())
+            except TimeoutError:
+                pass
+        return got
+
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-watchdog"}), \
+                running(Daemon(cfg, notifier=notifier, estimator_factory=factory)):
+            first = drain(1.0)
+            assert any(m.startswith("READY=1") for m in first) and "WATCHDOG=1" in first
+            estimators[0].gate.clear()
+            assert estimators[0].blocked.wait(5)
+            drain(0.1)
+            assert "WATCHDOG=1" not in drain(0.5)
+            estimators[0].gate.set()
+            assert "WATCHDOG=1" in drain(1.0)
+        assert any(m.startswith("STOPPING=1") for m in drain(0.3))
+    finally:
+        sock.close()
+
+
+class FullQueueBus(can.BusABC):
+    """A bus whose transmit queue is always full (ENOBUFS), as a saturated SocketCAN queue would be;
+    not producible here without a real CAN controller."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="full")
+        self.attempts = 0
+
+    def send(self, msg, timeout=None):
+        self.attempts += 1
+        raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+
+    def _recv_internal(self, timeout):
+        time.sleep(timeout or 0)
+        return None, False
+
+
+def test_enobufs_on_every_sync_send_never_blocks_the_loop(zenoh_endpoint):
+    cfg = make_cfg("loop-enobufs", zenoh_endpoint)
+    fake = FullQueueBus()
+    d = Daemon(cfg, bus=ManagedBus(cfg.can, cfg.can.ids, opener=lambda c, i: fake))
+    with running(d):
+        time.sleep(1.0)
+        assert d.bus.is_open and d.bus.losses == 0  # a full queue is not a lost bus
+    assert d.sync_sent == 0 and d.sync_send_failed >= 50  # ~100 slots in 1 s; loose bound
+    assert d.bus.send_retries > 0
+    # the retry budget is a tenth of the period, so the slots are attempted on time, not skipped
+    assert d.sync_missed_slots < d.sync_send_failed
+
+
+def test_an_absent_zenoh_router_at_start_estimation_goes_on_and_poses_flow_once_it_is_up(
+        zenoh_endpoint, monkeypatch):
+    import ipecd.daemon
+    from ipecd import zenoh_io
+
+    monkeypatch.setattr(ipecd.daemon, "ZENOH_START_GRACE_S", 0.2)  # shorten the wait for the test
+    cfg = make_cfg("loop-norouter", zenoh_endpoint,
+                   zenoh={"mode": "client", "connect": [zenoh_endpoint], "listen": []})
+    with Nodes({"interface": "virtual", "channel": "loop-norouter"}), running(Daemon(cfg)) as d:
+        deadline = time.monotonic() + 10
+        while d.pipeline.estimates < 50 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        status = d.status()
+        assert status["zenoh"]["up"] is False and "client" in status["zenoh"]["error"]
+        assert status["state"] == "degraded" and d.unpublished >= 50
+        router = zenoh_io.open_session(config.Zenoh(mode="router", listen=[zenoh_endpoint],
+                                                    multicast_scouting=False))
+        try:
+            sub = Subscriber.__new__(Subscriber)
+            sub.session, sub.prefix, sub.poses, sub.statuses = router, "ipecd/robot1", [], []
+            sub._subs = [zenoh_io.subscribe_poses(router, sub.prefix, sub.poses.append)]
+            assert sub.wait_for(lambda: len(sub.poses) >= 20, 15)
+            assert d.status()["zenoh"]["up"] is True
+            for s in sub._subs:
+                s.undeclare()
+        finally:
+            router.close()
+
+
+def test_a_stalled_subscriber_does_not_slow_the_loop(zenoh_endpoint):
+    from ipecd import zenoh_io
+
+    cfg = make_cfg("loop-stall", zenoh_endpoint)
+    session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[zenoh_endpoint], multicast_scouting=False))
+    got = []
+
+    def stalled(message):  # a subscriber that takes half a second per pose
+        got.append(message)
+        time.sleep(0.5)
+
+    sub = zenoh_io.subscribe_poses(session, "ipecd/robot1", stalled)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-stall"}), running(Daemon(cfg)) as d:
+            deadline = time.monotonic() + 15
+            while (not got or d.pipeline.estimates < 200) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            status = d.status()
+        assert got and d.pipeline.estimates >= 200 and d.poses == d.pipeline.estimates
+        assert len(got) < d.poses / 2  # the subscriber saw few; the loop published all
+        assert status["latency_ms"]["p99"] < 50.0  # loose safety bound; bench/daemon_bench.py measures it
+        assert status["counter_gaps"] == 0
+    finally:
+        sub.undeclare()
+        session.close()
+
+
+class LinkDownBus(can.BusABC):
+    """A SocketCAN bus whose link goes down (ENETDOWN on send and once on receive) and comes back up,
+    as `ip link set vcan0 down/up` does: not producible on this kernel, which has no SocketCAN."""
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel)
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.down = False
+        self.report_down = False
+
+    def send(self, msg, timeout=None):
+        if self.down:
+            raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        if self.report_down:
+            self.report_down = False
+            raise can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)
+        return self.inner.recv(timeout), False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_link_down_is_degraded_at_once_and_the_stream_resumes_by_itself(zenoh_endpoint):
+    cfg = make_cfg("loop-linkdown", zenoh_endpoint)
+    fake = LinkDownBus("loop-linkdown")
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        bus = ManagedBus(cfg.can, cfg.can.ids, opener=lambda c, i: fake)
+        with Nodes({"interface": "virtual", "channel": "loop-linkdown"}), running(Daemon(cfg, bus=bus)) as d:
+            assert sub.wait_for(lambda: len(sub.poses) > 20 and sub.statuses and sub.statuses[-1]["state"] == "ok")
+            fake.down = fake.report_down = True
+            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "degraded", 3)
+            assert sub.statuses[-1]["bus"]["link_down"] is True and "link down" in sub.statuses[-1]["bus"]["last_error"]
+            n = len(sub.poses)
+            fake.down = False
+            assert sub.wait_for(lambda: len(sub.poses) > n + 20 and sub.statuses[-1]["state"] == "ok")
+            assert d.bus.opens == 1 and d.bus.losses == 0  # no reopen, no restart: the socket stayed bound
+    finally:
+        sub.close()

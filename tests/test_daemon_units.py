@@ -1,0 +1,59 @@
+"""The systemd units: `systemd-analyze verify` finds nothing to say, and the contract's settings are there."""
+
+from __future__ import annotations
+
+import configparser
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SYSTEMD = Path(__file__).resolve().parent.parent / "systemd"
+UNITS = ("ipecd.service", "ipecd@.service")
+
+
+def unit(name: str) -> configparser.ConfigParser:
+    parser = configparser.ConfigParser(strict=False, interpolation=None)
+    parser.optionxform = str  # keys are case-sensitive
+    parser.read(SYSTEMD / name)
+    return parser
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed here")
+def test_systemd_analyze_verify_is_silent_on_the_units(tmp_path):
+    # verify needs ExecStart to exist: point it at this venv's ipecd
+    ipecd = Path(sys.executable).with_name("ipecd")
+    for name in UNITS:
+        text = (SYSTEMD / name).read_text().replace("/usr/bin/ipecd", str(ipecd))
+        (tmp_path / name).write_text(text)
+    result = subprocess.run(["systemd-analyze", "verify", "--man=no", "ipecd.service", "ipecd@vcan0.service"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    ours = [line for line in (result.stdout + result.stderr).splitlines() if "ipecd" in line]
+    assert result.returncode == 0 and not ours, result.stdout + result.stderr
+
+
+@pytest.mark.parametrize("name", UNITS)
+def test_units_are_notify_with_watchdog_restart_and_hardening(name):
+    service = unit(name)["Service"]
+    assert service["Type"] == "notify" and service["NotifyAccess"] == "main"
+    assert service["Restart"] == "on-failure" and float(service["WatchdogSec"]) > 0
+    assert service["DynamicUser"] == "yes" and service["StateDirectory"].startswith("ipecd")
+    assert service["CapabilityBoundingSet"] == "" and service["NoNewPrivileges"] == "yes"
+    assert service["ProtectSystem"] == "strict"
+    families = set(service["RestrictAddressFamilies"].split())
+    assert {"AF_CAN", "AF_UNIX", "AF_INET", "AF_INET6"} <= families
+    assert "PrivateNetwork" not in service  # it would hide the CAN interface
+    assert unit(name)["Unit"]["StartLimitBurst"]
+
+
+def test_the_template_takes_the_interface_from_the_instance():
+    u = unit("ipecd@.service")
+    assert "--iface %i" in u["Service"]["ExecStart"]
+    assert u["Unit"]["BindsTo"] == "sys-subsystem-net-devices-%i.device"
+
+
+def test_the_network_example_sets_bitrate_and_bus_off_restart():
+    net = unit("80-can.network")
+    assert net["CAN"]["BitRate"] and net["CAN"]["RestartSec"]

@@ -1,0 +1,142 @@
+"""`ipecd replay`: the same poses as the live daemon, from a log recorded beside it; the summary."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import can
+import pytest
+import yaml
+from daemon_support import M_PER_TICK
+
+from ipecd import config
+from ipecd.core.types import JointReading, WheelReading
+from ipecd.daemon import Daemon
+from ipecd.emulator import Emulator
+from ipecd.protocol import Codec
+from ipecd.world import load_scenario
+
+
+def ipecd(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ipecd", *args], capture_output=True, text=True, timeout=timeout)
+
+
+class CapturingLink:
+    """Where the daemon's pose texts go in this test: the comparison is of the published text itself;
+    the Zenoh transport is covered by test_daemon_loop and test_daemon_process."""
+
+    def __init__(self, cfg) -> None:
+        self.poses: list[str] = []
+
+    def put_pose(self, text: str) -> None:
+        self.poses.append(text)
+
+    def put_status(self, text: str) -> None:
+        pass
+
+    def serve_state(self, latest) -> None:
+        pass
+
+    def serve_set_pose(self, handler) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_replay_of_a_log_recorded_beside_the_live_daemon_gives_the_same_poses(tmp_path):
+    channel = "replay-live"
+    data = {"can": {"interface": "virtual", "channel": channel}, "sync": {"produce": False},
+            "zenoh": {"multicast_scouting": False}}
+    cfg_path = tmp_path / "ipecd.yaml"
+    cfg_path.write_text(yaml.safe_dump(data))
+    cfg = config.load(cfg_path)
+    links: list[CapturingLink] = []
+    daemon = Daemon(cfg, link_factory=lambda c: links.append(CapturingLink(c)) or links[-1])
+    log_path = tmp_path / "run.log"
+    recorder_bus = can.Bus(interface="virtual", channel=channel)  # candump beside the daemon
+    emulator_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    thread = threading.Thread(target=daemon.run)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 10
+        while not daemon.status()["zenoh"]["up"] and time.monotonic() < deadline:  # poses can go out
+            time.sleep(0.01)
+        with can.Logger(str(log_path)) as logger:
+            emulator = Emulator(cfg, load_scenario("fault-mixed", cfg), emulator_bus, produce_sync=True, speed=0)
+            emulator.run(threading.Event())  # at speed 0 it returns at the end of the scenario
+            recorded = 0
+            while (msg := recorder_bus.recv(0.5)) is not None:
+                logger.on_message_received(msg)
+                recorded += 1
+        deadline = time.monotonic() + 60
+        while sum(daemon.pipeline.frames_by_id.values()) + daemon.pipeline.bus_state.error_frames < recorded \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        daemon.stop()
+        thread.join(30)
+        recorder_bus.shutdown()
+        emulator_bus.shutdown()
+    live = links[0].poses
+    assert len(live) > 1000
+    result = ipecd("replay", str(log_path), "--config", str(cfg_path), "--output", str(tmp_path / "poses.jsonl"))
+    assert result.returncode == 0, result.stderr
+    replayed = [json.loads(line) for line in (tmp_path / "poses.jsonl").read_text().splitlines()]
+    live_msgs = [json.loads(text) for text in live]
+    assert len(replayed) == len(live_msgs)
+    for r, lv in zip(replayed, live_msgs, strict=True):  # candump -L keeps stamps to the microsecond
+        assert r.pop("stamp") == pytest.approx(lv.pop("stamp"), abs=1e-6)
+        lv.pop("stale", None)  # the live marking of a silent node (wall-clock); the last pose, flushed at stop
+        assert r == lv
+    assert "samples" in result.stderr and "counter gaps" in result.stderr
+
+
+def straight_log(path, n: int, bad: bool = False) -> None:
+    codec = Codec(config.CanIds(), 14)
+    with can.Logger(str(path)) as logger:
+        for k in range(n):
+            t = 1_700_000_000.0 + k * 0.01
+            frames = [codec.encode_sync(k % 256)]
+            frames += [codec.encode_wheels(node, WheelReading(k * 100, k * 100), k % 256)
+                       for node in ("robot", "trailer")]
+            frames.append(codec.encode_joint(JointReading(0), k % 256))
+            if bad and k == 10:
+                frames.append(can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(3)))
+                frames.append(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes(8)))
+            for i, msg in enumerate(frames):
+                msg.timestamp = t + i * 1e-4
+                logger.on_message_received(msg)
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_replay_reads_the_log_formats_and_writes_one_pose_per_line_to_stdout(tmp_path, suffix):
+    path = tmp_path / f"straight{suffix}"
+    straight_log(path, 300, bad=True)
+    result = ipecd("replay", str(path), "--estimator", "dead-reckoning")
+    assert result.returncode == 0, result.stderr
+    poses = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [p["seq"] for p in poses] == list(range(300))
+    assert poses[-1]["robot"]["x"] == pytest.approx(299 * 100 * M_PER_TICK, rel=1e-9)
+    assert poses[-1]["method"] == "dead-reckoning"
+    assert "samples 300 (300 complete), poses 300, counter gaps 0" in result.stderr
+    assert "rejected frames 1 (wrong_dlc 1), error frames 1" in result.stderr
+
+
+def test_replay_of_a_missing_log_is_a_clear_error(tmp_path):
+    result = ipecd("replay", str(tmp_path / "nope.log"))
+    assert result.returncode == 2
+    assert "nope.log: no such log file" in result.stderr
+
+
+def test_replay_uses_the_log_sync_even_when_the_config_produces_sync(tmp_path):
+    path = tmp_path / "s.log"
+    straight_log(path, 50)
+    cfg_path = tmp_path / "c.yaml"
+    cfg_path.write_text("sync: {produce: true}\n")
+    result = ipecd("replay", str(path), "--config", str(cfg_path))
+    assert result.returncode == 0 and len(result.stdout.splitlines()) == 50
