@@ -257,8 +257,18 @@ def to_mapping(cfg: Any) -> Any:
     return dataclasses.asdict(cfg)
 
 
-def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, Any, str, str]]:
-    """Every key as (path, default, unit, doc): the documentation of the contract, derived from the code."""
+def bounds(meta: Mapping[str, Any]) -> str:
+    """A key's declared bounds in words, e.g. `> 0, <= 10` or `one of 1, -1`."""
+    parts = [f"{word} {meta[b]}" for b, word in (("gt", ">"), ("ge", ">="), ("le", "<=")) if meta[b] is not None]
+    if meta["choices"] is not None:
+        parts.append("one of " + ", ".join(map(str, meta["choices"])))
+    if meta["pattern"] is not None:
+        parts.append(f"matches {meta['pattern']}")
+    return ", ".join(parts)
+
+
+def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, Any, str, str, str]]:
+    """Every key as (path, default, unit, bounds, doc): the contract's documentation, derived from the code."""
     rows = []
     defaults = cls()
     for f in dataclasses.fields(cls):
@@ -267,5 +277,5 @@ def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, Any, str, s
         if dataclasses.is_dataclass(value):
             rows.extend(describe(type(value), path))
         else:
-            rows.append((path, value, f.metadata["unit"], f.metadata["doc"]))
+            rows.append((path, value, f.metadata["unit"], bounds(f.metadata), f.metadata["doc"]))
     return rows

@@ -107,7 +107,15 @@ def test_every_key_is_documented():
     rows = config.describe()
     paths = [r[0] for r in rows]
     assert "robot.wheelbase_m" in paths and "can.ids.joint" in paths and "zenoh.multicast_scouting" in paths
-    assert all(doc for _, _, _, doc in rows)
+    assert all(doc for *_, doc in rows)
+    limits = {r[0]: r[3] for r in rows}
+    assert limits["robot.wheelbase_m"] == "> 0, <= 10" and limits["joint.direction"] == "one of 1, -1"
+
+
+def test_readme_documents_every_key():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    for path, *_ in config.describe():
+        assert f"| `{path}` |" in readme, path
 
 
 def _ipecd(*args: str) -> subprocess.CompletedProcess[str]:

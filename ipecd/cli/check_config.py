@@ -23,6 +23,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = config.load(args.file)
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
     if args.keys:
-        for path, default, unit, doc in config.describe():
-            print(f"# {path} [{unit or '-'}] default {default!r}: {doc}")
+        for path, default, unit, limits, doc in config.describe():
+            print(f"# {path} [{unit or '-'}] default {default!r}{'; ' + limits if limits else ''}: {doc}")
     return 0
