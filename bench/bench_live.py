@@ -1,0 +1,560 @@
+"""Live daemon: latency, lost samples, capacity, CPU and memory, with every part in its own process.
+
+    /work/venv/bin/python bench/bench_live.py [--short] [--seconds S] [--minutes M] [--rates R,R,...]
+
+The set-up is the one a user has, on this host's `udp_multicast` python-can bus (a group address and
+UDP port of its own, so parallel runs do not hear each other):
+
+- `ipecd emulate` (follow mode: answers the daemon's SYNC with the `random-50m` world, looped);
+- the daemon, `ipecd --config FILE`: SYNC master at `sync.rate_hz`, Zenoh peer listening on
+  tcp/127.0.0.1:<free port>, multicast scouting off;
+- a Zenoh subscriber process (this file with `--subscriber`) that stamps every pose on arrival with
+  `time.time()` before doing anything else with it;
+- this process, which taps the bus with a raw UDP socket and keeps the kernel's receive timestamp
+  (SO_TIMESTAMPNS, CLOCK_REALTIME) of every frame: the *bus timestamp*. The daemon's socket receives
+  each datagram at the same moment (one multicast loopback delivery on one host), so it is the time
+  the daemon could first see the frame.
+
+Latency of a pose = its arrival in the subscriber - the bus timestamp of the last of the three node
+frames of its sample (matched by SYNC counter, unwrapped into `seq` as the daemon's sampler does).
+Both are CLOCK_REALTIME on one host: no offset to estimate. Also shown: arrival - the pose's own
+`stamp` (the daemon's send time of the SYNC), which adds the nodes' answer time.
+
+Lost samples: seqs missing from the subscriber's stream (no node answered in time, or Zenoh dropped
+the pose), plus poses estimated without one of the three nodes (its frame missed the sampler's
+window), plus SYNC slots the daemon missed (was too late for), all counted over the measurement
+window (the daemon's status gives the last two).
+
+Capacity (3): the rate is raised until two windows in a row lose samples. The physical limit it is compared with,
+a saturated classic CAN bus at 1 Mbit/s with 8-byte standard frames:
+  SOF 1 + identifier 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + data 64 + CRC 15 = 98 bits are stuffed
+  (a complement bit after five equal ones: at most floor((98 - 1) / 4) = 24 extra bits), then
+  CRC delimiter 1 + ACK 2 + EOF 7 + intermission (IFS) 3 = 13 fixed bits: 111 bits unstuffed.
+  No stuffing: 1e6 / 111 = 9 009 frames/s; worst case 1e6 / 135 = 7 407 frames/s. Typical data
+  stuffs about one bit in 10 of the 98 (a random bit string: ~98/32 ~= 3 bits, counters and zero
+  bytes more): ~112..115 bits, ~8 700..8 900 frames/s: the issue's "about 8 900" is the unstuffed
+  9 009 less a few stuff bits. Protocol v1 is not all 8-byte frames (SYNC 1 byte, JOINT_ANGLE 4): a
+  frame of n bytes is 47 + 8n bits, with at most floor((33 + 8n) / 4) stuff bits, so one sample
+  (SYNC + 2 x 8 bytes + 4 bytes) is 55 + 2 x 111 + 79 = 356 bits unstuffed, 65 + 2 x 135 + 95 = 430
+  worst case: a 1 Mbit/s bus saturates at ~2 300..2 800 samples/s. The target (issue 7) is twice the
+  frame rate of the saturated bus on the live path: >= 17 800 frames/s, >= 4 450 samples/s of 4 frames.
+
+CPU (4): utime + stime of each process from /proc/PID/stat over the window, as a share of one core;
+RSS from /proc/PID/status VmRSS. `--minutes M`: the daemon at 1 kHz for M minutes, RSS after the
+warm-up and at the end (default 10; `--short`: the 1 kHz latency window's RSS stands in).
+
+Nothing here asserts: tests/test_bench_short.py runs `--short` and checks only that it ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not export it
+TAP_BUFFER_BYTES = 8 << 20
+SCENARIO = "random-50m"
+START_TIMEOUT_S = 30.0
+WARMUP_S = 1.5
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+# the daemon, its main thread profiled between SIGUSR1 and SIGUSR2 (bench_live.py --profile)
+PROFILED_DAEMON = """
+import cProfile, signal, sys, time
+from ipecd.cli import main
+out = sys.argv[1]
+profile = cProfile.Profile(time.thread_time)
+signal.signal(signal.SIGUSR1, lambda *_: profile.enable())
+signal.signal(signal.SIGUSR2, lambda *_: (profile.disable(), profile.dump_stats(out)))
+sys.exit(main(sys.argv[2:]))
+"""
+# how the three measured processes are scheduled: as any process, at a higher CFS weight, or real-time
+# (what a deployment does with systemd's Nice= or CPUSchedulingPolicy=fifo); the last two need root
+PRIORITY_PREFIX = {"default": [], "nice": ["nice", "-n", "-10"], "fifo": ["chrt", "--fifo", "10"]}
+TARGETS = {"p99_ms_1k": 1.0, "cpu_1k": 35.0, "cpu_100": 5.0, "capacity_fps": 2 * 8900, "rss_mb": 120.0,
+           "rss_drift": 0.05}
+
+
+# --- the subscriber process ---------------------------------------------------------------------
+
+def subscriber_main(endpoint: str, prefix: str, out: str) -> int:
+    """Stamp each pose on arrival; keep every status; write them to `out` on SIGTERM."""
+    import zenoh
+
+    arrivals: list[tuple[float, bytes]] = []
+    statuses: list[tuple[float, bytes]] = []
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as session:
+        clock = time.time
+        pose_sub = session.declare_subscriber(f"{prefix}/pose",
+                                              lambda s: arrivals.append((clock(), s.payload.to_bytes())))
+        status_sub = session.declare_subscriber(f"{prefix}/status",
+                                                lambda s: statuses.append((clock(), s.payload.to_bytes())))
+        print("subscribed", flush=True)
+        first_told = False
+        while not stop.wait(0.05):
+            if arrivals and not first_told:
+                print("first pose", flush=True)
+                first_told = True
+        pose_sub.undeclare()
+        status_sub.undeclare()
+    poses = [(t, json.loads(p)) for t, p in arrivals]
+    data = {"poses": [(t, m["seq"], m["stamp"]) for t, m in poses],
+            "statuses": [(t, json.loads(p)) for t, p in statuses]}
+    Path(out).write_text(json.dumps(data), encoding="utf-8")
+    return 0
+
+
+# --- the bus tap (in this process) ----------------------------------------------------------------
+
+class BusTap:
+    """Every datagram of the udp_multicast group with its kernel receive time, decoded after the run."""
+
+    def __init__(self, group: str, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, TAP_BUFFER_BYTES)
+        self.sock.bind(("", port))
+        self.sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                             socket.inet_aton(group) + struct.pack("@I", socket.INADDR_ANY))
+        self.sock.settimeout(0.1)
+        self.records: list[tuple[bytes, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-tap", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        recvmsg, append, ancsize = self.sock.recvmsg, self.records.append, socket.CMSG_SPACE(16)
+        while not self._stop.is_set():
+            try:
+                data, anc, _flags, _addr = recvmsg(512, ancsize)
+            except TimeoutError:
+                continue
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    sec, nsec = struct.unpack("@ll", raw[:16])
+                    append((data, sec + nsec * 1e-9))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()
+
+    def stamps(self) -> tuple[dict[int, float], dict[int, float]]:
+        """(seq -> bus timestamp of its SYNC, seq -> that of the last of its three node frames), the
+        latter for samples all three nodes answered."""
+        from can.interfaces.udp_multicast.utils import unpack_message
+
+        from ipecd.protocol import Codec, SyncFrame
+
+        codec = Codec()
+        seq_of: dict[int, int] = {}
+        seq, last = -1, None
+        syncs: dict[int, float] = {}
+        nodes: dict[int, list[float]] = {}
+        for data, stamp in self.records:
+            try:
+                frame = codec.decode(unpack_message(data))
+            except Exception:  # noqa: BLE001 - a stranger on the group is not ours to measure
+                continue
+            if isinstance(frame, SyncFrame):
+                seq = frame.counter if last is None else seq + (frame.counter - last) % 256
+                last = frame.counter
+                seq_of[frame.counter] = seq
+                syncs[seq] = stamp
+            elif frame.counter in seq_of:
+                nodes.setdefault(seq_of[frame.counter], []).append(stamp)
+        return syncs, {s: max(v) for s, v in nodes.items() if len(v) == 3}
+
+
+# --- one live run ---------------------------------------------------------------------------------
+
+def proc_cpu_s(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds: utime and stime, fields 14 and 15 of /proc/PID/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) / CLK_TCK, int(fields[12]) / CLK_TCK
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds per thread name (/proc/PID/task/TID/stat; Zenoh's runtime threads are named)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        key = name.rstrip("0123456789-") or name
+        out[key] = out.get(key, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return out
+
+
+def proc_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+@dataclass
+class RunResult:
+    rate_hz: float
+    window_s: float
+    latency_ms: list[float] = field(default_factory=list)
+    from_sync_ms: list[float] = field(default_factory=list)
+    answer_ms: list[float] = field(default_factory=list)  # SYNC on the bus -> last node frame on the bus
+    expected: int = 0
+    missing: int = 0
+    incomplete: int = 0
+    missed_slots: int = 0
+    cpu: dict[str, float] = field(default_factory=dict)  # % of one core, user + system
+    daemon_sys: float = 0.0  # the system part of cpu["daemon"]
+    daemon_threads: dict[str, float] = field(default_factory=dict)  # % of one core per thread name
+    rss_mb: dict[str, float] = field(default_factory=dict)
+    rss_trace: list[tuple[float, float]] = field(default_factory=list)  # (s into window, daemon MB)
+    daemon_latency_ms: dict[str, Any] = field(default_factory=dict)
+    problem: str | None = None
+
+    @property
+    def lost(self) -> int:
+        return self.missing + self.incomplete + self.missed_slots
+
+
+def _free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_line(proc: subprocess.Popen[str], want: str, timeout_s: float) -> bool:
+    """Read `proc`'s stdout until a line equal to `want`, in a helper thread so the timeout holds."""
+    seen = threading.Event()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.strip() == want:
+                seen.set()
+                return
+
+    threading.Thread(target=read, daemon=True).start()
+    return seen.wait(timeout_s)
+
+
+def _counters(status: dict[str, Any]) -> tuple[int, int]:
+    """(samples estimated without one of their nodes, SYNC slots missed) so far. Samples no node
+    answered give no pose: the subscriber counts them as missing seqs, so they are left out here."""
+    sampler = status["sampler"]
+    return sampler["samples"] - sampler["complete"] - status["empty_samples"], status["sync"]["missed_slots"]
+
+
+def _percentile(ordered: list[float], q: float) -> float:
+    return ordered[min(len(ordered) - 1, max(0, int(q * len(ordered) + 0.5) - 1))]
+
+
+def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.0,
+             profile_to: Path | None = None, priority: str = "default") -> RunResult:
+    """Emulator, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
+    `profile_to`: profile the daemon's main thread (its loop) over the window with cProfile, timed by
+    CPU time of that thread, and write the pstats file there."""
+    result = RunResult(rate_hz, window_s)
+    tag = f"{os.getpid()}-{rate_hz:g}-{time.monotonic_ns()}"
+    digest = zlib.crc32(tag.encode())
+    group = f"239.{(digest >> 16) & 0xFF}.{(digest >> 8) & 0xFF}.{max(digest & 0xFF, 1)}"
+    port, endpoint, name = _free_udp_port(), f"tcp/127.0.0.1:{_free_tcp_port()}", f"bench{digest & 0xFFFF}"
+    cfg = tmp / f"live-{rate_hz:g}.yaml"
+    cfg.write_text(f"name: {name}\ncan: {{interface: udp_multicast, channel: '{group}'}}\n"
+                   f"sync: {{produce: true, rate_hz: {rate_hz:g}}}\n"
+                   f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n", encoding="utf-8")
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
+    out = tmp / f"sub-{rate_hz:g}.json"
+    prefix = PRIORITY_PREFIX[priority]
+    ipecd = [*prefix, sys.executable, "-m", "ipecd", "--log-level", "warning"]  # a subcommand's --config is its own
+    tap = BusTap(group, port)
+    procs: dict[str, subprocess.Popen[str]] = {}
+    try:
+        with (tmp / f"emulator-{rate_hz:g}.err").open("w") as emu_err, \
+                (tmp / f"daemon-{rate_hz:g}.err").open("w") as daemon_err:
+            procs["subscriber"] = subprocess.Popen(
+                [*prefix, sys.executable, __file__, "--subscriber", endpoint, f"ipecd/{name}", str(out)],
+                stdout=subprocess.PIPE, text=True)
+            procs["emulator"] = subprocess.Popen([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO,
+                                                  "--loop", "--no-zenoh"],
+                                                 stdout=subprocess.DEVNULL, stderr=emu_err, env=env, text=True)
+            daemon = [*ipecd, "--config", str(cfg)]
+            if profile_to is not None:
+                daemon[len(prefix) + 1:len(prefix) + 3] = ["-c", PROFILED_DAEMON, str(profile_to)]
+            procs["daemon"] = subprocess.Popen(daemon, stdout=subprocess.DEVNULL, stderr=daemon_err, env=env,
+                                               text=True)
+            if not _wait_line(procs["subscriber"], "first pose", START_TIMEOUT_S):
+                result.problem = f"no pose within {START_TIMEOUT_S:.0f} s (see {daemon_err.name})"
+                return result
+            time.sleep(WARMUP_S)
+            pids = {k: p.pid for k, p in procs.items()}
+            cpu0 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
+            threads0 = thread_cpu_s(pids["daemon"])
+            t0_wall, t0 = time.time(), time.monotonic()
+            if profile_to is not None:
+                procs["daemon"].send_signal(signal.SIGUSR1)
+            result.rss_trace.append((0.0, proc_rss_mb(pids["daemon"])))
+            while (now := time.monotonic()) < t0 + window_s:
+                time.sleep(min(rss_every_s or window_s, t0 + window_s - now))
+                if rss_every_s:
+                    result.rss_trace.append((time.monotonic() - t0, proc_rss_mb(pids["daemon"])))
+            if profile_to is not None:
+                procs["daemon"].send_signal(signal.SIGUSR2)
+            elapsed = time.monotonic() - t0
+            t1_wall = time.time()
+            cpu1 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
+            result.cpu = {k: 100.0 * (sum(cpu1[k]) - sum(cpu0[k])) / elapsed for k in pids}
+            result.daemon_sys = 100.0 * (cpu1["daemon"][1] - cpu0["daemon"][1]) / elapsed
+            result.daemon_threads = {name: 100.0 * (cpu - threads0.get(name, 0.0)) / elapsed
+                                     for name, cpu in thread_cpu_s(pids["daemon"]).items()}
+            result.rss_mb = {k: proc_rss_mb(pid) for k, pid in pids.items()}
+            result.rss_trace.append((elapsed, result.rss_mb["daemon"]))
+            for key in ("daemon", "emulator", "subscriber"):  # the daemon's final status reaches the subscriber
+                procs[key].send_signal(signal.SIGTERM)
+                procs[key].wait(20 if key != "subscriber" else 60 + window_s / 5)  # it parses every pose now
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        tap.close()
+    _analyse(result, json.loads(out.read_text()), *tap.stamps(), t0_wall, t1_wall)
+    return result
+
+
+def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, float], bus_stamps: dict[int, float],
+             t0: float, t1: float) -> None:
+    """Latencies and losses of the samples whose SYNC was sent inside the window [t0, t1]."""
+    poses = [(arrival, seq, stamp) for arrival, seq, stamp in sub["poses"] if t0 <= stamp < t1]
+    if not poses:
+        result.problem = "no pose inside the window"
+        return
+    seqs = sorted({seq for _, seq, _ in poses})
+    result.expected = seqs[-1] - seqs[0] + 1
+    result.missing = result.expected - len(seqs)
+    # a pose that left before its sample's last frame was estimated without it (incomplete): no latency
+    result.latency_ms = sorted(v for arrival, seq, _ in poses if seq in bus_stamps
+                               and (v := 1e3 * (arrival - bus_stamps[seq])) >= 0.0)
+    result.from_sync_ms = sorted(1e3 * (arrival - stamp) for arrival, _, stamp in poses)
+    result.answer_ms = sorted(1e3 * (bus_stamps[seq] - sync_stamps[seq]) for seq in seqs
+                              if seq in bus_stamps and seq in sync_stamps)
+    # the daemon's counters over the statuses (one a second) that bracket the window most tightly from
+    # inside; from outside (up to a second more) only if the window holds fewer than two
+    inside = [s for t, s in sub["statuses"] if t0 <= t <= t1]
+    if len(inside) < 2:
+        inside = [s for t, s in sub["statuses"] if t <= t0][-1:] + [s for t, s in sub["statuses"] if t >= t1][:1]
+    if len(inside) >= 2:
+        (i0, m0), (i1, m1) = _counters(inside[0]), _counters(inside[-1])
+        result.incomplete, result.missed_slots = i1 - i0, m1 - m0
+        result.daemon_latency_ms = inside[-1].get("latency_ms", {})
+    else:
+        result.problem = "the daemon's status did not arrive around the window"
+
+
+# --- the report -----------------------------------------------------------------------------------
+
+def _fmt_latency(r: RunResult) -> str:
+    lat = r.latency_ms
+    if not lat:
+        return f"{'-':>7} {'-':>7} {'-':>7} {'-':>7}"
+    return " ".join(f"{_percentile(lat, q):7.3f}" for q in (0.5, 0.99, 0.999)) + f" {lat[-1]:7.3f}"
+
+
+def print_latency(results: list[RunResult]) -> None:
+    print("live latency, bus timestamp of the last node frame -> Zenoh subscriber process (ms); "
+          "udp_multicast on this host")
+    print(f"{'rate Hz':>8} {'window s':>8} {'poses':>7} {'p50':>7} {'p99':>7} {'p99.9':>7} {'max':>7} "
+          f"{'SYNC->sub p50':>13} {'p99':>7} {'answer p50':>10} {'p99':>7} {'lost':>5} "
+          "(missing/incomplete/missed slots)")
+    for r in results:
+        sync = r.from_sync_ms
+        sync_txt = f"{_percentile(sync, 0.5):13.3f} {_percentile(sync, 0.99):7.3f}" if sync else f"{'-':>13} {'-':>7}"
+        ans = r.answer_ms
+        sync_txt += f" {_percentile(ans, 0.5):10.3f} {_percentile(ans, 0.99):7.3f}" if ans else f" {'-':>10} {'-':>7}"
+        print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
+              f"{r.lost:5d} ({r.missing}/{r.incomplete}/{r.missed_slots})" + (f"  ! {r.problem}" if r.problem else ""))
+
+
+def print_cpu(results: list[RunResult]) -> None:
+    print("CPU (% of one core) and RSS (MB) over the window")
+    print(f"{'rate Hz':>8} {'daemon CPU':>10} {'of it sys':>9} {'RSS':>7} {'emulator CPU':>12} {'subscriber CPU':>14}  "
+          f"in-daemon frame->publish p50/p99 ms")
+    for r in results:
+        if not r.cpu:
+            continue
+        d = r.daemon_latency_ms
+        inner = f"{d.get('p50') or float('nan'):.3f}/{d.get('p99') or float('nan'):.3f}" if d else "-"
+        print(f"{r.rate_hz:8g} {r.cpu['daemon']:9.1f}% {r.daemon_sys:8.1f}% {r.rss_mb['daemon']:7.1f} "
+              f"{r.cpu['emulator']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}")
+        top = sorted(r.daemon_threads.items(), key=lambda kv: -kv[1])
+        print(f"{'':8} daemon threads: " + ", ".join(f"{name} {pct:.1f}%" for name, pct in top if pct >= 0.05))
+
+
+def capacity(rates: list[float], window_s: float, tmp: Path, priority: str) -> list[RunResult]:
+    """Raise the rate until two windows in a row lose samples (one may be a neighbour's busy spell)."""
+    runs: list[RunResult] = []
+    for rate in rates:
+        runs.append(live_run(rate, window_s, tmp, priority=priority))
+        if len(runs) >= 2 and all(r.problem or r.lost for r in runs[-2:]):
+            break
+    return runs
+
+
+def print_capacity(runs: list[RunResult]) -> None:
+    ok = [r for r in runs if not r.problem and not r.lost]
+    print("capacity: highest rate with zero lost samples (4 frames per sample)")
+    for r in runs:
+        verdict = "ok" if r in ok else f"LOST {r.lost} ({r.missing}/{r.incomplete}/{r.missed_slots})" + \
+            (f" {r.problem}" if r.problem else "")
+        cpu = ""
+        if r.cpu:
+            frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s  # SYNCs actually sent
+            per_frame_us = 1e4 * r.cpu["daemon"] / frames_per_s
+            cpu = (f"daemon {r.cpu['daemon']:.0f}% ({per_frame_us:.0f} us CPU per frame: one whole core would take "
+                   f"{1e6 / per_frame_us:,.0f} frames/s), emulator {r.cpu['emulator']:.0f}%")
+        share = f" = {100 * r.lost / max(r.expected, 1):.1f} %" if r.lost else ""
+        print(f"  {r.rate_hz:6g} Hz = {4 * r.rate_hz:7,.0f} frames/s over {r.window_s:g} s: {verdict}{share}  {cpu}")
+    best = max((r.rate_hz for r in ok), default=0.0)
+    target = TARGETS["capacity_fps"]
+    print(f"  highest zero-loss: {best:g} Hz = {4 * best:,.0f} frames/s = {4 * best / 8900:.2f} x a saturated "
+          f"1 Mbit/s bus (8 900 frames/s); target >= {target:,} frames/s: {'met' if 4 * best >= target else 'NOT met'}")
+
+
+def print_memory(r: RunResult, minutes: float) -> None:
+    first, last = r.rss_trace[0][1], r.rss_trace[-1][1]
+    peak = max(mb for _, mb in r.rss_trace)
+    drift = (last - first) / first
+    flat, small = abs(drift) <= TARGETS["rss_drift"], peak < TARGETS["rss_mb"]
+    print(f"memory: daemon at {r.rate_hz:g} Hz for {minutes:g} min: RSS {first:.1f} MB after warm-up, "
+          f"{last:.1f} MB at the end ({100 * drift:+.1f} %), peak {peak:.1f} MB; lost {r.lost}; targets: "
+          f"flat within {100 * TARGETS['rss_drift']:.0f} % ({'met' if flat else 'NOT met'}), "
+          f"< {TARGETS['rss_mb']:.0f} MB ({'met' if small else 'NOT met'})")
+
+
+def print_profile(path: Path, top: int = 25) -> None:
+    """The daemon loop's functions by own CPU time, as shares of the thread's CPU over the window."""
+    import pstats
+
+    if not path.exists():
+        print("no profile written (did the daemon exit cleanly?)")
+        return
+    stats = pstats.Stats(str(path))
+    raw: dict[Any, Any] = stats.stats  # type: ignore[attr-defined]
+    total = sum(tt for _cc, _nc, tt, _ct, _callers in raw.values())
+    print(f"daemon main thread, cProfile timed by its CPU time: {total:.2f} CPU s in the window; "
+          f"% of it (cProfile's own overhead inflates small functions)")
+    print(f"{'self':>6} {'incl.':>6} {'calls':>9}  function")
+    rows = sorted(raw.items(), key=lambda kv: -kv[1][2])[:top]
+    for (file, line, func), (_cc, calls, tt, ct, _callers) in rows:
+        where = f"{Path(file).parent.name}/{Path(file).name}:{line}" if line else "built-in"
+        print(f"{100 * tt / total:5.1f}% {100 * ct / total:5.1f}% {calls:9d}  {func} ({where})")
+
+
+def print_targets(t100: RunResult, t1k: RunResult) -> None:
+    if not (t100.cpu and t1k.cpu and t1k.latency_ms):
+        print("targets: not judged, a run failed")
+        return
+    p99 = _percentile(t1k.latency_ms, 0.99)
+    print(f"targets: 1 kHz p99 {p99:.3f} ms <= 1 ms: {'met' if p99 <= 1 else 'NOT met'}; "
+          f"1 kHz zero loss: {'met' if not t1k.lost else 'NOT met'}; "
+          f"1 kHz CPU {t1k.cpu['daemon']:.1f} % <= 35 %: {'met' if t1k.cpu['daemon'] <= 35 else 'NOT met'}; "
+          f"100 Hz CPU {t100.cpu['daemon']:.1f} % <= 5 %: {'met' if t100.cpu['daemon'] <= 5 else 'NOT met'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--short", action="store_true", help="a few seconds per figure (CI)")
+    parser.add_argument("--seconds", type=float, help="latency/CPU window per rate (default 60, 2 with --short)")
+    parser.add_argument("--minutes", type=float, help="the memory run at 1 kHz (default 10; --short: none, the "
+                        "1 kHz window's RSS stands in)")
+    parser.add_argument("--rates", help="capacity sweep, Hz, ascending, until two in a row lose samples "
+                        "(default 500,1000,1500,2000,3000,4000,5000; 2000 with --short)")
+    parser.add_argument("--parts", default="latency,capacity,memory",
+                        help="which figures, comma-separated (default: latency,capacity,memory)")
+    parser.add_argument("--priority", choices=tuple(PRIORITY_PREFIX), default="default",
+                        help="scheduling of emulator, daemon and subscriber: default, nice (-10) or fifo "
+                        "(SCHED_FIFO 10, as systemd's CPUSchedulingPolicy=fifo would); the last two need root")
+    parser.add_argument("--profile", type=float, metavar="HZ",
+                        help="only: one run at HZ with the daemon's loop under cProfile (CPU time of its thread); "
+                        "prints where it spends its CPU")
+    parser.add_argument("--subscriber", nargs=3, metavar=("ENDPOINT", "PREFIX", "OUT"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.subscriber:
+        return subscriber_main(*args.subscriber)
+    seconds = args.seconds or (2.0 if args.short else 60.0)
+    if args.profile:
+        with tempfile.TemporaryDirectory(prefix="ipecd-bench-live-") as tmp_name:
+            profile = Path(tmp_name) / "daemon-profile.txt"
+            run = live_run(args.profile, seconds, Path(tmp_name), profile_to=profile, priority=args.priority)
+            print_latency([run])
+            print_cpu([run])
+            print_profile(profile)
+        return 0
+    minutes = args.minutes if args.minutes is not None else (0.0 if args.short else 10.0)
+    default_rates = "2000" if args.short else "500,1000,1500,2000,3000,4000,5000"
+    rates = [float(r) for r in (args.rates or default_rates).split(",")]
+    sweep_s = min(seconds, 10.0)
+    parts = set(args.parts.split(","))
+    if not parts <= {"latency", "capacity", "memory"}:
+        parser.error(f"--parts: {args.parts!r}: expected latency, capacity and/or memory")
+
+    print(f"live bench: CPython {platform.python_version()}, {os.cpu_count()} cores, {platform.machine()}, "
+          f"load average {os.getloadavg()[0]:.2f} at start; scenario {SCENARIO}; scheduling {args.priority}")
+    with tempfile.TemporaryDirectory(prefix="ipecd-bench-live-") as tmp_name:
+        tmp = Path(tmp_name)
+        runs: list[RunResult] = []
+        if "latency" in parts:
+            runs = [live_run(rate, seconds, tmp, rss_every_s=max(1.0, seconds / 10), priority=args.priority)
+                    for rate in (100.0, 1000.0)]
+            print_latency(runs)
+            print_cpu(runs)
+            print_targets(*runs)
+        if "capacity" in parts:
+            print_capacity(capacity(rates, sweep_s, tmp, args.priority))
+        if "memory" in parts:
+            if minutes or not runs:
+                minutes = minutes or 1.0
+                memory = live_run(1000.0, 60.0 * minutes, tmp, rss_every_s=max(1.0, 6.0 * minutes),
+                                  priority=args.priority)
+                print_latency([memory])
+            else:  # the 1 kHz run above stands in for the long one
+                memory, minutes = runs[1], seconds / 60.0
+            if memory.rss_trace and not memory.problem:
+                print_memory(memory, minutes)
+            else:
+                print(f"memory: run failed: {memory.problem}")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,57 @@
+"""Every benchmark's short form runs and prints its table, so that none can rot unnoticed.
+
+Only loose safety bounds are asserted (a figure ten times off its target still passes): the
+benchmarks print figures, and a timed assertion on a shared machine would flake. Each bench runs
+through `bench/run --short NAME`, the same command CI and the docs use.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "bench"
+BENCHES = sorted(p.name for p in BENCH.glob("*.py"))
+
+
+@functools.cache  # each bench runs once per session, however many tests read its table
+def run_short(name: str, timeout_s: float = 300) -> str:
+    done = subprocess.run(["bash", str(BENCH / "run"), "--short", name], capture_output=True, text=True,
+                          timeout=timeout_s, env={**os.environ, "PYTHON": sys.executable})
+    assert done.returncode == 0, f"bench/run --short {name} failed:\n{done.stdout}\n{done.stderr}"
+    return done.stdout
+
+
+def test_every_bench_is_found() -> None:
+    assert {"bench_replay.py", "bench_live.py"} <= set(BENCHES)
+
+
+@pytest.mark.parametrize("name", BENCHES)
+def test_short_form_runs_and_prints_a_table(name: str) -> None:
+    out = run_short(name)
+    lines = [ln for ln in out.splitlines() if ln.strip() and not ln.startswith("===")]
+    assert len(lines) >= 3, f"{name} printed no table:\n{out}"
+
+
+def test_replay_bench_replay_is_not_absurdly_slow() -> None:
+    out = run_short("bench_replay.py")
+    row = re.search(r"^ipecd replay \(\+ JSON out\)\s+([\d.]+)\s+([\d.]+)\s+([\d,]+)\s+([\d.]+)\s+([\d.]+)$", out, re.M)
+    assert row, out
+    assert float(row.group(5)) > 0.1, f"replay below 0.1 x the bare LogReader loop:\n{out}"
+
+
+def test_live_bench_gets_poses_through_three_processes() -> None:
+    out = run_short("bench_live.py")
+    row = re.search(r"^\s+100\s+[\d.]+\s+(\d+)\s+([\d.]+)\s+([\d.]+)", out, re.M)
+    assert row, out
+    poses, p50_ms = int(row.group(1)), float(row.group(2))
+    assert poses >= 100, f"2 s at 100 Hz should give ~200 poses:\n{out}"  # loose: a loaded machine loses some
+    assert 0.0 < p50_ms < 100.0, out
+    assert "! " not in out, out
+    assert re.search(r"^capacity:", out, re.M) and re.search(r"^memory: daemon", out, re.M), out
