@@ -257,6 +257,9 @@ class Daemon:
         k_now = int((now - self._sync_start) / self._period_s)
         self.sync_missed_slots += k_now - self._sync_k
         self._sync_k = k_now + 1
+        # Answers the kernel queued before this SYNC go first, so the sampler sees the bus order
+        # (the order a candump of the same bus shows, and so `ipecd replay` of it).
+        self._receive(0.0, now + 0.5 * self._period_s)
         msg = self.pipeline.codec.encode_sync(self._sync_counter)
         if not self.bus.send(msg, budget_s=0.1 * self._period_s):
             self.sync_send_failed += 1
