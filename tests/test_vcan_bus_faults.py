@@ -1,0 +1,137 @@
+"""Fault matrix rows 1-3 at the bus adapter, on a real kernel: link down/up, interface deleted and
+re-created, interface missing at start. `ipecd.bus.ManagedBus` must see what SocketCAN really does
+(RELIABILITY.md: ENETDOWN keeps the socket bound; ENODEV unbinds it), with no restart and no frame
+of the returned link lost. Each test owns a fresh vcan interface (`scratch_vcan`), so taking it down
+disturbs no other test. The daemon-level rows are in test_vcan_daemon_faults.py.
+"""
+
+from __future__ import annotations
+
+import errno
+import functools
+import itertools
+
+import can
+import pytest
+
+from ipecd.bus import ManagedBus, open_bus
+from ipecd.config import Can, CanIds
+from ipecd.core.types import WheelReading
+from ipecd.protocol import Codec
+
+pytestmark = pytest.mark.vcan
+
+RECV_TIMEOUT_S = 2.0  # generous: Python in the qemu VM is several times slower
+
+
+class ManualClock:
+    """The monotonic clock ManagedBus schedules its reopen attempts by, advanced by the test."""
+
+    def __init__(self) -> None:
+        self.now_s = 1000.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+@functools.cache
+def codec() -> Codec:
+    return Codec(CanIds())
+
+
+def frame(counter: int) -> can.Message:
+    return codec().encode_wheels("robot", WheelReading(counter, 2 * counter), counter)
+
+
+def recv_data(bus: ManagedBus) -> can.Message | None:
+    """The next data frame, looking past the one ENETDOWN/ENODEV report a fault leaves behind."""
+    for _ in range(3):
+        msg = bus.recv(RECV_TIMEOUT_S)
+        if msg is not None:
+            return msg
+    return None
+
+
+def test_row1_link_down_then_up_keeps_the_socket_and_loses_nothing_after_it(scratch_vcan) -> None:
+    bus = ManagedBus(Can(channel=scratch_vcan.name), CanIds())
+    assert bus.ensure_open()
+    with can.Bus(interface="socketcan", channel=scratch_vcan.name) as tx:
+        try:
+            tx.send(frame(1))
+            assert bytes(recv_data(bus).data) == bytes(frame(1).data)
+
+            scratch_vcan.down()
+            assert bus.recv(RECV_TIMEOUT_S) is None  # the kernel reports ENETDOWN once ...
+            assert bus.link_down and bus.is_open and not bus.working  # ... and the socket stays bound
+            assert not bus.send(frame(2), budget_s=0.01)  # sending on a down link fails at once
+            with pytest.raises(can.CanOperationError) as caught:
+                tx.send(frame(2))
+            assert caught.value.error_code == errno.ENETDOWN
+
+            scratch_vcan.up()
+            for counter in (3, 4, 5):
+                tx.send(frame(counter))
+            got = [recv_data(bus) for _ in range(3)]
+            assert [bytes(m.data) for m in got] == [bytes(frame(c).data) for c in (3, 4, 5)]
+            assert bus.working and bus.opens == 1 and bus.losses == 0
+        finally:
+            bus.close()
+
+
+def test_row2_deleted_interface_is_reopened_with_backoff_when_it_returns(scratch_vcan) -> None:
+    clock = ManualClock()
+    attempts_s: list[float] = []
+
+    def counting_open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
+        attempts_s.append(clock.now_s)
+        return open_bus(can_cfg, ids)
+
+    bus = ManagedBus(Can(channel=scratch_vcan.name, reopen_max_s=0.4), CanIds(), clock=clock,
+                     opener=counting_open_bus)
+    try:
+        assert bus.ensure_open()
+        scratch_vcan.delete()
+        assert bus.recv(RECV_TIMEOUT_S) is None  # ENODEV: the socket is unbound, so the bus is closed
+        assert not bus.is_open and bus.losses == 1
+        assert "no such device" in bus.last_error.lower()
+
+        del attempts_s[:]
+        start_s = clock.now_s
+        for step in range(1, 81):  # 4 s of manual time in 0.05 s steps, the interface still missing
+            clock.now_s = start_s + 0.05 * step
+            assert not bus.ensure_open()
+        gaps_s = [b - a for a, b in itertools.pairwise(attempts_s)]
+        # first retry after 0.1 s, doubling, capped at can.reopen_max_s = 0.4 s; an attempt happens at
+        # the first 0.05 s step at or after its time, so each figure may be late by up to one step
+        step_s = 0.05 + 1e-9
+        assert attempts_s[0] - start_s == pytest.approx(0.1, abs=step_s)
+        assert gaps_s == pytest.approx([0.1, 0.2] + [0.4] * (len(gaps_s) - 2), abs=step_s)
+        assert 9 <= len(attempts_s) <= 12
+
+        scratch_vcan.create()
+        clock.now_s += 0.4
+        assert bus.ensure_open() and bus.opens == 2 and bus.last_error is None
+        with can.Bus(interface="socketcan", channel=scratch_vcan.name) as tx:
+            tx.send(frame(7))
+            assert bytes(recv_data(bus).data) == bytes(frame(7).data)
+    finally:
+        bus.close()
+
+
+def test_row3_interface_missing_at_start_waits_and_starts_when_it_appears(scratch_vcan) -> None:
+    scratch_vcan.delete()
+    clock = ManualClock()
+    bus = ManagedBus(Can(channel=scratch_vcan.name), CanIds(), clock=clock)
+    try:
+        assert not bus.ensure_open()
+        assert not bus.is_open and bus.opens == 0
+        assert scratch_vcan.name in bus.last_error and "no such device" in bus.last_error.lower()
+
+        scratch_vcan.create()
+        clock.now_s += 5.0
+        assert bus.ensure_open() and bus.opens == 1 and bus.last_error is None
+        with can.Bus(interface="socketcan", channel=scratch_vcan.name) as tx:
+            tx.send(frame(1))
+            assert bytes(recv_data(bus).data) == bytes(frame(1).data)
+    finally:
+        bus.close()
