@@ -14,6 +14,7 @@ sync:
   produce: true                   # the daemon sends SYNC; false: follow another master's SYNC
   rate_hz: 100                    # Hz, (0, 5000]: SYNC (sampling) rate
   stale_after_s: 0.5              # s, (0, 60]: a node silent this long makes the status `stale`
+  answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete
 
 # Differential drives. wheelbase_m: m, (0, 10]; wheel_radius_m: m, (0, 2]; ticks_per_rev: counts, >0
 robot:   {wheelbase_m: 0.340, wheel_radius_m: 0.075, ticks_per_rev: 8000}

@@ -53,6 +53,9 @@ class Sync:
     produce: bool = key(True, "the daemon sends SYNC; false: follow another master's SYNC")
     rate_hz: float = key(100.0, "SYNC (sampling) rate", unit="Hz", gt=0, le=5000)
     stale_after_s: float = key(0.5, "a node silent this long makes the status `stale`", unit="s", gt=0, le=60)
+    answer_window_s: float = key(0.05, "how long a sample waits for late answers before it is used incomplete "
+                                 "(a longer wait costs latency only for samples with a missing answer)",
+                                 unit="s", gt=0, le=2)
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,12 @@ class CorrectionStats:
 
 
 def _finite(est: Estimate) -> bool:
-    return all(math.isfinite(v) for v in (*est.robot, *est.trailer))
+    """Both poses finite. One sum is one call; a NaN or inf makes the sum non-finite, and only then (or
+    when finite values overflow) are the six values looked at one by one."""
+    r, t = est.robot, est.trailer
+    if math.isfinite(r[0] + r[1] + r[2] + t[0] + t[1] + t[2]):
+        return True
+    return all(math.isfinite(v) for v in (*r, *t))
 
 
 class Pipeline:
@@ -126,9 +131,10 @@ class Pipeline:
         self.sampler = sampler or Sampler()
         self.bus_state = BusStateMonitor()
         self.corrections = CorrectionStats()
-        self.frames_by_id: Counter[int] = Counter()
+        # per-frame counts in plain dicts: a Counter's `+=` costs three times `d[k] = d.get(k, 0) + 1`
+        self.frames_by_id: dict[int, int] = {}
         self.decode_errors: Counter[str] = Counter()
-        self.node_frames: Counter[str] = Counter()  # decoded frames per node, for the stale check
+        self.node_frames: dict[str, int] = {}  # decoded frames per node, for the stale check
         self.empty_samples = 0
         self.nonfinite_estimates = 0
         self.own_sync_echoes = 0
@@ -142,20 +148,21 @@ class Pipeline:
         from ipecd.protocol import Codec
 
         return cls(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=own_sync,
-                   sampler=Sampler.for_rate(cfg.sync.rate_hz))
+                   sampler=Sampler.for_rate(cfg.sync.rate_hz, cfg.sync.answer_window_s))
 
     def on_frame(self, msg: can.Message, stamp: float | None = None) -> list[Estimate]:
         """Feed one received frame; `stamp` defaults to the frame's timestamp."""
-        when = msg.timestamp if stamp is None else stamp
         if msg.is_error_frame:
             self.bus_state.on_error_frame(msg)
             return []
-        self.frames_by_id[msg.arbitration_id] += 1
+        by_id, ident = self.frames_by_id, msg.arbitration_id
+        by_id[ident] = by_id.get(ident, 0) + 1
         try:
             frame = self.codec.decode(msg)
         except ProtocolError as exc:
             self.decode_errors[exc.kind] += 1
             return []
+        when = msg.timestamp if stamp is None else stamp
         if isinstance(frame, SyncFrame):
             if self.own_sync:
                 if frame.counter in self._own_counters:
@@ -163,9 +170,12 @@ class Pipeline:
                 else:
                     self.foreign_syncs += 1
                 return []
-            return self._estimate(self.sampler.on_sync(frame.counter, when))
-        self.node_frames[frame.node] += 1
-        return self._estimate(self.sampler.on_node(frame, when))
+            samples = self.sampler.on_sync(frame.counter, when)
+        else:
+            by_node, node = self.node_frames, frame.node
+            by_node[node] = by_node.get(node, 0) + 1
+            samples = self.sampler.on_node(frame, when)
+        return self._estimate(samples) if samples else []
 
     def on_own_sync(self, counter: int, stamp: float) -> list[Estimate]:
         """The daemon sent this SYNC: it opens a sample exactly as a received one would."""

@@ -48,7 +48,7 @@ CAN_ERR_CRTL_RX_OVERFLOW = 0x01
 def write_config(path: Path, channel: str, endpoint: str) -> Path:
     path.write_text(f"""name: {NAME}
 can: {{interface: socketcan, channel: {channel}}}
-sync: {{rate_hz: {RATE_HZ}, stale_after_s: 2.0}}
+sync: {{rate_hz: {RATE_HZ}, stale_after_s: 2.0, answer_window_s: 1.0}}
 zenoh: {{mode: peer, listen: ["{endpoint}"], connect: [], multicast_scouting: false}}
 """)
     return path
