@@ -42,6 +42,7 @@ import queue
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -92,7 +93,9 @@ class Daemon:
 
         self._stop = threading.Event()
         self._reload_requested = False
-        self._requests: queue.Queue[tuple[Pose2D, queue.Queue[str | Exception]]] = queue.Queue()
+        # set_pose requests from Zenoh threads: deque.append and popleft are atomic, and an empty deque
+        # is one truth test for the loop (a Queue takes a lock and raises Empty on every look)
+        self._requests: deque[tuple[Pose2D, queue.Queue[str | Exception]]] = deque()
         self._link: Any = None
         self._link_error: str | None = None
         self._link_thread: threading.Thread | None = None
@@ -168,7 +171,7 @@ class Daemon:
     def set_pose(self, request: Mapping[str, float]) -> str:
         """The `<p>/set_pose` handler, called on a Zenoh thread: the loop applies it and answers."""
         reply: queue.Queue[str | Exception] = queue.Queue(maxsize=1)
-        self._requests.put((Pose2D(request["x"], request["y"], request["theta"]), reply))
+        self._requests.append((Pose2D(request["x"], request["y"], request["theta"]), reply))
         try:
             answer = reply.get(timeout=SET_POSE_WAIT_S)
         except queue.Empty:
@@ -308,11 +311,8 @@ class Daemon:
             self.unpublished += 1
 
     def _serve_requests(self) -> None:
-        while True:
-            try:
-                new_pose, reply = self._requests.get_nowait()
-            except queue.Empty:
-                return
+        while self._requests:  # only this thread takes from it: non-empty here means popleft succeeds
+            new_pose, reply = self._requests.popleft()
             try:
                 reply.put(self._apply_set_pose(new_pose))
             except (ValueError, IpecdError) as exc:

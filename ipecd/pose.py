@@ -13,9 +13,13 @@ import json
 import math
 from typing import Any
 
+import orjson
+
 from ipecd.core.types import Estimate, Pose2D, Truth
 
 FRAME_ID = "odom"
+# Types orjson would write but json.dumps refuses: handed back to json.dumps, which raises as it always did.
+_ORJSON_STRICT = orjson.OPT_PASSTHROUGH_DATACLASS | orjson.OPT_PASSTHROUGH_DATETIME | orjson.OPT_PASSTHROUGH_SUBCLASS
 
 
 def _pose(p: Pose2D) -> dict[str, float]:
@@ -47,7 +51,21 @@ def truth_message(truth: Truth) -> dict[str, Any]:
 
 
 def dumps(msg: dict[str, Any]) -> str:
-    """One compact JSON line (NaN is never written: a missing value is null)."""
+    """One compact JSON line (NaN is never written: a missing value is null; NaN or inf raises ValueError).
+
+    orjson writes a pose in under a microsecond where json.dumps takes ~13 (float formatting), but it
+    writes NaN and inf as null: so a line with a null in it, and anything orjson refuses, is made
+    again by json.dumps, which raises on NaN and inf exactly as before. Same values either way."""
+    try:
+        out = orjson.dumps(msg, option=_ORJSON_STRICT)
+    except TypeError:
+        return _json_dumps(msg)
+    if b"null" in out:
+        return _json_dumps(msg)
+    return out.decode()
+
+
+def _json_dumps(msg: dict[str, Any]) -> str:
     return json.dumps(msg, separators=(",", ":"), allow_nan=False)
 
 

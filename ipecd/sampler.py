@@ -19,7 +19,9 @@ Rules (protocol v1):
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
+from collections.abc import Container
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -28,6 +30,7 @@ from ipecd.core.types import JointReading, Sample, WheelReading
 NODES = ("robot", "trailer", "joint")
 COUNTER_MODULUS = 256
 _BACKWARDS = COUNTER_MODULUS // 2
+_new = tuple.__new__  # builds a Sample without the NamedTuple constructor's keyword handling (once per sample)
 
 
 class NodeFrameLike(Protocol):
@@ -71,9 +74,6 @@ class _Open:
     stamp: float
     readings: dict[str, Any] = field(default_factory=dict)
 
-    def complete(self) -> bool:
-        return len(self.readings) == len(NODES)
-
 
 class Sampler:
     """Frames in, samples out. `window_syncs`: how many SYNCs a sample waits for its late frames;
@@ -88,13 +88,18 @@ class Sampler:
         self._last_counter: int | None = None
         self._last_seq = -1
         self._open: OrderedDict[int, _Open] = OrderedDict()  # by counter, oldest first
-        self._emitted: OrderedDict[int, tuple[int, frozenset[str]]] = OrderedDict()  # counter -> (seq, nodes)
+        # counter -> (seq, the nodes that answered: the emitted sample's readings, never changed again).
+        # One entry per 8-bit counter at most; one older than recent_syncs is ignored where it is looked
+        # up (a rare late, duplicate or orphan frame) rather than removed on every SYNC.
+        self._emitted: dict[int, tuple[int, Container[str]]] = {}
 
     @classmethod
     def for_rate(cls, rate_hz: float, window_s: float = 0.05) -> Sampler:
         """A sampler whose window is `window_s` of SYNCs at `rate_hz` (at least 3, at most 100): answers
-        delayed by a busy host still make their sample; complete samples leave at once regardless."""
-        window = min(100, max(3, round(window_s * rate_hz)))
+        delayed by a busy host still make their sample; complete samples leave at once regardless.
+        Rounded up, so that the window is never shorter than `window_s` below the cap (100 SYNCs: still
+        20 ms at the highest rate, 5 kHz)."""
+        window = min(100, max(3, math.ceil(window_s * rate_hz - 1e-9)))
         return cls(window_syncs=window, recent_syncs=min(_BACKWARDS - 1, max(32, 2 * window)))
 
     def on_sync(self, counter: int, stamp: float) -> list[Sample]:
@@ -123,7 +128,6 @@ class Sampler:
         self._open[counter] = _Open(seq, counter, stamp)
         while self._open and next(iter(self._open.values())).seq <= seq - self.window_syncs:
             out.append(self._emit(self._open.popitem(last=False)[1]))
-        self._forget_old(seq)
         return out
 
     def on_node(self, frame: NodeFrameLike, stamp: float) -> list[Sample]:
@@ -134,7 +138,7 @@ class Sampler:
         pending = self._open.get(counter)
         if pending is None:
             emitted = self._emitted.get(counter)
-            if emitted is None:
+            if emitted is None or emitted[0] <= self._last_seq - self.recent_syncs:
                 self.stats.orphans += 1
             elif frame.node in emitted[1]:
                 self.stats.duplicates += 1
@@ -146,7 +150,7 @@ class Sampler:
             return []
         self.stats.used += 1
         pending.readings[frame.node] = frame.reading
-        if not pending.complete():
+        if len(pending.readings) != len(NODES):
             return []
         out = []
         while True:
@@ -165,15 +169,13 @@ class Sampler:
         return out
 
     def _emit(self, s: _Open) -> Sample:
-        self.stats.samples += 1
-        if s.complete():
-            self.stats.complete += 1
-        for node in NODES:
-            if node not in s.readings:
-                self.stats.incomplete[node] += 1
-        self._emitted[s.counter] = (s.seq, frozenset(s.readings))
-        return Sample(s.seq, s.stamp, s.readings.get("robot"), s.readings.get("trailer"), s.readings.get("joint"))
-
-    def _forget_old(self, seq: int) -> None:
-        while self._emitted and next(iter(self._emitted.values()))[0] <= seq - self.recent_syncs:
-            self._emitted.popitem(last=False)
+        stats, readings = self.stats, s.readings
+        stats.samples += 1
+        if len(readings) == len(NODES):
+            stats.complete += 1
+        else:
+            for node in NODES:
+                if node not in readings:
+                    stats.incomplete[node] += 1
+        self._emitted[s.counter] = (s.seq, readings)  # s has left _open: nothing adds to readings now
+        return _new(Sample, (s.seq, s.stamp, readings.get("robot"), readings.get("trailer"), readings.get("joint")))
