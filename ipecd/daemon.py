@@ -65,6 +65,7 @@ ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, th
 SET_POSE_WAIT_S = 2.0
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
+DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
 DRAIN_BATCH = 256  # frames taken in one pass of the loop at most
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 
@@ -520,8 +521,14 @@ class Daemon:
 
     def _shutdown(self) -> None:
         self.notifier.stopping("stopping")
+        # No more SYNCs; the answers to those already sent are still on their way: wait for them a
+        # little (never longer than the answer window), so the last samples are used complete.
+        deadline = time.monotonic() + min(self.cfg.sync.answer_window_s, DRAIN_WAIT_S)
         for _ in range(DRAIN_MAX_FRAMES):
-            msg = self.bus.recv(0.0)
+            if not self.bus.is_open:
+                break
+            wait = max(0.0, deadline - time.monotonic()) if self.pipeline.sampler.pending else 0.0
+            msg = self.bus.recv(wait)
             if msg is None:
                 break
             self._on_frame(msg)

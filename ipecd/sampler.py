@@ -159,6 +159,11 @@ class Sampler:
             if oldest is pending:
                 return out
 
+    @property
+    def pending(self) -> int:
+        """Samples still waiting for answers."""
+        return len(self._open)
+
     def flush(self) -> list[Sample]:
         """Emit every open sample (end of a log, shutdown)."""
         return self._close_all()
