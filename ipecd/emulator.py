@@ -28,6 +28,7 @@ COUNTER_MODULUS = 256
 # python-can interfaces that carry a frame with is_error_frame=True to the other readers (docs/emulator.md)
 ERROR_FRAME_INTERFACES = frozenset({"socketcan", "virtual", "udp_multicast"})
 SEND_TIMEOUT_S = 0.001
+RECV_ERROR_BACKOFF_S = 0.05  # a failing receive (link down) is retried this often
 SEND_ATTEMPTS = 3
 IDLE_RECV_S = 0.05
 MIN_SLEEP_S = 150e-6  # a thread wakes up later than this anyway: shorter waits are not slept
@@ -114,6 +115,7 @@ class EmulatorSummary:
     faults: dict[str, int] = field(default_factory=dict)
     send_retries: int = 0
     send_failures: int = 0
+    receive_errors: int = 0  # recv raised (link down): waited out, as a node does
     truths: int = 0
     loops: int = 0
     world_time_s: float = 0.0
@@ -274,6 +276,8 @@ class Emulator:
         return 1 if step >= COUNTER_MODULUS // 2 else step
 
     def _run_follower(self, stop: threading.Event) -> None:
+        import can
+
         from ipecd.errors import ProtocolError
         from ipecd.protocol import SyncFrame
 
@@ -281,7 +285,12 @@ class Emulator:
             timeout = IDLE_RECV_S
             if self._pending:
                 timeout = min(timeout, max(0.0, self._pending[0][0] - time.monotonic()))
-            msg = self.bus.recv(timeout)
+            try:
+                msg = self.bus.recv(timeout)
+            except can.CanError:  # ENETDOWN while the link is down: a real node waits for the bus too
+                self.summary.receive_errors += 1
+                stop.wait(RECV_ERROR_BACKOFF_S)
+                continue
             now = time.monotonic()
             if msg is not None and not msg.is_error_frame and msg.arbitration_id == self.cfg.can.ids.sync:
                 try:
