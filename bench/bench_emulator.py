@@ -1,6 +1,6 @@
 """How fast the emulator produces a run, and how steady its SYNC schedule is in real time.
 
-    /work/venv/bin/python bench/bench_emulator.py
+    python bench/bench_emulator.py
 
 Prints frames per second as fast as possible (speed 0) on a `virtual` bus with and without a candump
 log being written, and, at 100 Hz and 1 kHz in real time, the SYNC send times' deviation from the

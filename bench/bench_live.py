@@ -1,6 +1,6 @@
 """Live daemon: latency, lost samples, capacity, CPU and memory, with every part in its own process.
 
-    /work/venv/bin/python bench/bench_live.py [--short] [--seconds S] [--minutes M] [--rates R,R,...]
+    python bench/bench_live.py [--short] [--seconds S] [--minutes M] [--rates R,R,...]
 
 The set-up is the one a user has, on this host's `udp_multicast` python-can bus (a group address and
 UDP port of its own, so parallel runs do not hear each other):

@@ -1,6 +1,6 @@
 """Replay throughput: `ipecd replay` against the cost of reading the log, and against a naive pipeline.
 
-    /work/venv/bin/python bench/bench_replay.py [--short] [--repeat N]
+    python bench/bench_replay.py [--short] [--repeat N]
 
 One seeded emulator log (`random-50m` driven 7 times, 310 620 frames, written by
 `ipecd emulate --interface virtual --sync --speed 0 --record`; `--short`: `paper-square` once,

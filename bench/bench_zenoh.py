@@ -1,7 +1,7 @@
 """Zenoh adapter figures: put cost per pose, and publish -> subscriber-process latency at 100 Hz and 1 kHz;
 then the put stall a stalled subscriber causes with DROP (ipecd's publisher) versus BLOCK.
 
-    /work/venv/bin/python bench/bench_zenoh.py [--seconds 3]
+    python bench/bench_zenoh.py [--seconds 3]
 
 Two peers on 127.0.0.1 (multicast scouting off); the subscriber is a separate process. Latency uses
 CLOCK_MONOTONIC, which is shared by all processes of one host.
