@@ -42,7 +42,7 @@ CAN_ERR_CRTL_TX_OVERFLOW = 0x02
 CAN_ERR_CRTL_WARNING = 0x04 | 0x08
 CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
-_OWN_SYNC_MEMORY = 8
+_OWN_SYNC_MEMORY = 100  # own SYNCs echoed back this late (in SYNCs) are still known; < 128
 
 
 class Estimator(Protocol):

@@ -145,6 +145,19 @@ def test_plausibility_gate_uses_seq_times_the_period_when_stamps_are_missing():
         1600 * per_count, abs=1e-12)
 
 
+def test_sync_jitter_never_makes_a_normal_delta_implausible():
+    # a SYNC sent 9 ms late, the next one on time: stamps 1 ms apart, but the wheel moved for a period.
+    # 23.6 mm in a period is 2.4 m/s at 100 Hz (under 3 m/s); over 1 ms it would look like 24 m/s.
+    est = make_estimator(CFG, "dead-reckoning")
+    stamps = [0.010, 0.029, 0.030, 0.040]
+    for k, (stamp, c) in enumerate(zip(stamps, [0, 400, 800, 1200], strict=True)):
+        est.step(Sample(k + 1, stamp, WheelReading(c, c), None, None))
+    assert est.stats.rejected_deltas == 0
+    # a corrupt count is still caught: 200000 counts (11.8 m) in one period
+    est.step(Sample(5, 0.050, WheelReading(201200, 201200), None, None))
+    assert est.stats.rejected_deltas == 2
+
+
 def test_implausible_hitch_angle_jump_is_not_used(square):
     samples, truth = split(square)
     corrupt = [s._replace(joint=JointReading((s.joint.angle_raw + 4000) % 16384)) if s.seq == 900 else s

@@ -2,7 +2,9 @@
 
 Time comes only from `sample.stamp`. A stamp that does not advance (missing, zero, or out of order)
 is replaced by the last good time plus the seq difference times the nominal SYNC period, so the
-plausibility gate always has a positive dt and a replayed log with bad stamps still runs.
+plausibility gate always has a positive dt and a replayed log with bad stamps still runs; and the
+clock never advances by less than that nominal period per SYNC, so that SYNC jitter (a late SYNC,
+then one on time) never makes a normal delta look implausible. The clock feeds only the gates.
 """
 
 from __future__ import annotations
@@ -59,7 +61,9 @@ class EstimatorBase:
         if self._t is None:
             t = stamp if stamp > 0.0 else sample.seq * self._period_s
         elif stamp > self._last_stamp and stamp > 0.0:
-            t = stamp
+            # never less than the nominal period per SYNC: a SYNC sent late and the next on time must
+            # not make a normal wheel delta look implausible (the clock only feeds the gates)
+            t = max(stamp, self._t + (sample.seq - self._seq) * self._period_s)
         else:
             t = self._t + max(sample.seq - self._seq, 1) * self._period_s
         if stamp > self._last_stamp:
