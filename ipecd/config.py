@@ -92,8 +92,8 @@ class Zenoh:
     connect: list[str] = key([], "endpoints to connect to, e.g. tcp/192.0.2.1:7447")
     listen: list[str] = key([], "endpoints to listen on")
     multicast_scouting: bool = key(True, "discover peers by UDP multicast")
-    config_file: str | None = key(None, "a full Zenoh JSON5 config file; the keys above that differ from their defaults "
-                                   "are applied on top")
+    config_file: str | None = key(None, "a full Zenoh JSON5 config file; the keys above that differ from "
+                                        "their defaults are applied on top")
 
 
 @dataclass(frozen=True)
