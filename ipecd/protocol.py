@@ -261,7 +261,7 @@ class Codec:
         self.layouts: dict[str, Layout] = {role: _layout(path, db, role, fid) for role, fid in by_role.items()}
         self.ids: frozenset[int] = frozenset(by_role.values())
         self.joint_bits = joint_bits
-        builders = {
+        builders: dict[str, Callable[[int], SyncFrame | NodeFrame]] = {
             "sync": _sync_decoder(self.layouts["sync"]),
             "robot": _wheels_decoder(self.layouts["robot"]),
             "trailer": _wheels_decoder(self.layouts["trailer"]),
