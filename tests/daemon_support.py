@@ -17,6 +17,18 @@ from ipecd.protocol import Codec, SyncFrame
 M_PER_TICK = 2 * math.pi * 0.075 / 8000
 TICKS_PER_SAMPLE = 100
 
+# a short drive (about 4 s) with bumps, for the tests that run the emulator as a process
+SCENARIO = """\
+seed: 3
+path:
+  - straight: 1.5
+  - arc: {radius_m: 1.0, angle_deg: 90}
+  - straight: 1.0
+speed: {cruise_mps: 0.8, accel_mps2: 0.8, hold_start_s: 0.3, hold_end_s: 0.3}
+bumps:
+  robot_left: [{every_m: 0.5, start_m: 0.25, height_m: 0.010}]
+"""
+
 
 class Nodes:
     """The three encoder nodes, driving straight: at the SYNC of sample n both robot and trailer wheels

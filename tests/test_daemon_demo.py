@@ -6,16 +6,7 @@ import re
 import subprocess
 import sys
 
-SCENARIO = """\
-seed: 3
-path:
-  - straight: 1.5
-  - arc: {radius_m: 1.0, angle_deg: 90}
-  - straight: 1.0
-speed: {cruise_mps: 0.8, accel_mps2: 0.8, hold_start_s: 0.3, hold_end_s: 0.3}
-bumps:
-  robot_left: [{every_m: 0.5, start_m: 0.25, height_m: 0.010}]
-"""
+from daemon_support import SCENARIO
 
 
 def demo(*args: str) -> subprocess.CompletedProcess:

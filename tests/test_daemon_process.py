@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber
+from daemon_support import M_PER_TICK, SCENARIO, TICKS_PER_SAMPLE, Nodes, Subscriber
 
 from ipecd import state_file
 
@@ -164,16 +164,6 @@ def test_sigkill_then_restart_with_resume_continues_from_the_saved_pose(tmp_path
         assert p["robot"]["y"] == pytest.approx(saved["robot"]["y"], abs=1e-9)
 
 
-SCENARIO = """\
-seed: 3
-path:
-  - straight: 1.5
-  - arc: {radius_m: 1.0, angle_deg: 90}
-  - straight: 1.0
-speed: {cruise_mps: 0.8, accel_mps2: 0.8, hold_start_s: 0.3, hold_end_s: 0.3}
-bumps:
-  robot_left: [{every_m: 0.5, start_m: 0.25, height_m: 0.010}]
-"""
 
 
 @pytest.mark.slow
