@@ -9,12 +9,14 @@ measures frames per CPU-second (CPU time of this process, best of N: the machine
 time says more about the neighbours than about the code) of:
 
 - `LogReader loop`: `for msg in can.LogReader(path): pass`, the cost of reading the file alone;
+- `ipecd.candump_log loop`: the same file through ipecd's own candump reader, which `ipecd replay`
+  uses for `.log` files (python-can's reader for every other format);
 - `ipecd replay`: the function the subcommand runs (`ipecd.cli.replay.replay`: the daemon's
   Pipeline, the estimator, one pose JSON line per sample written to a file);
 - `naive`: what a user might write by hand: `db.decode_message` per frame, samples grouped by SYNC
   counter in dicts, then the same estimator and the same JSON lines;
 
-and the stages in between (decode only, + sampler, + estimator), so that the cost of each layer is
+and the stages in between (on ipecd's reader: decode only, + sampler, + estimator), so that the cost of each layer is
 the difference of two rows; then `ipecd replay` once as a subprocess, start-up included. (The
 estimator's own cost per step is bench/bench_estimator.py's.)
 
@@ -90,16 +92,27 @@ def bare_loop(path: Path, out: Path) -> Run:
     return run
 
 
-def decode_only(path: Path, out: Path) -> Run:
-    import can
+def fast_loop(path: Path, out: Path) -> Run:
+    from ipecd import candump_log
 
+    def run() -> int:
+        frames = 0
+        for _frame in candump_log.frames(path):
+            frames += 1
+        return frames
+
+    return run
+
+
+def decode_only(path: Path, out: Path) -> Run:
+    from ipecd import candump_log
     from ipecd.protocol import Codec
 
     decode = Codec().decode
 
     def run() -> int:
         frames = 0
-        for msg in can.LogReader(str(path)):
+        for msg in candump_log.frames(path):
             decode(msg)
             frames += 1
         return frames
@@ -108,8 +121,7 @@ def decode_only(path: Path, out: Path) -> Run:
 
 
 def decode_and_sample(path: Path, out: Path) -> Run:
-    import can
-
+    from ipecd import candump_log
     from ipecd.protocol import Codec, SyncFrame
     from ipecd.sampler import Sampler
 
@@ -118,7 +130,7 @@ def decode_and_sample(path: Path, out: Path) -> Run:
 
     def run() -> int:
         frames = 0
-        for msg in can.LogReader(str(path)):
+        for msg in candump_log.frames(path):
             frame = decode(msg)
             if isinstance(frame, SyncFrame):
                 sampler.on_sync(frame.counter, msg.timestamp)
@@ -131,9 +143,7 @@ def decode_and_sample(path: Path, out: Path) -> Run:
 
 
 def pipeline_only(path: Path, out: Path) -> Run:
-    import can
-
-    from ipecd import config
+    from ipecd import candump_log, config
     from ipecd.core import make_estimator
     from ipecd.pipeline import Pipeline
     from ipecd.protocol import Codec
@@ -144,7 +154,7 @@ def pipeline_only(path: Path, out: Path) -> Run:
 
     def run() -> int:
         frames = 0
-        for msg in can.LogReader(str(path)):
+        for msg in candump_log.frames(path):
             pipeline.on_frame(msg)
             frames += 1
         pipeline.flush()
@@ -155,10 +165,8 @@ def pipeline_only(path: Path, out: Path) -> Run:
 
 def ipecd_replay(path: Path, out: Path) -> Run:
     """Exactly what `ipecd replay LOG --output FILE` runs after parsing its arguments."""
-    import can
-
     from ipecd import config
-    from ipecd.cli.replay import replay
+    from ipecd.cli.replay import Log, replay
     from ipecd.core import make_estimator
     from ipecd.pipeline import Pipeline
     from ipecd.protocol import Codec
@@ -168,10 +176,10 @@ def ipecd_replay(path: Path, out: Path) -> Run:
     pipeline = Pipeline(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=False)
 
     def run() -> int:
-        reader = can.LogReader(str(path))
+        log = Log(str(path))  # a candump .log: ipecd.candump_log, as the command reads it
         with out.open("w", encoding="utf-8") as sink:
-            frames, _poses = replay(reader, pipeline, sink)
-        reader.stop()
+            frames, _poses = replay(log.frames, pipeline, sink)
+        log.close()
         return frames
 
     return run
@@ -229,6 +237,7 @@ def naive(path: Path, out: Path) -> Run:
 
 CONTENDERS: list[tuple[str, Callable[[Path, Path], Run]]] = [
     ("LogReader loop", bare_loop),
+    ("ipecd.candump_log loop", fast_loop),
     ("  + Codec.decode", decode_only),
     ("  + Sampler", decode_and_sample),
     ("  + estimator (Pipeline)", pipeline_only),

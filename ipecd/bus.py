@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from ipecd.config import Can, CanIds
 from ipecd.errors import BusError, ConfigError
+from ipecd.rx import PythonCanReader, SocketReader, reader_for
 
 if TYPE_CHECKING:
     import can
@@ -92,6 +93,7 @@ class ManagedBus:
         self._clock = clock
         self._opener = opener
         self._bus: Any = None
+        self._reader: SocketReader | PythonCanReader | None = None
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -100,6 +102,7 @@ class ManagedBus:
         self.losses = 0
         self.send_retries = 0
         self.send_dropped = 0
+        self._undecodable_before = 0  # counted by readers of earlier opens
 
     @property
     def is_open(self) -> bool:
@@ -125,6 +128,7 @@ class ManagedBus:
             self._next_attempt = now + self._backoff_s
             self._backoff_s = min(2 * self._backoff_s, self._cfg.reopen_max_s)
             return False
+        self._reader = reader_for(self._bus, self._cfg.interface)
         self.opens += 1
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -132,18 +136,29 @@ class ManagedBus:
         log.info("CAN %s %s open", self._cfg.interface, self._cfg.channel)
         return True
 
-    def recv(self, timeout_s: float) -> can.Message | None:
-        """One frame, or None after `timeout_s` (at once if the bus is not open: the caller waits)."""
-        if self._bus is None:
-            return None
+    def recv(self, timeout_s: float) -> Any:
+        """One frame (a `can.Message` or an `ipecd.rx.Frame`), or None after `timeout_s` (at once if
+        the bus is not open: the caller waits)."""
+        frames = self.recv_batch(timeout_s, 1)
+        return frames[0] if frames else None
+
+    def recv_batch(self, timeout_s: float, limit: int) -> list[Any]:
+        """The frames queued now (at most `limit`), waiting up to `timeout_s` if there are none."""
+        if self._reader is None:
+            return []
         try:
-            msg = self._bus.recv(timeout_s)
+            frames = self._reader.read(timeout_s, limit)
         except Exception as exc:  # python-can backends raise CanError, OSError or their own: all a bus fault
             self._fault("receive", exc)
-            return None
-        if msg is not None:
+            return []
+        if frames:
             self.link_down = False
-        return msg
+        return frames
+
+    @property
+    def undecodable(self) -> int:
+        """Datagrams on a udp_multicast bus that were not CAN frames (ipecd.rx)."""
+        return self._undecodable_before + (self._reader.undecodable if self._reader is not None else 0)
 
     def send(self, msg: can.Message, budget_s: float) -> bool:
         """Send, retrying a full queue for at most `budget_s`; False if the frame was not sent."""
@@ -167,6 +182,10 @@ class ManagedBus:
             return True
 
     def close(self) -> None:
+        if self._reader is not None:
+            self._undecodable_before += self._reader.undecodable
+            self._reader.close()
+            self._reader = None
         if self._bus is not None:
             bus, self._bus = self._bus, None
             try:

@@ -48,6 +48,7 @@ from typing import Any
 
 from ipecd import health, hot_reload, pose, state_file
 from ipecd.bus import ManagedBus
+from ipecd.coalesce import AnswerCoalescer
 from ipecd.config import Config
 from ipecd.core.geometry import trailer_from_robot
 from ipecd.core.types import Estimate, Pose2D
@@ -66,7 +67,7 @@ SET_POSE_WAIT_S = 2.0
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
-DRAIN_BATCH = 256  # frames taken in one pass of the loop at most
+RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 
 
@@ -124,6 +125,8 @@ class Daemon:
         self._sync_start: float | None = None
         self._next_link_probe = 0.0
         self._period_s = 1.0 / cfg.sync.rate_hz
+        self._coalescer = AnswerCoalescer(self._period_s)
+        self._hold_until = 0.0  # after an own SYNC: the bus is not watched before this (ipecd.coalesce)
 
         self._started = time.monotonic()
         self._stale_watch = health.StaleWatch(NODES)
@@ -196,6 +199,9 @@ class Daemon:
             if self.cfg.sync.produce and (self._link is not None or now - self._started > ZENOH_START_GRACE_S):
                 self._produce_sync(now)  # once poses can go out, so that every SYNC'd sample is published
             wait = self._wait_s(now)
+            if now < self._hold_until and wait > 0.0:
+                time.sleep(min(self._hold_until - now, wait))
+                wait = 0.0
             if self.bus.is_open:
                 ok = self._receive(wait, now + wait)
             else:
@@ -212,19 +218,17 @@ class Daemon:
         return ok
 
     def _receive(self, wait_s: float, until: float) -> bool:
-        """Wait up to `wait_s` for a frame, then take every frame already queued until `until` (the
-        next SYNC): a backlog is worked off before the next SYNC opens another sample."""
-        msg = self.bus.recv(wait_s)
-        if msg is None:
-            return True
-        ok = self._on_frame(msg)
-        for _ in range(DRAIN_BATCH - 1):
-            if time.monotonic() >= until:
+        """Wait up to `wait_s` for frames, then take every frame already queued until `until` (the
+        next SYNC): a backlog is worked off before the next SYNC opens another sample. Frames come
+        in batches of RECV_BATCH, so that a deep backlog is checked against `until` often."""
+        ok = True
+        frames = self.bus.recv_batch(wait_s, RECV_BATCH)
+        while frames:
+            for msg in frames:
+                ok = self._on_frame(msg) and ok
+            if len(frames) < RECV_BATCH or time.monotonic() >= until:
                 break
-            msg = self.bus.recv(0.0)
-            if msg is None:
-                break
-            ok = self._on_frame(msg) and ok
+            frames = self.bus.recv_batch(0.0, RECV_BATCH)
         return ok
 
     def _housekeeping(self, now: float) -> None:
@@ -269,6 +273,7 @@ class Daemon:
             self.sync_send_failed += 1
             return
         self.sync_sent += 1
+        self._hold_until = now + self._coalescer.hold_s
         t0 = time.perf_counter()
         estimates = self.pipeline.on_own_sync(self._sync_counter, time.time())
         self._sync_counter = (self._sync_counter + 1) % 256
@@ -286,6 +291,8 @@ class Daemon:
             return False
         if estimates:
             self._publish_all(estimates, t0)
+            if self.cfg.sync.produce:
+                self._coalescer.add(msg.timestamp - estimates[-1].stamp)
         return True
 
     def _publish_all(self, estimates: list[Estimate], t0: float) -> None:
@@ -376,7 +383,7 @@ class Daemon:
             "bus": {**counters.pop("bus"), "interface": self.cfg.can.interface, "channel": self.cfg.can.channel,
                     "open": self.bus.is_open, "link_down": self.bus.link_down, "last_error": self.bus.last_error,
                     "opens": self.bus.opens, "losses": self.bus.losses, "send_retries": self.bus.send_retries,
-                    "send_dropped": self.bus.send_dropped},
+                    "send_dropped": self.bus.send_dropped, "undecodable": self.bus.undecodable},
             "rejected_deltas": health.rejected_deltas(counters["estimator"]),
             "corrections": counters.pop("corrections"),
             "latency_ms": self.latency.as_dict(),

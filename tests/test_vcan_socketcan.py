@@ -9,6 +9,7 @@ from __future__ import annotations
 import errno
 import socket
 import struct
+from typing import Any
 
 import can
 import pytest
@@ -143,3 +144,46 @@ def test_fd_frames_reach_only_fd_sockets_and_are_rejected_by_the_decoder(vcanfd_
     for msg in fd_seen[:2]:
         with pytest.raises(FdFrame):
             codec.decode(msg)
+
+
+def _read_all(reader: Any, n: int) -> list[Any]:
+    got: list[Any] = []
+    while len(got) < n:
+        more = reader.read(FIRST_FRAME_TIMEOUT_S, 100)
+        if not more:
+            break
+        got += more
+    return got
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_the_fast_reader_sees_what_python_can_recv_sees(vcan_channel: str, vcanfd_channel: str, fd: bool) -> None:
+    """ipecd.rx reads the socket of python-can's bus itself: same frames, flags and kernel stamps."""
+    from ipecd.rx import Frame, SocketReader, reader_for
+
+    channel = vcanfd_channel if fd else vcan_channel
+    sent = [std(0x181, bytes(range(8))), std(0x080, b"\x05"),
+            can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True),
+            std(0x183, b"", is_remote_frame=True, dlc=4)]
+    if fd:
+        sent.append(std(0x182, bytes(range(12)), is_fd=True))
+    with can.Bus(interface="socketcan", channel=channel, fd=fd) as tx, \
+            can.Bus(interface="socketcan", channel=channel, fd=fd) as slow_bus, \
+            can.Bus(interface="socketcan", channel=channel, fd=fd) as fast_bus:
+        reader = reader_for(fast_bus, "socketcan")
+        assert isinstance(reader, SocketReader)
+        try:
+            for msg in sent:
+                tx.send(msg)
+            raw_send(channel, CAN_ERR_FLAG | CAN_ERR_BUSOFF, bytes(8))
+            slow = drain(slow_bus)
+            fast = _read_all(reader, len(sent) + 1)
+        finally:
+            reader.close()
+    assert len(slow) == len(sent) + 1
+    assert all(isinstance(f, Frame) for f in fast)
+    assert [(f.arbitration_id, f.is_extended_id, f.is_remote_frame, f.is_error_frame, f.is_fd) for f in fast] == \
+           [(m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_error_frame, m.is_fd) for m in slow]
+    assert [bytes(f.data) for f in fast if not f.is_remote_frame] == \
+           [bytes(m.data) for m in slow if not m.is_remote_frame]
+    assert [f.timestamp for f in fast] == pytest.approx([m.timestamp for m in slow], abs=0.05)

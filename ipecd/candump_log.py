@@ -1,0 +1,77 @@
+"""candump `-L` logs read fast: what `ipecd replay` reads when the log is a `.log` file.
+
+python-can's `CanutilsLogReader` costs ~3.6 µs per line: a `can.Message` built and checked per
+frame, the data parsed two hex digits at a time. That is more than the decoder, the sampler and a
+quarter of the estimator together, and replay's target is to cost no more than twice reading the
+file. This reader parses the same lines into `ipecd.rx.Frame`s (split, `int(id, 16)`,
+`bytes.fromhex`) at ~1 µs. tests/test_candump_log.py checks it against `can.LogReader` on the
+emulator's logs and on every frame kind.
+
+The format, one frame per line (candump -L, and python-can's writer):
+    (1700000000.123456) can0 181#0011223344556677        classic data frame, 3 hex digits: 11-bit
+    (...) can0 1ABCDE00#0102                              8 hex digits: 29-bit identifier
+    (...) can0 183#R  /  183#R4                           remote frame (with its DLC)
+    (...) can0 182##1<hex>                                CAN FD, flags digit (BRS 1, ESI 2)
+    (...) can0 20000004#0004000000000000                  error frame: CAN_ERR_FLAG in the identifier
+with an optional trailing direction `T` or `R` (python-can's writer adds it).
+
+One choice differs from python-can, on purpose: an identifier with CAN_ERR_FLAG is an error frame
+whatever its class bits, with its class as `arbitration_id` and its data, as SocketCAN delivers it
+live (ipecd.rx) and as candump writes it. python-can reads only the bus-error class as an error
+frame (and drops class and data) and every other class as an extended data frame, so a controller
+or bus-off report recorded by candump would replay as a stranger frame rather than as what it was.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from ipecd.errors import IpecdError
+from ipecd.rx import CAN_EFF_MASK, CAN_ERR_FLAG, Frame
+
+_new = tuple.__new__
+
+
+class CandumpFormatError(IpecdError):
+    """A line of a candump log that is not a frame."""
+
+
+def frames(path: str | Path) -> Iterator[Frame]:
+    """Every frame of the log, in order; CandumpFormatError names the first line that is not one."""
+    number, line = 0, ""
+    with open(path, encoding="ascii", errors="replace") as lines:
+        try:
+            for number, line in enumerate(lines, 1):  # noqa: B007 (the number is for the error below)
+                parts = line.split()
+                if not parts:
+                    continue
+                stamp, ident, payload = parts[0], *parts[2].split("#", 1)
+                if stamp[0] != "(" or stamp[-1] != ")" or len(parts) > 4:
+                    raise ValueError("expected '(seconds) interface id#data [T|R]'")
+                if len(ident) == 3 and payload[:1] not in _SPECIAL:  # the common case: classic, 11-bit, data
+                    yield _new(Frame, (float(stamp[1:-1]), int(ident, 16), bytes.fromhex(payload),
+                                       False, False, False, False))
+                else:
+                    yield _other(float(stamp[1:-1]), ident, payload)
+        except (ValueError, IndexError) as exc:
+            raise CandumpFormatError(f"{path}:{number}: not a candump -L frame: {line.strip()[:80]!r} "
+                                     f"({exc})") from None
+
+
+_SPECIAL = ("#", "R", "r")
+
+
+def _other(stamp: float, ident: str, payload: str) -> Frame:
+    """A frame of another kind than a classic 11-bit data frame."""
+    can_id = int(ident, 16)
+    extended = len(ident) > 3
+    if payload[:1] == "#":  # CAN FD: a flags digit, then the data
+        int(payload[1], 16)
+        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, bytes.fromhex(payload[2:]), extended, False, False, True))
+    if payload[:1] in ("R", "r"):
+        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, b"", extended, True, False, False))
+    data = bytes.fromhex(payload)
+    if extended and can_id & CAN_ERR_FLAG:
+        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, False, False, True, False))
+    return _new(Frame, (stamp, can_id, data, extended, False, False, False))

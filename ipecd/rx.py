@@ -1,0 +1,167 @@
+"""Frames straight from the bus's socket, many per wake-up: the live path's receive side.
+
+python-can's `bus.recv()` costs ~15 µs of CPU per frame on socketcan and udp_multicast: a `select`
+before every read (also when frames are already queued), a `can.Message` built and validated, a
+log call. At 1 kHz that is 60 ms of CPU per second for four frames per sample, more than the
+estimator. The bus object is still python-can's (it opens the socket, sets the filters and the
+receive timestamps, sends); this module only reads, from a duplicate of the bus's file descriptor
+(`bus.fileno()`, public API): one `select` when nothing is queued, then `recvmsg(MSG_DONTWAIT)`
+until the queue is empty, each frame a `Frame` tuple with the attribute names of `can.Message`
+that the codec and pipeline read.
+
+What each socket carries, parsed as python-can parses it (tests/test_rx.py checks that both give
+the same frames):
+- socketcan: `struct can_frame` (16 bytes) or `struct canfd_frame` (72 bytes), the receive time in
+  an SO_TIMESTAMPNS control message;
+- udp_multicast: one msgpack map per datagram (python-can's `pack_message`), stamped with the
+  receive time like python-can does. A datagram that is not such a map is not a frame: it is
+  counted in `undecodable` and skipped, where python-can would raise out of `recv`.
+Other interfaces (virtual, vendor adapters) have no socket to read: `reader_for` returns a reader
+that calls `bus.recv()`, and the frames are `can.Message`s.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import socket
+import struct
+import time
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+if TYPE_CHECKING:
+    import can
+
+log = logging.getLogger(__name__)
+
+SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; not exported by the socket module
+CAN_MTU = 16
+CANFD_MTU = 72
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+CAN_SFF_MASK = 0x7FF
+_CAN_HEAD = struct.Struct("=IB")  # can_id, len (can_dlc)
+_TIMESPEC = struct.Struct("@ll")
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+DATAGRAM_MAX = 2048  # a msgpack'd CAN FD frame is ~250 bytes
+
+
+class Frame(NamedTuple):
+    """One received frame: the `can.Message` attributes the codec and the pipeline read."""
+
+    timestamp: float
+    arbitration_id: int
+    data: bytes
+    is_extended_id: bool = False
+    is_remote_frame: bool = False
+    is_error_frame: bool = False
+    is_fd: bool = False
+
+
+_new = tuple.__new__  # a NamedTuple built without its Python-level __new__: a third of the cost
+
+
+def _stamp(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            seconds, nanoseconds = _TIMESPEC.unpack_from(payload)
+            return seconds + nanoseconds * 1e-9
+    return None
+
+
+def parse_can_frame(raw: bytes, stamp: float) -> Frame:
+    """A `struct can_frame` or `struct canfd_frame` as SocketCAN delivers it."""
+    can_id, length = _CAN_HEAD.unpack_from(raw)
+    extended = bool(can_id & CAN_EFF_FLAG)
+    return _new(Frame, (stamp, can_id & (CAN_EFF_MASK if extended else CAN_SFF_MASK), raw[8:8 + length],
+                        extended, bool(can_id & CAN_RTR_FLAG), bool(can_id & CAN_ERR_FLAG), len(raw) == CANFD_MTU))
+
+
+class SocketReader:
+    """Reads a socket-based python-can bus through a duplicate of its descriptor."""
+
+    def __init__(self, bus: can.BusABC, kind: str) -> None:
+        self._sock = socket.socket(fileno=os.dup(bus.fileno()))
+        self._fd = self._sock.fileno()
+        self._kind = kind
+        self._size = CANFD_MTU if kind == "socketcan" else DATAGRAM_MAX
+        self.undecodable = 0
+        if kind == "udp_multicast":
+            import msgpack
+
+            self._unpack = msgpack.unpackb
+
+    def read(self, timeout_s: float, limit: int) -> list[Any]:
+        """The frames queued now, at most `limit`; if none, wait up to `timeout_s` for the first.
+        OSError (ENETDOWN, ENODEV, ...) goes to the caller as python-can's would."""
+        recvmsg, size, flags = self._sock.recvmsg, self._size, socket.MSG_DONTWAIT
+        out: list[Any] = []
+        while len(out) < limit:
+            try:
+                raw, ancillary, _, _ = recvmsg(size, _ANCILLARY, flags)
+            except BlockingIOError:
+                if out or timeout_s <= 0.0:
+                    break
+                ready, _, _ = select.select((self._fd,), (), (), timeout_s)
+                if not ready:
+                    break
+                timeout_s = 0.0  # one wait per call; a wake-up without a frame ends it
+                continue
+            frame = self._frame(raw, ancillary)
+            if frame is not None:
+                out.append(frame)
+        return out
+
+    def _frame(self, raw: bytes, ancillary: list[tuple[int, int, bytes]]) -> Frame | None:
+        stamp = _stamp(ancillary) or time.time()
+        if self._kind == "socketcan":
+            return parse_can_frame(raw, stamp)
+        try:
+            m = self._unpack(raw)
+            return _new(Frame, (stamp, m["arbitration_id"], m["data"], m["is_extended_id"], m["is_remote_frame"],
+                                m["is_error_frame"], m["is_fd"]))
+        except Exception as exc:  # msgpack raises several types; none of them is a CAN frame
+            self.undecodable += 1
+            if self.undecodable & (self.undecodable - 1) == 0:
+                log.warning("a datagram that is not a python-can udp_multicast frame (%d so far): %s: %r",
+                            self.undecodable, exc, raw[:32])
+            return None
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class PythonCanReader:
+    """Any other python-can bus: one `bus.recv()` per frame, waiting only for the first."""
+
+    undecodable = 0
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self._recv = bus.recv
+
+    def read(self, timeout_s: float, limit: int) -> list[Any]:
+        out: list[Any] = []
+        msg = self._recv(timeout_s)
+        while msg is not None:
+            out.append(msg)
+            if len(out) >= limit:
+                break
+            msg = self._recv(0.0)
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+def reader_for(bus: Any, interface: str) -> SocketReader | PythonCanReader:
+    """The fastest reader this bus allows: its socket for socketcan and udp_multicast, else recv()."""
+    if interface in ("socketcan", "udp_multicast"):
+        try:
+            if bus.fileno() >= 0:
+                return SocketReader(bus, interface)
+        except (NotImplementedError, OSError, AttributeError) as exc:  # a stand-in bus in tests, or no socket
+            log.debug("no socket to read on %s, using recv(): %s", interface, exc)
+    return PythonCanReader(bus)

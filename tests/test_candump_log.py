@@ -1,0 +1,108 @@
+"""ipecd.candump_log reads candump -L logs into the frames python-can's LogReader gives (4x faster).
+
+Checked on the emulator's own recording of a fault scenario (garbage frames included), on a
+hand-written log with every frame kind candump writes, and on lines that are not frames.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from ipecd import candump_log
+from ipecd.cli.replay import LogReadError, replay
+
+FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd")
+
+
+def as_tuple(m: Any) -> tuple[Any, ...]:
+    return (*(getattr(m, k) for k in FIELDS), b"" if m.is_remote_frame else bytes(m.data))
+
+
+def test_an_emulator_recording_reads_as_python_can_reads_it(tmp_path: Path) -> None:
+    log = tmp_path / "faults.log"
+    done = subprocess.run([sys.executable, "-m", "ipecd", "emulate", "--interface", "virtual", "--iface",
+                           f"candump-{tmp_path.name}", "--sync", "--speed", "0", "--scenario", "fault-mixed",
+                           "--record", str(log), "--no-zenoh"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    ours = list(candump_log.frames(log))
+    theirs = list(can.LogReader(str(log)))
+    assert len(ours) > 1000
+    # error frames: both see an error frame at the same time (python-can's writer keeps only the
+    # bus-error class and python-can's reader drops the data; see the error frame test below)
+    assert [(f.timestamp, f.is_error_frame) for f in ours] == [(m.timestamp, m.is_error_frame) for m in theirs]
+    assert sum(f.is_error_frame for f in ours) > 5
+    assert [as_tuple(f) for f in ours if not f.is_error_frame] == [as_tuple(m) for m in theirs if not m.is_error_frame]
+
+
+HAND_WRITTEN = """\
+(1700000000.000001) can0 080#07
+(1700000000.000002) can0 181#0011223344556677 R
+
+(1700000000.000003) vcan0 1ABCDE00#0102 T
+(1700000000.000004) can0 183#R
+(1700000000.000005) can0 183#R4
+(1700000000.000006) can0 182##1000102030405060708090A0B
+(1700000000.000007) can0 182##3
+(1700000000.000008) can0 184#
+"""
+
+
+def test_every_frame_kind_reads_as_python_can_reads_it(tmp_path: Path) -> None:
+    log = tmp_path / "kinds.log"
+    log.write_text(HAND_WRITTEN)
+    ours = [as_tuple(f) for f in candump_log.frames(log)]
+    assert ours == [as_tuple(m) for m in can.LogReader(str(log))]
+    assert [(f[1], f[2], f[3], f[5]) for f in ours] == [
+        (0x080, False, False, False), (0x181, False, False, False), (0x1ABCDE00, True, False, False),
+        (0x183, False, True, False), (0x183, False, True, False), (0x182, False, False, True),
+        (0x182, False, False, True), (0x184, False, False, False)]
+    assert ours[5][-1] == bytes(range(12)) and ours[7][-1] == b""
+
+
+def test_an_error_frame_keeps_its_class_and_data_as_socketcan_delivers_it(tmp_path: Path) -> None:
+    """The one deliberate difference from python-can (see the module docstring)."""
+    log = tmp_path / "errors.log"
+    log.write_text("(1.000000) can0 20000004#0004000000000000\n(2.000000) can0 20000040#0000000000000000\n")
+    ours = list(candump_log.frames(log))
+    assert [(f.is_error_frame, f.arbitration_id, f.is_extended_id, f.data[1]) for f in ours] == [
+        (True, 0x004, False, 0x04), (True, 0x040, False, 0x00)]
+    theirs = list(can.LogReader(str(log)))
+    assert [m.is_error_frame for m in theirs] == [False, False]  # python-can: extended data frames
+
+
+@pytest.mark.parametrize("line", [
+    "(1.0) can0 181#00112233445566",  # fine: the line after it is the bad one
+])
+@pytest.mark.parametrize("bad", [
+    "1.000000 can0 181#00", "(1.0) can0 18100", "(x) can0 181#00", "(1.0) can0 181#0G", "(1.0) can0 XYZ#00",
+    "(1.0) can0 181#00 T extra", "(1.0)", "(1.0) can0 182##",
+])
+def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: str, bad: str) -> None:
+    log = tmp_path / "bad.log"
+    log.write_text(f"{line}\n{bad}\n{line}\n")
+    frames = candump_log.frames(log)
+    assert next(frames).arbitration_id == 0x181
+    with pytest.raises(candump_log.CandumpFormatError, match=r"bad\.log:2: not a candump -L frame"):
+        next(frames)
+
+
+def test_replay_writes_the_poses_before_a_bad_line_and_then_stops_with_its_number(tmp_path: Path) -> None:
+    from ipecd import config
+    from ipecd.core import make_estimator
+    from ipecd.pipeline import Pipeline
+
+    log = tmp_path / "cut.log"
+    lines = ["(0.000) can0 080#00", "(0.001) can0 181#0000000000000000", "(0.002) can0 182#0000000000000000",
+             "(0.003) can0 183#00000000", "(0.010) can0 080#01", "(0.011) can0 181#0A0000000000000"]
+    log.write_text("\n".join(lines) + "\n")
+    cfg = config.load()
+    out = tmp_path / "poses.jsonl"
+    with out.open("w") as sink, pytest.raises(LogReadError, match="cut.log:6"):
+        replay(candump_log.frames(log), Pipeline.from_config(cfg, make_estimator(cfg)), sink)
+    assert len(out.read_text().splitlines()) == 1  # the complete sample before the bad line

@@ -1,0 +1,134 @@
+"""The fast receive path (ipecd.rx) gives the frames python-can's recv() gives, on real sockets.
+
+udp_multicast here (two real python-can buses on one group); socketcan's `struct can_frame` parsing
+against python-can's own dissector, and on real vcan in tests/test_vcan_socketcan.py.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from typing import Any
+
+import can
+import pytest
+from can.interfaces.socketcan.socketcan import build_can_frame
+
+from ipecd import config
+from ipecd.bus import ManagedBus
+from ipecd.rx import Frame, PythonCanReader, SocketReader, parse_can_frame, reader_for
+
+FRAMES = [
+    can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False),
+    can.Message(arbitration_id=0x080, data=b"\x07", is_extended_id=False),
+    can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True),
+    can.Message(arbitration_id=0x183, is_remote_frame=True, dlc=4, is_extended_id=False),
+    can.Message(arbitration_id=0x004, data=bytes(8), is_error_frame=True, is_extended_id=False),
+    can.Message(arbitration_id=0x182, data=bytes(range(12)), is_fd=True, is_extended_id=False),
+]
+FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd")
+
+
+def same_frame(fast: Any, slow: can.Message) -> None:
+    assert {k: getattr(fast, k) for k in FIELDS} == {k: getattr(slow, k) for k in FIELDS}
+    if not slow.is_remote_frame:  # python-can puts dlc zero bytes in a remote frame's data
+        assert bytes(fast.data) == bytes(slow.data)
+    assert fast.timestamp == pytest.approx(slow.timestamp, abs=0.05)
+
+
+def open_udp(udp: Any, n: int) -> list[can.BusABC]:
+    return [can.Bus(**udp.bus_kwargs) for _ in range(n)]
+
+
+def test_udp_multicast_frames_equal_python_can_recv(udp_multicast_channel: Any) -> None:
+    tx, slow_bus, fast_bus = open_udp(udp_multicast_channel, 3)
+    reader = reader_for(fast_bus, "udp_multicast")
+    try:
+        assert isinstance(reader, SocketReader)
+        for msg in FRAMES:
+            tx.send(msg)
+        slow = [slow_bus.recv(2.0) for _ in FRAMES]
+        fast = reader.read(2.0, 100)
+        while len(fast) < len(FRAMES):
+            more = reader.read(2.0, 100)
+            assert more, f"only {len(fast)} of {len(FRAMES)} frames"
+            fast += more
+        assert all(isinstance(f, Frame) for f in fast)
+        for f, s in zip(fast, slow, strict=True):
+            assert s is not None
+            same_frame(f, s)
+    finally:
+        reader.close()
+        for bus in (tx, slow_bus, fast_bus):
+            bus.shutdown()
+
+
+def test_a_batch_stops_at_the_limit_and_the_rest_stays_queued(udp_multicast_channel: Any) -> None:
+    tx, rx = open_udp(udp_multicast_channel, 2)
+    reader = reader_for(rx, "udp_multicast")
+    try:
+        for k in range(10):
+            tx.send(can.Message(arbitration_id=0x080, data=bytes([k]), is_extended_id=False))
+        time.sleep(0.2)
+        first = reader.read(1.0, 4)
+        rest = reader.read(1.0, 100)
+        assert [f.data[0] for f in first] == [0, 1, 2, 3]
+        assert [f.data[0] for f in rest] == list(range(4, 10))
+        t0 = time.monotonic()
+        assert reader.read(0.05, 100) == []  # nothing queued: waits its timeout, then returns nothing
+        assert time.monotonic() - t0 >= 0.04
+        assert reader.read(0.0, 100) == []
+    finally:
+        reader.close()
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_a_datagram_that_is_no_frame_is_counted_and_skipped(udp_multicast_channel: Any) -> None:
+    udp = udp_multicast_channel
+    cfg = config.Can(interface="udp_multicast", channel=udp.channel)
+    managed = ManagedBus(cfg, config.CanIds(), opener=lambda c, i: can.Bus(**udp.bus_kwargs))
+    (tx,) = open_udp(udp, 1)
+    try:
+        assert managed.ensure_open()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+            raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            raw.sendto(b"\xc1not msgpack", (udp.channel, udp.port))
+            raw.sendto(b"\x93\x01\x02\x03", (udp.channel, udp.port))  # msgpack, but a list, not a frame
+        tx.send(FRAMES[0])
+        got = []
+        deadline = time.monotonic() + 2.0
+        while not got and time.monotonic() < deadline:
+            got = managed.recv_batch(0.5, 10)
+        assert [f.arbitration_id for f in got] == [0x181]
+        assert managed.undecodable == 2
+        assert managed.working  # garbage on the bus is not a bus fault
+    finally:
+        managed.close()
+        tx.shutdown()
+
+
+@pytest.mark.parametrize("msg", FRAMES, ids=lambda m: f"{m.arbitration_id:x}{'-fd' if m.is_fd else ''}")
+def test_can_frame_parsing_matches_python_can(msg: can.Message) -> None:
+    if msg.is_error_frame:
+        raw = struct.pack("=IB3x8s", 0x004 | 0x20000000, 8, bytes(8))
+    else:
+        raw = build_can_frame(msg)
+    frame = parse_can_frame(raw, 12.5)
+    expected = can.Message(timestamp=12.5, arbitration_id=msg.arbitration_id, data=msg.data,
+                           is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                           is_error_frame=msg.is_error_frame, is_fd=msg.is_fd, dlc=msg.dlc)
+    same_frame(frame, expected)
+
+
+def test_interfaces_without_a_socket_fall_back_to_recv() -> None:
+    with can.Bus(interface="virtual", channel="rx-fallback") as tx, \
+            can.Bus(interface="virtual", channel="rx-fallback") as rx:
+        reader = reader_for(rx, "virtual")
+        assert isinstance(reader, PythonCanReader)
+        for msg in FRAMES[:3]:
+            tx.send(msg)
+        got = reader.read(1.0, 2) + reader.read(1.0, 10)
+        assert [m.arbitration_id for m in got] == [m.arbitration_id for m in FRAMES[:3]]
+        assert reader.read(0.0, 10) == []
