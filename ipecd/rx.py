@@ -47,6 +47,7 @@ _CAN_HEAD = struct.Struct("=IB")  # can_id, len (can_dlc)
 _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
 DATAGRAM_MAX = 2048  # a msgpack'd CAN FD frame is ~250 bytes
+RECEIVE_BUFFER_BYTES = 4 << 20  # ~4000 frames: rides out a stall of a loaded machine at 1 kHz
 
 
 class Frame(NamedTuple):
@@ -81,11 +82,19 @@ def parse_can_frame(raw: bytes, stamp: float) -> Frame:
 
 
 class SocketReader:
-    """Reads a socket-based python-can bus through a duplicate of its descriptor."""
+    """Reads a socket-based python-can bus through a duplicate of its descriptor, whose receive
+    buffer it enlarges (RECEIVE_BUFFER_BYTES, capped by net.core.rmem_max): frames that arrive while
+    the daemon is not scheduled wait in the kernel instead of being dropped."""
 
     def __init__(self, bus: can.BusABC, kind: str) -> None:
-        self._sock = socket.socket(fileno=os.dup(bus.fileno()))
+        dup = os.dup(bus.fileno())
+        try:
+            self._sock = socket.socket(fileno=dup)
+        except OSError:  # not a socket after all
+            os.close(dup)
+            raise
         self._fd = self._sock.fileno()
+        _enlarge(self._sock, RECEIVE_BUFFER_BYTES)
         self._kind = kind
         self._size = CANFD_MTU if kind == "socketcan" else DATAGRAM_MAX
         self.undecodable = 0
@@ -165,3 +174,30 @@ def reader_for(bus: Any, interface: str) -> SocketReader | PythonCanReader:
         except (NotImplementedError, OSError, AttributeError) as exc:  # a stand-in bus in tests, or no socket
             log.debug("no socket to read on %s, using recv(): %s", interface, exc)
     return PythonCanReader(bus)
+
+
+def enlarge_receive_buffer(bus: Any, size_bytes: int = RECEIVE_BUFFER_BYTES) -> None:
+    """A socket-based bus (udp_multicast, socketcan) drops frames the kernel cannot queue while this
+    process is not scheduled; a larger receive buffer (capped by net.core.rmem_max) keeps them."""
+    try:
+        fd = bus.fileno()
+    except NotImplementedError:  # virtual and most vendor interfaces have no socket
+        return
+    if fd < 0:
+        return
+    dup = os.dup(fd)
+    try:
+        sock = socket.socket(fileno=dup)
+    except OSError as exc:  # not a socket (a serial adapter): nothing to enlarge
+        os.close(dup)
+        log.debug("cannot enlarge the receive buffer: %s", exc)
+        return
+    with sock:
+        _enlarge(sock, size_bytes)
+
+
+def _enlarge(sock: socket.socket, size_bytes: int) -> None:
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size_bytes)
+    except OSError as exc:
+        log.debug("cannot enlarge the receive buffer: %s", exc)

@@ -167,7 +167,7 @@ def test_a_socket_bus_gets_a_receive_buffer_that_rides_out_a_stall(udp_multicast
     import os
     import socket
 
-    from ipecd.cli.emulate import RECEIVE_BUFFER_BYTES, enlarge_receive_buffer
+    from ipecd.rx import RECEIVE_BUFFER_BYTES, enlarge_receive_buffer
 
     rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
     with can.Bus(**udp_multicast_channel.bus_kwargs) as bus:

@@ -21,8 +21,8 @@ import can
 import pytest
 
 from ipecd import config
-from ipecd.cli.emulate import enlarge_receive_buffer
 from ipecd.protocol import Codec, NodeFrame
+from ipecd.rx import enlarge_receive_buffer
 from ipecd.world import WorldSim, load_scenario
 
 pytestmark = pytest.mark.slow  # a few seconds each: real processes at real rates

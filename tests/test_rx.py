@@ -17,7 +17,7 @@ from can.interfaces.socketcan.socketcan import build_can_frame
 
 from ipecd import config
 from ipecd.bus import ManagedBus
-from ipecd.rx import Frame, PythonCanReader, SocketReader, parse_can_frame, reader_for
+from ipecd.rx import RECEIVE_BUFFER_BYTES, Frame, PythonCanReader, SocketReader, parse_can_frame, reader_for
 
 FRAMES = [
     can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False),
@@ -79,6 +79,10 @@ def test_a_batch_stops_at_the_limit_and_the_rest_stays_queued(udp_multicast_chan
         assert reader.read(0.05, 100) == []  # nothing queued: waits its timeout, then returns nothing
         assert time.monotonic() - t0 >= 0.04
         assert reader.read(0.0, 100) == []
+        rmem_max = int(open("/proc/sys/net/core/rmem_max").read())
+        with socket.fromfd(rx.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as bus_socket:  # a dup
+            granted = bus_socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert granted >= min(RECEIVE_BUFFER_BYTES, rmem_max)  # the bus's own socket: one buffer for both
     finally:
         reader.close()
         tx.shutdown()

@@ -9,21 +9,19 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import signal
-import socket
 import sys
 import threading
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from ipecd import rx
 from ipecd.cli import common
 from ipecd.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-RECEIVE_BUFFER_BYTES = 4 << 20  # ~4000 frames: rides out a stall of a loaded machine at 1 kHz
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -74,29 +72,6 @@ def _open_truth(path: str) -> Any:
         raise ConfigError(f"--truth {path}: cannot write: {exc.strerror}") from exc
 
 
-def enlarge_receive_buffer(bus: Any, size_bytes: int = RECEIVE_BUFFER_BYTES) -> None:
-    """A socket-based bus (udp_multicast, socketcan) drops frames the kernel cannot queue while this
-    process is not scheduled; a larger receive buffer (capped by net.core.rmem_max) keeps them."""
-    try:
-        fd = bus.fileno()
-    except NotImplementedError:  # virtual and most vendor interfaces have no socket
-        return
-    if fd < 0:
-        return
-    dup = os.dup(fd)
-    try:
-        sock = socket.socket(fileno=dup)
-    except OSError as exc:  # not a socket (a serial adapter): nothing to enlarge
-        os.close(dup)
-        log.debug("cannot enlarge the receive buffer: %s", exc)
-        return
-    with sock:
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size_bytes)
-        except OSError as exc:
-            log.debug("cannot enlarge the receive buffer: %s", exc)
-
-
 def _truth_sink(outlets: list[Any]) -> Any:
     from ipecd.pose import dumps, truth_message
 
@@ -126,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         bus = open_bus(cfg.can, cfg.can.ids)
         stack.callback(bus.shutdown)
-        enlarge_receive_buffer(bus)
+        rx.enlarge_receive_buffer(bus)
         recorder = None
         if args.record is not None:
             try:
