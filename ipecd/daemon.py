@@ -53,7 +53,7 @@ from ipecd.config import Config
 from ipecd.core.geometry import trailer_from_robot
 from ipecd.core.types import Estimate, Pose2D
 from ipecd.errors import ConfigError, IpecdError
-from ipecd.pipeline import Pipeline
+from ipecd.pipeline import Pipeline, frame_id_name
 from ipecd.sampler import NODES
 from ipecd.systemd import Notifier
 
@@ -411,7 +411,7 @@ class Daemon:
                                                                   if self.stale_nodes else ""))
 
     def _update_fps(self, now: float) -> None:
-        counts = {f"0x{k:03X}": v for k, v in self.pipeline.frames_by_id.items()}
+        counts = {frame_id_name(k): v for k, v in self.pipeline.frames_by_id.items()}
         if self.cfg.sync.produce:
             counts[f"0x{self.cfg.can.ids.sync:03X}"] = self.sync_sent
         self._rates.update(counts, now)

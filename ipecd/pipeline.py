@@ -43,6 +43,12 @@ CAN_ERR_CRTL_WARNING = 0x04 | 0x08
 CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
 _OWN_SYNC_MEMORY = 100  # own SYNCs echoed back this late (in SYNCs) are still known; < 128
+EXTENDED_KEY = 1 << 31  # frames_by_id: a 29-bit identifier is counted apart from the 11-bit one it resembles
+
+
+def frame_id_name(key: int) -> str:
+    """A frames_by_id key as the status writes it: 0x181 (11-bit), 0x00000181 (29-bit), as candump does."""
+    return f"0x{key & ~EXTENDED_KEY:08X}" if key & EXTENDED_KEY else f"0x{key:03X}"
 
 
 class Estimator(Protocol):
@@ -141,6 +147,8 @@ class Pipeline:
         self.foreign_syncs = 0
         self.estimates = 0
         self._own_counters: deque[int] = deque(maxlen=_OWN_SYNC_MEMORY)
+        self._decode = codec.decode  # bound once: the per-frame path looks them up 300 000 times a minute
+        self._on_node = self.sampler.on_node
 
     @classmethod
     def from_config(cls, cfg: Config, estimator: Estimator, *, own_sync: bool = False) -> Pipeline:
@@ -156,9 +164,11 @@ class Pipeline:
             self.bus_state.on_error_frame(msg)
             return []
         by_id, ident = self.frames_by_id, msg.arbitration_id
+        if msg.is_extended_id:
+            ident |= EXTENDED_KEY
         by_id[ident] = by_id.get(ident, 0) + 1
         try:
-            frame = self.codec.decode(msg)
+            frame = self._decode(msg)
         except ProtocolError as exc:
             self.decode_errors[exc.kind] += 1
             return []
@@ -174,7 +184,7 @@ class Pipeline:
         else:
             by_node, node = self.node_frames, frame.node
             by_node[node] = by_node.get(node, 0) + 1
-            samples = self.sampler.on_node(frame, when)
+            samples = self._on_node(frame, when)
         return self._estimate(samples) if samples else []
 
     def on_own_sync(self, counter: int, stamp: float) -> list[Estimate]:
@@ -205,7 +215,7 @@ class Pipeline:
         """Everything counted so far, as plain data for the status message and replay's summary."""
         return {
             "sampler": self.sampler.stats.as_dict(),
-            "frames_by_id": {f"0x{k:03X}": v for k, v in sorted(self.frames_by_id.items())},
+            "frames_by_id": {frame_id_name(k): v for k, v in sorted(self.frames_by_id.items())},
             "decode_errors": dict(sorted(self.decode_errors.items())),
             "bus": self.bus_state.as_dict(),
             "estimator": plain_stats(getattr(self.estimator, "stats", None)),

@@ -67,12 +67,14 @@ class SamplerStats:
         }
 
 
-@dataclass
 class _Open:
-    seq: int
-    counter: int
-    stamp: float
-    readings: dict[str, Any] = field(default_factory=dict)
+    """A sample waiting for its answers (a slotted class: one is made per SYNC)."""
+
+    __slots__ = ("seq", "counter", "stamp", "readings")
+
+    def __init__(self, seq: int, counter: int, stamp: float) -> None:
+        self.seq, self.counter, self.stamp = seq, counter, stamp
+        self.readings: dict[str, Any] = {}
 
 
 class Sampler:
@@ -126,7 +128,8 @@ class Sampler:
         self._last_seq = seq
         self._emitted.pop(counter, None)
         self._open[counter] = _Open(seq, counter, stamp)
-        while self._open and next(iter(self._open.values())).seq <= seq - self.window_syncs:
+        # only the sample just opened: the common case when every answer came in time
+        while len(self._open) > 1 and next(iter(self._open.values())).seq <= seq - self.window_syncs:
             out.append(self._emit(self._open.popitem(last=False)[1]))
         return out
 

@@ -253,3 +253,13 @@ def test_fuzz_random_frames_never_raise_and_never_give_a_nan_pose(records):
     assert all(math.isfinite(v) for e in ests for v in (*e.robot, *e.trailer))
     c = p.counters()
     assert c["estimates"] == len(ests)
+
+
+def test_a_29_bit_frame_is_counted_apart_from_the_11_bit_id_it_resembles() -> None:
+    p = pipeline()
+    p.on_frame(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=True, timestamp=1.0))
+    p.on_frame(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False, timestamp=1.0))
+    p.on_frame(can.Message(arbitration_id=0x1ABCDE00, data=bytes(2), is_extended_id=True, timestamp=1.0))
+    c = p.counters()
+    assert c["frames_by_id"] == {"0x181": 1, "0x00000181": 1, "0x1ABCDE00": 1}
+    assert c["decode_errors"] == {"extended": 2}

@@ -89,20 +89,23 @@ class _Progress:
 
 def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None = None) -> tuple[int, int]:
     """Feed every frame of `reader` through `pipeline`, writing pose lines to `out`: (frames, poses)."""
-    from ipecd import pose
+    from ipecd.pose import dumps, estimate_message
 
     def write(estimates: list[Any]) -> int:
         for est in estimates:
-            out.write(pose.dumps(pose.estimate_message(est)) + "\n")
+            out.write(dumps(estimate_message(est)) + "\n")
         return len(estimates)
 
     frames = poses = 0
+    on_frame = pipeline.on_frame
     try:
-        for msg in reader:
+        for msg in reader:  # three frames in four complete nothing: the per-frame path is this short
             frames += 1
-            poses += write(pipeline.on_frame(msg))
-            if progress is not None and frames % 512 == 0:
-                progress.tick(frames, poses)
+            estimates = on_frame(msg)
+            if estimates:
+                poses += write(estimates)
+                if progress is not None and poses % 128 == 0:
+                    progress.tick(frames, poses)
     except (ValueError, OSError, IndexError, KeyError, candump_log.CandumpFormatError) as exc:  # bad records
         write(pipeline.flush())
         raise LogReadError(f"log record after frame {frames}: {exc!r} (the poses up to it were written)") from exc
