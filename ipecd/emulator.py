@@ -50,13 +50,17 @@ def _relative(origin: Pose2D, pose: Pose2D) -> Pose2D:
 
 class LoopedWorld:
     """The scenario's world, started again at its end when `loop` is set, as a robot driving the path
-    again from where it stopped: counts continue, truth poses continue from the last pose."""
+    again from where it stopped: counts continue, truth poses continue from the last pose, and the
+    trailer starts the new lap at the hitch angle it ended the last one with.
 
-    def __init__(self, make_sim: Callable[[], Any], loop: bool) -> None:
+    `make_sim(hitch_rad)` makes one lap's world (a `WorldSim`) whose trailer starts at that hitch
+    angle; None: the scenario's own start."""
+
+    def __init__(self, make_sim: Callable[[float | None], Any], loop: bool) -> None:
         self._make_sim = make_sim
         self.loop = loop
         self.loops = 0
-        self._sim = make_sim()
+        self._sim = make_sim(None)
         self.dt: float = self._sim.dt
         self._tick_shift = {key: 0 for key in self._wheels()}
         self._base: tuple[Pose2D, Pose2D] | None = None  # (end pose of the last loop, start pose of this one)
@@ -71,7 +75,7 @@ class LoopedWorld:
         if item is None:
             if not self.loop or self._last is None:
                 return None
-            self._sim = self._make_sim()
+            self._sim = self._make_sim(self._last[1].phi)
             item = self._sim.step()
             if item is None:
                 return None
@@ -148,7 +152,7 @@ class Emulator:
         self.recorder = recorder
         self.truth_sink = truth_sink
         self.codec = codec or Codec(cfg.can.ids, joint_bits=cfg.joint.bits)
-        self.world = LoopedWorld(lambda: WorldSim(scenario, cfg, run=run), loop)
+        self.world = LoopedWorld(lambda hitch_rad: WorldSim(scenario, cfg, run=run, hitch_rad=hitch_rad), loop)
         self.period_s = self.world.dt
         interface = interface or cfg.can.interface
         self.firmware = NodeFirmware(self.codec, scenario.faults, joint_bits=cfg.joint.bits,

@@ -2,7 +2,8 @@
 
 The SYNC master is first the test process itself (a paced SYNC producer), then the daemon
 (`ipecd --interface udp_multicast`, its status read over Zenoh). Every SYNC must be answered by all
-three nodes, once, with its counter: no sample lost at 100 Hz or at 1 kHz.
+three nodes, once, with its counter, and with the daemon as master every answer must go into a
+complete sample: no sample lost at 100 Hz or at 1 kHz.
 """
 
 from __future__ import annotations
@@ -109,10 +110,19 @@ def test_every_sync_of_another_process_is_answered_by_all_three_nodes(tmp_path: 
     assert [f.reading for f in robot] == [s.robot for s in world]
 
 
+# The sampler's answer window at its largest (2 s, capped at 100 SYNCs: 1 s at 100 Hz, 0.1 s at 1 kHz).
+# Not a tolerance that hides a loss: a complete sample leaves the sampler the moment its third answer
+# is in, whatever the window, and an answer that never comes leaves its sample incomplete however long
+# the window. The window only decides how long an incomplete sample waits before it is given up, so a
+# long one lets answers held up by a stall of this shared machine still make their sample instead of
+# being counted `late`; a lost answer still fails the test (node_frames, complete, incomplete).
+ANSWER_WINDOW_S = 2.0
+
+
 def daemon_config(tmp_path: Path, udp: Any, rate_hz: int, endpoint: str) -> Path:
     path = tmp_path / "ipecd.yaml"
     path.write_text(f"name: h6pair\ncan: {{interface: udp_multicast, channel: '{udp.channel}'}}\n"
-                    f"sync: {{produce: true, rate_hz: {rate_hz}}}\n"
+                    f"sync: {{produce: true, rate_hz: {rate_hz}, answer_window_s: {ANSWER_WINDOW_S}}}\n"
                     f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n")
     return path
 
@@ -163,19 +173,21 @@ def test_the_daemon_as_sync_master_gets_every_sample_from_the_emulator_process(
     sent = status["sync"]["sent"]
     print(f"{rate_hz} Hz: daemon sent {sent} SYNCs, samples {status['samples']}, missed slots "
           f"{status['sync']['missed_slots']}, emulator answered {summary['syncs']}")
-    assert sent > 0.5 * seconds * rate_hz
-    assert summary["syncs"] == sent  # the emulator saw and answered every SYNC the daemon sent
-    assert status["counter_gaps"] == 0
-    assert status["samples"] == sent
-    # the answers to the very last SYNC may still be on their way when SIGTERM drains the bus
     sampler = status["sampler"]
     print(f"  daemon: {sampler['node_frames']} of {3 * sent} answers received, {sampler['complete']} samples "
           f"complete, {sampler['late']} answers late (beyond the sampler's window), incomplete "
           f"{status['incomplete']}, latency {status['latency_ms']}")
-    # every answer reaches the daemon (the last SYNC's may still be in flight at SIGTERM); a stall of this
-    # shared machine can overflow the daemon's udp socket (default kernel buffer), hence 98 % and not 100 %
-    assert sampler["node_frames"] >= 0.98 * 3 * sent - 3
-    assert sampler["used"] + sampler["late"] == sampler["node_frames"]
-    assert sampler["orphans"] == sampler["duplicates"] == 0
-    if rate_hz == 100:  # 3 SYNCs of window are 30 ms: the answers are in time
-        assert sampler["complete"] >= 0.98 * sent - 1
+    # missed slots (the daemon too late for a SYNC slot, which it skips) are a timing figure (issue 7),
+    # not a lost sample: printed above, not asserted
+    assert sent > 0.5 * seconds * rate_hz
+    assert summary["syncs"] == sent  # the emulator saw and answered every SYNC the daemon sent
+    assert status["counter_gaps"] == 0
+    assert status["samples"] == sent
+    # every answer reached the daemon, in time, and went into a complete sample: nothing lost. The daemon
+    # reads its socket with a 4 MiB receive buffer (ipecd/rx.py) and drains the last SYNC's answers at
+    # SIGTERM, so a stall of this machine delays answers but does not lose them.
+    assert sampler["node_frames"] == 3 * sent
+    assert sampler["used"] == 3 * sent
+    assert sampler["late"] == sampler["orphans"] == sampler["duplicates"] == 0
+    assert sampler["complete"] == sent
+    assert status["incomplete"] == {"robot": 0, "trailer": 0, "joint": 0}

@@ -59,7 +59,9 @@ class Speed:
 class Start:
     x_m: float = key(0.0, "robot centre x at the start", unit="m", ge=-1e6, le=1e6)
     y_m: float = key(0.0, "robot centre y at the start", unit="m", ge=-1e6, le=1e6)
-    theta_deg: float = key(0.0, "robot heading at the start (trailer aligned behind)", unit="deg", ge=-360, le=360)
+    theta_deg: float = key(0.0, "robot heading at the start", unit="deg", ge=-360, le=360)
+    hitch_deg: float = key(0.0, "hitch angle at the start: robot heading minus trailer heading (phi), "
+                           "counter-clockwise positive; 0: the trailer straight behind", unit="deg", ge=-90, le=90)
 
 
 # ----------------------------------------------------------------------------- the true vehicles
@@ -212,7 +214,7 @@ class ScenarioFile:
     seed: int = key(1, "seed of every random choice (bumps, noise, faults)")
     rate_hz: float | None = key(None, "sampling rate; null: the configuration's sync.rate_hz", unit="Hz",
                                 gt=0, le=5000)
-    start: Start = key(Start(), "start pose of the robot")
+    start: Start = key(Start(), "start pose of the robot and hitch angle of the trailer")
     robot: VehicleOverride = key(VehicleOverride(), "TRUE robot geometry where it differs from the configuration")
     trailer: VehicleOverride = key(VehicleOverride(), "TRUE trailer geometry where it differs")
     hitch: HitchOverride = key(HitchOverride(), "TRUE hitch geometry where it differs")

@@ -23,9 +23,13 @@ from ipecd.world.sensors import JointEncoder, WheelEncoder, wheel_diameters_m
 class WorldSim:
     """The true robot and trailer driving one run of `scenario`, and what their sensors latch.
 
-    `rk4_step_m` is the trailer's integration step (smaller only to check convergence)."""
+    `hitch_rad`: the hitch angle phi at the start, taken as it is (a robot driving the path again
+    from where it stopped, `ipecd emulate --loop`); None: the scenario's `start.hitch_deg`, mirrored
+    with the path in a mirrored run. `rk4_step_m` is the trailer's integration step (smaller only to
+    check convergence)."""
 
-    def __init__(self, scenario: Scenario, cfg: Config, run: int = 0, *, rk4_step_m: float = RK4_STEP_M) -> None:
+    def __init__(self, scenario: Scenario, cfg: Config, run: int = 0, *, hitch_rad: float | None = None,
+                 rk4_step_m: float = RK4_STEP_M) -> None:
         if not 0 <= run < len(scenario.runs):
             raise ConfigError(f"scenario {scenario.name}: run {run} does not exist "
                               f"(it has runs 0..{len(scenario.runs) - 1})")
@@ -69,7 +73,9 @@ class WorldSim:
         self._seq = 0
         self._u = 0.0
         self._seg_i = 0
-        self._trailer_theta = self._segments[0].theta0_rad
+        if hitch_rad is None:
+            hitch_rad = math.radians(-start.hitch_deg if self.run.mirror else start.hitch_deg)
+        self._trailer_theta = self._segments[0].theta0_rad - hitch_rad
 
     # ------------------------------------------------------------------ setup
     def _travel_bound(self) -> float:
