@@ -279,8 +279,13 @@ def _percentile(ordered: list[float], q: float) -> float:
 
 
 def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.0,
-             profile_to: Path | None = None, priority: str = "default") -> RunResult:
-    """Emulator, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
+             profile_to: Path | None = None, priority: str = "default", nodes: str = "emulator",
+             daemon_syncs: bool = True) -> RunResult:
+    """Nodes, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
+    `nodes`: "emulator" (`ipecd emulate`, the world model; the bus tap measures latency) or
+    "responder" (bench/responder.py, for the capacity sweep; no tap: latency is not its question).
+    `daemon_syncs`: the daemon is the SYNC master (`sync.produce: true`), else the responder is
+    (`--sync`) and the daemon follows.
     `profile_to`: profile the daemon's main thread (its loop) over the window with cProfile, timed by
     CPU time of that thread, and write the pstats file there."""
     result = RunResult(rate_hz, window_s)
@@ -290,13 +295,13 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
     port, endpoint, name = _free_udp_port(), f"tcp/127.0.0.1:{_free_tcp_port()}", f"bench{digest & 0xFFFF}"
     cfg = tmp / f"live-{rate_hz:g}.yaml"
     cfg.write_text(f"name: {name}\ncan: {{interface: udp_multicast, channel: '{group}'}}\n"
-                   f"sync: {{produce: true, rate_hz: {rate_hz:g}}}\n"
+                   f"sync: {{produce: {str(daemon_syncs).lower()}, rate_hz: {rate_hz:g}}}\n"
                    f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n", encoding="utf-8")
     env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
     out = tmp / f"sub-{rate_hz:g}.json"
     prefix = PRIORITY_PREFIX[priority]
     ipecd = [*prefix, sys.executable, "-m", "ipecd", "--log-level", "warning"]  # a subcommand's --config is its own
-    tap = BusTap(group, port)
+    tap = BusTap(group, port) if nodes == "emulator" else None
     procs: dict[str, subprocess.Popen[str]] = {}
     try:
         with (tmp / f"emulator-{rate_hz:g}.err").open("w") as emu_err, \
@@ -304,9 +309,11 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             procs["subscriber"] = subprocess.Popen(
                 [*prefix, sys.executable, __file__, "--subscriber", endpoint, f"ipecd/{name}", str(out)],
                 stdout=subprocess.PIPE, text=True)
-            procs["emulator"] = subprocess.Popen([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO,
-                                                  "--loop", "--no-zenoh"],
-                                                 stdout=subprocess.DEVNULL, stderr=emu_err, env=env, text=True)
+            node_cmd = ([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO, "--loop", "--no-zenoh"]
+                        if nodes == "emulator" else
+                        [*prefix, sys.executable, str(Path(__file__).with_name("responder.py")), "--config", str(cfg),
+                         *([] if daemon_syncs else ["--sync"])])
+            procs["nodes"] = subprocess.Popen(node_cmd, stdout=subprocess.DEVNULL, stderr=emu_err, env=env, text=True)
             daemon = [*ipecd, "--config", str(cfg)]
             if profile_to is not None:
                 daemon[len(prefix) + 1:len(prefix) + 3] = ["-c", PROFILED_DAEMON, str(profile_to)]
@@ -338,7 +345,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                                      for name, cpu in thread_cpu_s(pids["daemon"]).items()}
             result.rss_mb = {k: proc_rss_mb(pid) for k, pid in pids.items()}
             result.rss_trace.append((elapsed, result.rss_mb["daemon"]))
-            for key in ("daemon", "emulator", "subscriber"):  # the daemon's final status reaches the subscriber
+            for key in ("daemon", "nodes", "subscriber"):  # the daemon's final status reaches the subscriber
                 procs[key].send_signal(signal.SIGTERM)
                 procs[key].wait(20 if key != "subscriber" else 60 + window_s / 5)  # it parses every pose now
     finally:
@@ -346,8 +353,10 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             if p.poll() is None:
                 p.kill()
                 p.wait()
-        tap.close()
-    _analyse(result, json.loads(out.read_text()), *tap.stamps(), t0_wall, t1_wall)
+        if tap is not None:
+            tap.close()
+    stamps: tuple[dict[int, float], dict[int, float]] = tap.stamps() if tap is not None else ({}, {})
+    _analyse(result, json.loads(out.read_text()), *stamps, t0_wall, t1_wall)
     return result
 
 
@@ -414,24 +423,26 @@ def print_cpu(results: list[RunResult]) -> None:
         d = r.daemon_latency_ms
         inner = f"{d.get('p50') or float('nan'):.3f}/{d.get('p99') or float('nan'):.3f}" if d else "-"
         print(f"{r.rate_hz:8g} {r.cpu['daemon']:9.1f}% {r.daemon_sys:8.1f}% {r.rss_mb['daemon']:7.1f} "
-              f"{r.cpu['emulator']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}")
+              f"{r.cpu['nodes']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}")
         top = sorted(r.daemon_threads.items(), key=lambda kv: -kv[1])
         print(f"{'':8} daemon threads: " + ", ".join(f"{name} {pct:.1f}%" for name, pct in top if pct >= 0.05))
 
 
-def capacity(rates: list[float], window_s: float, tmp: Path, priority: str) -> list[RunResult]:
+def capacity(rates: list[float], window_s: float, tmp: Path, priority: str, daemon_syncs: bool) -> list[RunResult]:
     """Raise the rate until two windows in a row lose samples (one may be a neighbour's busy spell)."""
     runs: list[RunResult] = []
     for rate in rates:
-        runs.append(live_run(rate, window_s, tmp, priority=priority))
+        runs.append(live_run(rate, window_s, tmp, priority=priority, nodes="responder", daemon_syncs=daemon_syncs))
         if len(runs) >= 2 and all(r.problem or r.lost for r in runs[-2:]):
             break
     return runs
 
 
-def print_capacity(runs: list[RunResult]) -> None:
+def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
     ok = [r for r in runs if not r.problem and not r.lost]
-    print("capacity: highest rate with zero lost samples (4 frames per sample)")
+    master = ("the daemon produces SYNC" if daemon_syncs else
+              "bench/responder.py produces SYNC, the daemon follows (sync.produce: false)")
+    print(f"capacity: highest rate with zero lost samples (4 frames per sample); nodes: bench/responder.py; {master}")
     for r in runs:
         verdict = "ok" if r in ok else f"LOST {r.lost} ({r.missing}/{r.incomplete}/{r.missed_slots})" + \
             (f" {r.problem}" if r.problem else "")
@@ -440,7 +451,8 @@ def print_capacity(runs: list[RunResult]) -> None:
             frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s  # SYNCs actually sent
             per_frame_us = 1e4 * r.cpu["daemon"] / frames_per_s
             cpu = (f"daemon {r.cpu['daemon']:.0f}% ({per_frame_us:.0f} us CPU per frame: one whole core would take "
-                   f"{1e6 / per_frame_us:,.0f} frames/s), emulator {r.cpu['emulator']:.0f}%")
+                   f"{1e6 / per_frame_us:,.0f} frames/s), responder {r.cpu['nodes']:.0f}%, "
+                   f"subscriber {r.cpu['subscriber']:.0f}%")
         share = f" = {100 * r.lost / max(r.expected, 1):.1f} %" if r.lost else ""
         print(f"  {r.rate_hz:6g} Hz = {4 * r.rate_hz:7,.0f} frames/s over {r.window_s:g} s: {verdict}{share}  {cpu}")
     best = max((r.rate_hz for r in ok), default=0.0)
@@ -506,8 +518,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", type=float, metavar="HZ",
                         help="only: one run at HZ with the daemon's loop under cProfile (CPU time of its thread); "
                         "prints where it spends its CPU")
+    parser.add_argument("--capacity-master", dest="capacity_master", choices=("both", "daemon", "nodes"),
+                        default="both", help="who produces SYNC in the capacity sweep (default: both, one sweep each)")
     parser.add_argument("--subscriber", nargs=3, metavar=("ENDPOINT", "PREFIX", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    args.capacity_masters = {"both": (True, False), "daemon": (True,), "nodes": (False,)}[args.capacity_master]
     if args.subscriber:
         return subscriber_main(*args.subscriber)
     seconds = args.seconds or (2.0 if args.short else 60.0)
@@ -539,7 +554,8 @@ def main(argv: list[str] | None = None) -> int:
             print_cpu(runs)
             print_targets(*runs)
         if "capacity" in parts:
-            print_capacity(capacity(rates, sweep_s, tmp, args.priority))
+            for daemon_syncs in args.capacity_masters:
+                print_capacity(capacity(rates, sweep_s, tmp, args.priority, daemon_syncs), daemon_syncs)
         if "memory" in parts:
             if minutes or not runs:
                 minutes = minutes or 1.0
