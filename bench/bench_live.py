@@ -68,6 +68,7 @@ from typing import Any
 SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not export it
 TAP_BUFFER_BYTES = 8 << 20
 SCENARIO = "random-50m"
+RESPONDER = Path(__file__).resolve().parent / "support" / "responder.py"
 START_TIMEOUT_S = 30.0
 WARMUP_S = 1.5
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -283,7 +284,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
              daemon_syncs: bool = True) -> RunResult:
     """Nodes, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
     `nodes`: "emulator" (`ipecd emulate`, the world model; the bus tap measures latency) or
-    "responder" (bench/responder.py, for the capacity sweep; no tap: latency is not its question).
+    "responder" (bench/support/responder.py, for the capacity sweep; no tap: latency is not its question).
     `daemon_syncs`: the daemon is the SYNC master (`sync.produce: true`), else the responder is
     (`--sync`) and the daemon follows.
     `profile_to`: profile the daemon's main thread (its loop) over the window with cProfile, timed by
@@ -311,7 +312,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                 stdout=subprocess.PIPE, text=True)
             node_cmd = ([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO, "--loop", "--no-zenoh"]
                         if nodes == "emulator" else
-                        [*prefix, sys.executable, str(Path(__file__).with_name("responder.py")), "--config", str(cfg),
+                        [*prefix, sys.executable, str(RESPONDER), "--config", str(cfg),
                          *([] if daemon_syncs else ["--sync"])])
             procs["nodes"] = subprocess.Popen(node_cmd, stdout=subprocess.DEVNULL, stderr=emu_err, env=env, text=True)
             daemon = [*ipecd, "--config", str(cfg)]
@@ -441,8 +442,9 @@ def capacity(rates: list[float], window_s: float, tmp: Path, priority: str, daem
 def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
     ok = [r for r in runs if not r.problem and not r.lost]
     master = ("the daemon produces SYNC" if daemon_syncs else
-              "bench/responder.py produces SYNC, the daemon follows (sync.produce: false)")
-    print(f"capacity: highest rate with zero lost samples (4 frames per sample); nodes: bench/responder.py; {master}")
+              "bench/support/responder.py produces SYNC, the daemon follows (sync.produce: false)")
+    print(f"capacity: highest rate with zero lost samples (4 frames per sample); nodes: "
+          f"bench/support/responder.py; {master}")
     for r in runs:
         verdict = "ok" if r in ok else f"LOST {r.lost} ({r.missing}/{r.incomplete}/{r.missed_slots})" + \
             (f" {r.problem}" if r.problem else "")

@@ -55,3 +55,14 @@ def test_live_bench_gets_poses_through_three_processes() -> None:
     assert 0.0 < p50_ms < 100.0, out
     assert "! " not in out, out
     assert re.search(r"^capacity:", out, re.M) and re.search(r"^memory: daemon", out, re.M), out
+
+
+def test_the_one_run_table_has_every_figure_of_issue_7() -> None:
+    out = run_short("table.py")
+    rows = [ln for ln in out.splitlines() if ln.startswith("| ") and not ln.startswith("| figure")]
+    for figure in ("replay / LogReader", "replay / naive", "`ipec` step", "`dead-reckoning` step",
+                   "latency 100 Hz", "latency 1 kHz", "lost samples 1 kHz", "daemon CPU 100 Hz",
+                   "daemon CPU 1000 Hz", "capacity, daemon as SYNC master", "capacity, daemon following",
+                   "daemon RSS at 1 kHz"):
+        assert any(figure in row for row in rows), f"no {figure!r} row:\n{out}"
+    assert all(row.count("|") == 6 and "`python bench/" in row for row in rows), out

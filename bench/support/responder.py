@@ -1,6 +1,6 @@
 """A light stand-in for the three encoder nodes, for the capacity sweep of bench/bench_live.py.
 
-    python bench/responder.py --config FILE.yaml [--sync]   (the daemon's configuration: bus, IDs, geometry)
+    python bench/support/responder.py --config FILE.yaml [--sync]   (the daemon's configuration: bus, IDs, geometry)
 
 It answers every SYNC at once with ROBOT_WHEELS, TRAILER_WHEELS and JOINT_ANGLE carrying that SYNC's
 counter, for a robot and trailer driving straight at SPEED_MPS with the hitch at zero: real protocol

@@ -1,0 +1,177 @@
+"""Every figure of issue 7 in one run, as the README's performance table (markdown on stdout).
+
+    python bench/table.py [--minutes M] [--seconds S] [--short]
+
+One process runs, one after the other on the same machine: replay throughput (bench_replay.py's
+contenders over its 310 620-frame log), the estimator step (bench_estimator.py), live latency, lost
+samples and CPU at 100 Hz and 1 kHz under default scheduling and under SCHED_FIFO 10 (what the
+systemd units set), the capacity sweeps (bench_live.py's, nodes by bench/support/responder.py) and the RSS
+of the daemon at 1 kHz over M minutes (default 10). About 20 minutes; `--short` takes ~2 and
+exists so that CI can run it. Each row says which bench file and part measured it, so a single
+figure can be re-run alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benches (python -P drops it)
+
+import bench_estimator  # noqa: E402
+import bench_live  # noqa: E402
+import bench_replay  # noqa: E402
+
+RATES_MASTER = [500.0, 1000.0, 1500.0, 2000.0, 3000.0]
+RATES_FOLLOWER = [2000.0, 3000.0, 4000.0, 4500.0, 5000.0]
+
+
+def yes(ok: bool) -> str:
+    return "yes" if ok else "**no**"
+
+
+def replay_rows(short: bool) -> list[list[str]]:
+    scenario, repeat = bench_replay.SHORT if short else bench_replay.FULL
+    path = bench_replay.make_log(scenario, repeat)
+    best: dict[str, tuple[int, float, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "poses.jsonl"
+        for _ in range(1 if short else 3):
+            for label, fn in bench_replay.CONTENDERS:
+                result = bench_replay.measure(fn, path, out)
+                if label not in best or result[1] < best[label][1]:
+                    best[label] = result
+    frames = best["LogReader loop"][0]
+    rate = {label: n / cpu for label, (n, cpu, _wall) in best.items()}
+    base, replay, naive = rate["LogReader loop"], rate["ipecd replay (+ JSON out)"], rate["naive (cantools, dicts)"]
+    cmd = "`python bench/bench_replay.py`"
+    return [
+        [f"replay: `ipecd replay` pipeline, {frames:,} frames", f"{replay:,.0f} frames/CPU-s "
+         f"({1e6 / replay:.1f} µs/frame)", "", "", cmd],
+        ["replay: bare `for msg in can.LogReader(path)`", f"{base:,.0f} frames/CPU-s ({1e6 / base:.1f} µs/frame)",
+         "", "", cmd],
+        ["replay: naive pipeline (`db.decode_message`, dicts)", f"{naive:,.0f} frames/CPU-s", "", "", cmd],
+        ["replay / LogReader", f"{replay / base:.2f}", ">= 0.5", yes(replay / base >= 0.5), cmd],
+        ["replay / naive", f"{replay / naive:.2f}", "> 1", yes(replay > naive), cmd],
+    ]
+
+
+def estimator_rows(short: bool) -> list[list[str]]:
+    from ipecd import config
+    from ipecd.world import WorldSim, load_scenario
+
+    cfg = config.load()
+    samples = [s for s, _ in WorldSim(load_scenario("random-50m", cfg), cfg)]
+    repeat = 1 if short else 5
+    ipec = bench_estimator._step_us(cfg, "ipec", samples, repeat)
+    dr = bench_estimator._step_us(cfg, "dead-reckoning", samples, repeat)
+    cmd = "`python bench/bench_estimator.py --no-accuracy`"
+    return [["`ipec` step", f"{ipec:.1f} µs CPU", "<= 20 µs", yes(ipec <= 20), cmd],
+            ["`dead-reckoning` step", f"{dr:.1f} µs CPU", "", "", cmd]]
+
+
+def _lat(r: bench_live.RunResult) -> str:
+    lat = r.latency_ms
+    if not lat:
+        return f"no latency: {r.problem}"
+    p = bench_live._percentile
+    return (f"p50 {p(lat, 0.5):.2f}, p99 {p(lat, 0.99):.2f}, p99.9 {p(lat, 0.999):.2f}, max {lat[-1]:.2f} ms "
+            f"({len(lat):,} poses)")
+
+
+def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
+    rows: list[list[str]] = []
+    for priority in ("fifo", "default"):
+        cmd = f"`python bench/bench_live.py --parts latency{' --priority fifo' if priority == 'fifo' else ''}`"
+        r100, r1k = (bench_live.live_run(rate, seconds, tmp, priority=priority) for rate in (100.0, 1000.0))
+        p99 = bench_live._percentile(r1k.latency_ms, 0.99) if r1k.latency_ms else float("inf")
+        rows += [
+            [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
+            [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
+            [f"lost samples 1 kHz over {seconds:g} s, {priority} (missing/incomplete/missed SYNC slots)",
+             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots})", "0",
+             yes(r1k.lost == 0 and not r1k.problem), cmd],
+            [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
+        ]
+        for r, target in ((r100, 5.0), (r1k, 35.0)):
+            cpu = r.cpu.get("daemon", float("nan"))
+            rows.append([f"daemon CPU {r.rate_hz:g} Hz over {seconds:g} s, {priority}",
+                         f"{cpu:.1f} % of a core (RSS {r.rss_mb.get('daemon', float('nan')):.1f} MB)",
+                         f"<= {target:g} %", yes(cpu <= target), cmd])
+    return rows
+
+
+def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
+    rows: list[list[str]] = []
+    target = bench_live.TARGETS["capacity_fps"]
+    sweeps = ((False, RATES_FOLLOWER[:1]), (True, RATES_MASTER[:1])) if short else \
+        ((False, RATES_FOLLOWER), (True, RATES_MASTER))
+    for daemon_syncs, rates in sweeps:
+        runs = bench_live.capacity(rates, seconds, tmp, "fifo", daemon_syncs)
+        ok = [r for r in runs if not r.problem and not r.lost]
+        best = max((r.rate_hz for r in ok), default=0.0)
+        first_lost = next((r for r in runs if r.problem or r.lost), None)
+        lost = (f"; {first_lost.rate_hz:g} Hz lost {first_lost.lost} ({first_lost.missing}/{first_lost.incomplete}/"
+                f"{first_lost.missed_slots})" if first_lost else "")
+        who = "daemon as SYNC master" if daemon_syncs else "daemon following the nodes' SYNC"
+        cmd = f"`python bench/bench_live.py --parts capacity --priority fifo --capacity-master " \
+              f"{'daemon' if daemon_syncs else 'nodes'}`"
+        rows.append([f"capacity, {who}, fifo: highest zero-loss rate over {seconds:g} s windows",
+                     f"{best:g} Hz = {4 * best:,.0f} frames/s = {4 * best / 8900:.2f} x a saturated 1 Mbit/s bus{lost}",
+                     f">= {target:,} frames/s", yes(4 * best >= target), cmd])
+    return rows
+
+
+def memory_rows(minutes: float, tmp: Path) -> list[list[str]]:
+    r = bench_live.live_run(1000.0, 60.0 * minutes, tmp, rss_every_s=max(1.0, 6.0 * minutes), priority="fifo")
+    if not r.rss_trace or r.problem:
+        return [["daemon RSS over the long run", f"failed: {r.problem}", "", "**no**", ""]]
+    first, last = r.rss_trace[0][1], r.rss_trace[-1][1]
+    peak = max(mb for _, mb in r.rss_trace)
+    drift = (last - first) / first
+    cmd = f"`python bench/bench_live.py --parts memory --minutes {minutes:g} --priority fifo`"
+    return [[f"daemon RSS at 1 kHz, {minutes:g} min", f"{first:.1f} MB after warm-up -> {last:.1f} MB at the end "
+             f"({100 * drift:+.1f} %), peak {peak:.1f} MB; lost {r.lost} of {r.expected:,}",
+             "flat within 5 %, < 120 MB", yes(abs(drift) <= 0.05 and peak < 120), cmd]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--short", action="store_true", help="seconds instead of minutes (CI)")
+    parser.add_argument("--seconds", type=float, help="latency window per rate (default 60; 2 with --short)")
+    parser.add_argument("--minutes", type=float, help="the memory run (default 10; 0.1 with --short)")
+    args = parser.parse_args(argv)
+    seconds = args.seconds or (2.0 if args.short else 60.0)
+    minutes = args.minutes or (0.1 if args.short else 10.0)
+    sweep_s = min(seconds, 10.0)
+    t0 = time.monotonic()
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    load0 = os.getloadavg()[0]
+    rows: list[list[Any]] = []
+    rows += replay_rows(args.short)
+    rows += estimator_rows(args.short)
+    with tempfile.TemporaryDirectory(prefix="ipecd-bench-table-") as tmp_name:
+        tmp = Path(tmp_name)
+        rows += live_rows(seconds, tmp)
+        rows += capacity_rows(sweep_s, tmp, args.short)
+        rows += memory_rows(minutes, tmp)
+    print(f"One run of `python bench/table.py`, {started}, {(time.monotonic() - t0) / 60:.0f} min: CPython "
+          f"{platform.python_version()}, {os.cpu_count()} cores ({platform.machine()}), Linux {platform.release()}; "
+          f"load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; live figures on "
+          "python-can udp_multicast between processes of this host.")
+    print()
+    print("| figure | measured | target | met | command |")
+    print("|---|---|---|---|---|")
+    for row in rows:
+        print("| " + " | ".join(str(c) for c in row) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
