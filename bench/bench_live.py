@@ -210,6 +210,12 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     return out
 
 
+def steal_s() -> float:
+    """CPU time stolen from this VM by its host so far, all vCPUs (/proc/stat, the 8th cpu field)."""
+    fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    return int(fields[8]) / CLK_TCK if len(fields) > 8 else 0.0
+
+
 def proc_rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -234,6 +240,7 @@ class RunResult:
     rss_mb: dict[str, float] = field(default_factory=dict)
     rss_trace: list[tuple[float, float]] = field(default_factory=list)  # (s into window, daemon MB)
     daemon_latency_ms: dict[str, Any] = field(default_factory=dict)
+    steal_ms: float = 0.0  # time the host ran something else on this VM's vCPUs during the window, all vCPUs
     problem: str | None = None
 
     @property
@@ -326,6 +333,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             time.sleep(WARMUP_S)
             pids = {k: p.pid for k, p in procs.items()}
             cpu0 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
+            steal0 = steal_s()
             threads0 = thread_cpu_s(pids["daemon"])
             t0_wall, t0 = time.time(), time.monotonic()
             if profile_to is not None:
@@ -340,6 +348,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             elapsed = time.monotonic() - t0
             t1_wall = time.time()
             cpu1 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
+            result.steal_ms = 1e3 * (steal_s() - steal0)
             result.cpu = {k: 100.0 * (sum(cpu1[k]) - sum(cpu0[k])) / elapsed for k in pids}
             result.daemon_sys = 100.0 * (cpu1["daemon"][1] - cpu0["daemon"][1]) / elapsed
             result.daemon_threads = {name: 100.0 * (cpu - threads0.get(name, 0.0)) / elapsed
@@ -426,7 +435,8 @@ def print_cpu(results: list[RunResult]) -> None:
         print(f"{r.rate_hz:8g} {r.cpu['daemon']:9.1f}% {r.daemon_sys:8.1f}% {r.rss_mb['daemon']:7.1f} "
               f"{r.cpu['nodes']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}")
         top = sorted(r.daemon_threads.items(), key=lambda kv: -kv[1])
-        print(f"{'':8} daemon threads: " + ", ".join(f"{name} {pct:.1f}%" for name, pct in top if pct >= 0.05))
+        print(f"{'':8} daemon threads: " + ", ".join(f"{name} {pct:.1f}%" for name, pct in top if pct >= 0.05)
+              + f"; the host stole {r.steal_ms:.0f} ms of vCPU time in the window")
 
 
 def capacity(rates: list[float], window_s: float, tmp: Path, priority: str, daemon_syncs: bool) -> list[RunResult]:

@@ -95,7 +95,8 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
             [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
             [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
             [f"lost samples 1 kHz over {seconds:g} s, {priority} (missing/incomplete/missed SYNC slots)",
-             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots})", "0",
+             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots}); the host "
+             f"stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile", "0",
              yes(r1k.lost == 0 and not r1k.problem), cmd],
             [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
         ]

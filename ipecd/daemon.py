@@ -1,11 +1,13 @@
 """The real-time loop: CAN frames in, SYNC out on a steady schedule, IPEC poses out over Zenoh.
 
-One thread does everything that touches the estimator: `bus.recv(timeout)` (no can.Notifier, whose
-thread dies silently), SYNC production, the pipeline, publishing, status, state saving and the
-systemd watchdog. Other threads only hand work to it: Zenoh's queryable threads put `set_pose`
-requests on a queue and wait briefly for the answer; the Zenoh session is opened in a helper thread
-so that a slow or absent router never holds the loop; the state file is written by a one-thread
-executor so that an fsync on slow storage never delays a frame.
+One thread does everything that touches the estimator: receiving (`bus.recv_batch`: every frame
+already queued, read straight from the socket by ipecd.rx; no can.Notifier, whose thread dies
+silently), SYNC production, the pipeline, publishing, status, state saving and the systemd
+watchdog. After its own SYNC the loop sleeps until the answers are usually all in (ipecd.coalesce)
+and takes them at once, instead of waking once per answer. Other threads only hand work to it:
+Zenoh's queryable threads put `set_pose` requests on a queue and wait briefly for the answer; the
+Zenoh session is opened in a helper thread so that a slow or absent router never holds the loop; the
+state file is written by a one-thread executor so that an fsync on slow storage never delays a frame.
 
 Behaviour the operator sees (README reliability section):
 - SYNC (sync.produce true) is sent at start + k * period on the monotonic clock: no drift. A slot the

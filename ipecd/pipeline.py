@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from ipecd.core.types import Estimate, Sample
 from ipecd.errors import ProtocolError
 from ipecd.protocol import SyncFrame
-from ipecd.sampler import Sampler
+from ipecd.sampler import NODES, Sampler
 
 if TYPE_CHECKING:
     import can
@@ -213,7 +213,11 @@ class Pipeline:
 
     def counters(self) -> dict[str, Any]:
         """Everything counted so far, as plain data for the status message and replay's summary."""
+        st = self.sampler.stats
         return {
+            "nodes": {node: {"frames": self.node_frames.get(node, 0), "late": st.late_by_node[node],
+                             "duplicates": st.duplicates_by_node[node], "orphans": st.orphans_by_node[node],
+                             "incomplete": st.incomplete[node]} for node in NODES},
             "sampler": self.sampler.stats.as_dict(),
             "frames_by_id": {frame_id_name(k): v for k, v in sorted(self.frames_by_id.items())},
             "decode_errors": dict(sorted(self.decode_errors.items())),

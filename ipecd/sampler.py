@@ -57,6 +57,10 @@ class SamplerStats:
     samples: int = 0
     complete: int = 0
     incomplete: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+    # the frames of each node that were not used, and why (counted on the rare paths only)
+    late_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+    duplicates_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+    orphans_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -141,15 +145,20 @@ class Sampler:
         pending = self._open.get(counter)
         if pending is None:
             emitted = self._emitted.get(counter)
+            stats = self.stats
             if emitted is None or emitted[0] <= self._last_seq - self.recent_syncs:
-                self.stats.orphans += 1
+                stats.orphans += 1
+                stats.orphans_by_node[frame.node] += 1
             elif frame.node in emitted[1]:
-                self.stats.duplicates += 1
+                stats.duplicates += 1
+                stats.duplicates_by_node[frame.node] += 1
             else:
-                self.stats.late += 1
+                stats.late += 1
+                stats.late_by_node[frame.node] += 1
             return []
         if frame.node in pending.readings:
             self.stats.duplicates += 1
+            self.stats.duplicates_by_node[frame.node] += 1
             return []
         self.stats.used += 1
         pending.readings[frame.node] = frame.reading

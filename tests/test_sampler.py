@@ -177,3 +177,20 @@ def test_fuzz_every_frame_is_accounted_for_and_samples_leave_in_order(evs):
     assert seqs == sorted(set(seqs))
     assert st_.samples == len(samples) == st_.syncs - st_.sync_duplicates
     assert st_.complete == sum(1 for x in samples if None not in (x.robot, x.trailer, x.joint))
+
+
+def test_unused_frames_are_counted_per_node_and_add_up_to_the_totals():
+    s = Sampler(window_syncs=3, recent_syncs=32)
+    s.on_sync(0, 0.0)
+    answer(s, 0, ("robot", "robot", "trailer"))  # robot twice: a duplicate in an open sample
+    for counter in (1, 2, 3):  # sample 0 is forced out without its joint answer
+        s.on_sync(counter, 0.0)
+    answer(s, 0, ("joint", "trailer"))  # joint late; trailer again: a duplicate of an emitted sample
+    answer(s, 200, ("joint",))  # a counter never seen: an orphan
+    st = s.stats
+    assert st.duplicates_by_node == {"robot": 1, "trailer": 1, "joint": 0}
+    assert st.late_by_node == {"robot": 0, "trailer": 0, "joint": 1}
+    assert st.orphans_by_node == {"robot": 0, "trailer": 0, "joint": 1}
+    assert st.incomplete == {"robot": 0, "trailer": 0, "joint": 1}
+    assert (st.duplicates, st.late, st.orphans) == (2, 1, 1)
+    assert st.node_frames == st.used + st.duplicates + st.late + st.orphans
