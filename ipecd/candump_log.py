@@ -1,11 +1,11 @@
 """candump `-L` logs read fast: what `ipecd replay` reads when the log is a `.log` file.
 
-python-can's `CanutilsLogReader` costs ~3.6 µs per line: a `can.Message` built and checked per
+python-can's `CanutilsLogReader` costs ~3.3 µs per line: a `can.Message` built and checked per
 frame, the data parsed two hex digits at a time. That is more than the decoder, the sampler and a
 quarter of the estimator together, and replay's target is to cost no more than twice reading the
 file. This reader parses the same lines into `ipecd.rx.Frame`s (split, `int(id, 16)`,
-`bytes.fromhex`) at ~1 µs. tests/test_candump_log.py checks it against `can.LogReader` on the
-emulator's logs and on every frame kind.
+`binascii.a2b_hex`; bytes in, no text decoding) at ~1.1 µs. tests/test_candump_log.py checks it
+against `can.LogReader` on the emulator's logs and on every frame kind.
 
 The format, one frame per line (candump -L, and python-can's writer):
     (1700000000.123456) can0 181#0011223344556677        classic data frame, 3 hex digits: 11-bit
@@ -24,6 +24,7 @@ or bus-off report recorded by candump would replay as a stranger frame rather th
 
 from __future__ import annotations
 
+import binascii
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -38,40 +39,42 @@ class CandumpFormatError(IpecdError):
 
 
 def frames(path: str | Path) -> Iterator[Frame]:
-    """Every frame of the log, in order; CandumpFormatError names the first line that is not one."""
-    number, line = 0, ""
-    with open(path, encoding="ascii", errors="replace") as lines:
+    """Every frame of the log, in order; CandumpFormatError names the first line that is not one.
+    The file is read as bytes: the ASCII never needs decoding, and `a2b_hex` takes bytes."""
+    number, line = 0, b""
+    with open(path, "rb") as lines:
         try:
             for number, line in enumerate(lines, 1):  # noqa: B007 (the number is for the error below)
                 parts = line.split()
                 if not parts:
                     continue
-                stamp, ident, payload = parts[0], *parts[2].split("#", 1)
-                if stamp[0] != "(" or stamp[-1] != ")" or len(parts) > 4:
+                stamp, ident, payload = parts[0], *parts[2].split(b"#", 1)
+                if stamp[0] != _OPEN or stamp[-1] != _CLOSE or len(parts) > 4:
                     raise ValueError("expected '(seconds) interface id#data [T|R]'")
                 if len(ident) == 3 and payload[:1] not in _SPECIAL:  # the common case: classic, 11-bit, data
-                    yield _new(Frame, (float(stamp[1:-1]), int(ident, 16), bytes.fromhex(payload),
-                                       False, False, False, False))
+                    yield _new(Frame, (float(stamp[1:-1]), int(ident, 16), _unhex(payload), False, False, False, False))
                 else:
                     yield _other(float(stamp[1:-1]), ident, payload)
-        except (ValueError, IndexError) as exc:
-            raise CandumpFormatError(f"{path}:{number}: not a candump -L frame: {line.strip()[:80]!r} "
-                                     f"({exc})") from None
+        except (ValueError, IndexError) as exc:  # binascii.Error is a ValueError
+            text = line.decode("ascii", "replace").strip()[:80]
+            raise CandumpFormatError(f"{path}:{number}: not a candump -L frame: {text!r} ({exc})") from None
 
 
-_SPECIAL = ("#", "R", "r")
+_OPEN, _CLOSE = ord("("), ord(")")
+_SPECIAL = (b"#", b"R", b"r")
+_unhex = binascii.a2b_hex
 
 
-def _other(stamp: float, ident: str, payload: str) -> Frame:
+def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
     """A frame of another kind than a classic 11-bit data frame."""
     can_id = int(ident, 16)
     extended = len(ident) > 3
-    if payload[:1] == "#":  # CAN FD: a flags digit, then the data
-        int(payload[1], 16)
-        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, bytes.fromhex(payload[2:]), extended, False, False, True))
-    if payload[:1] in ("R", "r"):
+    if payload[:1] == b"#":  # CAN FD: a flags digit, then the data
+        int(payload[1:2], 16)
+        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, _unhex(payload[2:]), extended, False, False, True))
+    if payload[:1] in (b"R", b"r"):
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, b"", extended, True, False, False))
-    data = bytes.fromhex(payload)
+    data = _unhex(payload)
     if extended and can_id & CAN_ERR_FLAG:
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, False, False, True, False))
     return _new(Frame, (stamp, can_id, data, extended, False, False, False))

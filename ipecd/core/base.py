@@ -16,6 +16,8 @@ from ipecd.core.geometry import joint_lsb_rad, phi_from_raw, trailer_from_robot,
 from ipecd.core.odometry import EstimatorStats, WheelOdometry
 from ipecd.core.types import JOINT_SENSOR_FAULT, Estimate, JointReading, Pose2D, Sample
 
+_new = tuple.__new__  # an Estimate per sample: without the NamedTuple constructor's Python frame
+
 
 class EstimatorBase:
     """The shared front end. A subclass implements `step(sample) -> Estimate` and `set_pose(pose)`."""
@@ -95,5 +97,5 @@ class EstimatorBase:
 
     def _estimate(self, sample: Sample, robot: Pose2D, trailer: Pose2D, phi: float | None,
                   corr_r: float = 0.0, corr_t: float = 0.0, cov: tuple[float, ...] | None = None) -> Estimate:
-        return Estimate(sample.seq, sample.stamp, robot, trailer, math.nan if phi is None else phi,
-                        corr_r, corr_t, self.method, cov)
+        return _new(Estimate, (sample.seq, sample.stamp, robot, trailer, math.nan if phi is None else phi,
+                               corr_r, corr_t, self.method, cov))

@@ -13,6 +13,9 @@ import math
 
 from ipecd.core.types import Pose2D
 
+# once per sample (every estimator step): tuple.__new__ skips the NamedTuple constructor's Python frame
+_new = tuple.__new__
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -52,4 +55,4 @@ def trailer_from_robot(robot: Pose2D, phi: float, offset_m: float, link_length_m
     """The trailer pose that the rigid link and the hitch angle imply for this robot pose."""
     theta_t = wrap_angle(robot.theta - phi)
     hx, hy = hitch_point(robot, offset_m)
-    return Pose2D(hx - link_length_m * math.cos(theta_t), hy - link_length_m * math.sin(theta_t), theta_t)
+    return _new(Pose2D, (hx - link_length_m * math.cos(theta_t), hy - link_length_m * math.sin(theta_t), theta_t))

@@ -40,6 +40,8 @@ from ipecd.core.geometry import wrap_angle
 from ipecd.core.odometry import integrate_arc
 from ipecd.core.types import Estimate, Pose2D, Sample
 
+_new = tuple.__new__  # a Pose2D per sample, without the NamedTuple constructor's Python frame
+
 BRIDGE_M = 0.1  # a hitch-angle gap shorter than this (robot travel) is bridged by the kinematics
 ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance per metre, random walk
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
@@ -170,6 +172,6 @@ class Ipec(EstimatorBase):
             self._phi_out = phi
         pxx, pxy, pyy, pxt, pyt, ptt = self._p
         ptt += self._r_heading
-        robot = Pose2D(self._x, self._y, wrap_angle(self._thr))
+        robot = _new(Pose2D, (self._x, self._y, wrap_angle(self._thr)))
         return self._estimate(sample, robot, self._trailer_pose(robot, self._phi_out), phi, corr_r, corr_t,
                               cov=(pxx, pxy, pxt, pxy, pyy, pyt, pxt, pyt, ptt))

@@ -82,6 +82,19 @@ class WheelOdometry:
     def update(self, reading: WheelReading, t: float) -> tuple[float | None, float | None]:
         """(left, right) distances (m) since each wheel's last accepted reading; None = not trusted."""
         status = reading.status
+        base_l, base_r = self._base_l, self._base_r
+        if not status and not self._restarted and base_l is not None and base_r is not None \
+                and not (self._fault_l or self._fault_r):
+            # the common case, nothing to count: both wheels healthy and baselined, no restart
+            left, right, m = reading.left_ticks, reading.right_ticks, self.m_per_tick
+            fl = (((left - base_l + _HALF) & _MASK) - _HALF) * m
+            fr = (((right - base_r + _HALF) & _MASK) - _HALF) * m
+            ok_l = abs(fl) <= self._max_speed_mps * (t - self._t_l) + self._slack_m
+            ok_r = abs(fr) <= self._max_speed_mps * (t - self._t_r) + self._slack_m
+            if not (ok_l and ok_r):
+                self._stats.rejected_deltas += (not ok_l) + (not ok_r)
+            self._base_l, self._t_l, self._base_r, self._t_r = left, t, right, t
+            return (fl if ok_l else None), (fr if ok_r else None)
         restarted = bool(status & NODE_RESTARTED)
         if restarted and not self._restarted:
             self._stats.restarts += 1
