@@ -49,7 +49,8 @@ def frames(path: str | Path) -> Iterator[Frame]:
                 if not parts:
                     continue
                 stamp, ident, payload = parts[0], *parts[2].split(b"#", 1)
-                if stamp[0] != _OPEN or stamp[-1] != _CLOSE or len(parts) > 4:
+                if stamp[0] != _OPEN or stamp[-1] != _CLOSE or len(parts) > 4 or \
+                        (len(parts) == 4 and parts[3] not in _DIRECTIONS):
                     raise ValueError("expected '(seconds) interface id#data [T|R]'")
                 if len(ident) == 3 and payload[:1] not in _SPECIAL:  # the common case: classic, 11-bit, data
                     yield _new(Frame, (float(stamp[1:-1]), int(ident, 16), _unhex(payload), False, False, False, False))
@@ -62,6 +63,7 @@ def frames(path: str | Path) -> Iterator[Frame]:
 
 _OPEN, _CLOSE = ord("("), ord(")")
 _SPECIAL = (b"#", b"R", b"r")
+_DIRECTIONS = (b"T", b"R", b"t", b"r")
 _unhex = binascii.a2b_hex
 
 
@@ -73,8 +75,10 @@ def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
         int(payload[1:2], 16)
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, _unhex(payload[2:]), extended, False, False, True))
     if payload[:1] in (b"R", b"r"):
+        if len(payload) > 1:
+            int(payload[1:])  # the requested DLC: only checked, a remote frame carries no data
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, b"", extended, True, False, False))
     data = _unhex(payload)
     if extended and can_id & CAN_ERR_FLAG:
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, False, False, True, False))
-    return _new(Frame, (stamp, can_id, data, extended, False, False, False))
+    return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, extended, False, False, False))

@@ -3,10 +3,13 @@
 A wake-up costs 30..90 µs of CPU on this kind of machine before any work is done (a VM leaving idle;
 docs/performance.md has the measurement), and every sample brings three answers a few hundred µs
 apart, plus the SYNC's own echo on udp_multicast. So after sending a SYNC the loop sleeps without
-watching the bus until the moment by which recent samples had all their answers (the `quantile` of
-the last `window` SYNC -> completing-answer delays), then takes everything queued at once, as a
-network card's interrupt coalescing does. Answers later than that wake the loop one by one as
-before; the next SYNC drains whatever is queued first, as it always did.
+watching the bus for a hold, then takes everything queued at once, as a network card's interrupt
+coalescing does; answers later than that wake the loop one by one as before, and the next SYNC
+drains whatever is queued first, as it always did. The hold is the `quantile` of the last `window`
+SYNC -> completing-answer delays: with the default 0.25 a quarter of the samples are complete when
+it ends, and by then the echo and most early answers are queued, so the wake-ups per sample fall
+from ~3.3 to ~2.0 while a pose waits at most (hold - its own delay) longer. A higher quantile saves
+little more CPU and costs latency: 0.5 took the p99 at 1 kHz from ~0.8 to ~1.2 ms.
 
 What it keeps: the frames, their kernel receive stamps and their order are those of the bus, so the
 estimates are the same. What it costs: latency. A pose comes out at the hold's end rather than with

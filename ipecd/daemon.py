@@ -3,8 +3,8 @@
 One thread does everything that touches the estimator: receiving (`bus.recv_batch`: every frame
 already queued, read straight from the socket by ipecd.rx; no can.Notifier, whose thread dies
 silently), SYNC production, the pipeline, publishing, status, state saving and the systemd
-watchdog. After its own SYNC the loop sleeps until the answers are usually all in (ipecd.coalesce)
-and takes them at once, instead of waking once per answer. Other threads only hand work to it:
+watchdog. After its own SYNC the loop sleeps for a learnt hold (ipecd.coalesce) and takes what
+has arrived at once, instead of waking once per answer. Other threads only hand work to it:
 Zenoh's queryable threads put `set_pose` requests on a queue and wait briefly for the answer; the
 Zenoh session is opened in a helper thread so that a slow or absent router never holds the loop; the
 state file is written by a one-thread executor so that an fsync on slow storage never delays a frame.
@@ -200,10 +200,11 @@ class Daemon:
             now = time.monotonic()
             if self.cfg.sync.produce and (self._link is not None or now - self._started > ZENOH_START_GRACE_S):
                 self._produce_sync(now)  # once poses can go out, so that every SYNC'd sample is published
+                now = time.monotonic()  # the drain before the SYNC, its send and its estimates took time
             wait = self._wait_s(now)
-            if now < self._hold_until and wait > 0.0:
+            if now < self._hold_until and wait > 0.0:  # the hold never reaches past the next SYNC's time
                 time.sleep(min(self._hold_until - now, wait))
-                wait = 0.0
+                now, wait = time.monotonic(), 0.0
             if self.bus.is_open:
                 ok = self._receive(wait, now + wait)
             else:
@@ -275,7 +276,7 @@ class Daemon:
             self.sync_send_failed += 1
             return
         self.sync_sent += 1
-        self._hold_until = now + self._coalescer.hold_s
+        self._hold_until = time.monotonic() + self._coalescer.hold_s  # from the send, not the loop's wake-up
         t0 = time.perf_counter()
         estimates = self.pipeline.on_own_sync(self._sync_counter, time.time())
         self._sync_counter = (self._sync_counter + 1) % 256

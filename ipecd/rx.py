@@ -98,6 +98,7 @@ class SocketReader:
         self._kind = kind
         self._size = CANFD_MTU if kind == "socketcan" else DATAGRAM_MAX
         self.undecodable = 0
+        self.pending_error: BaseException | None = None  # raised by the next read, after this one's frames
         if kind == "udp_multicast":
             import msgpack
 
@@ -105,7 +106,9 @@ class SocketReader:
 
     def read(self, timeout_s: float, limit: int) -> list[Any]:
         """The frames queued now, at most `limit`; if none, wait up to `timeout_s` for the first.
-        OSError (ENETDOWN, ENODEV, ...) goes to the caller as python-can's would."""
+        OSError (ENETDOWN, ENODEV, ...) goes to the caller as python-can's would; met after some
+        frames, it is kept and raised by the next read, so that those frames are not lost."""
+        _raise_pending(self)
         recvmsg, size, flags = self._sock.recvmsg, self._size, socket.MSG_DONTWAIT
         out: list[Any] = []
         while len(out) < limit:
@@ -119,6 +122,11 @@ class SocketReader:
                     break
                 timeout_s = 0.0  # one wait per call; a wake-up without a frame ends it
                 continue
+            except OSError as exc:  # ENETDOWN, ENODEV, ...: the frames already read go out first
+                if not out:
+                    raise
+                self.pending_error = exc
+                break
             frame = self._frame(raw, ancillary)
             if frame is not None:
                 out.append(frame)
@@ -150,19 +158,32 @@ class PythonCanReader:
 
     def __init__(self, bus: can.BusABC) -> None:
         self._recv = bus.recv
+        self.pending_error: BaseException | None = None
 
     def read(self, timeout_s: float, limit: int) -> list[Any]:
+        _raise_pending(self)
         out: list[Any] = []
         msg = self._recv(timeout_s)
         while msg is not None:
             out.append(msg)
             if len(out) >= limit:
                 break
-            msg = self._recv(0.0)
+            try:
+                msg = self._recv(0.0)
+            except Exception as exc:  # a bus fault after some frames: those go out first
+                self.pending_error = exc
+                break
         return out
 
     def close(self) -> None:
         pass
+
+
+def _raise_pending(reader: SocketReader | PythonCanReader) -> None:
+    """A bus fault met after some frames of the last read: raised now, once, as the read's own would be."""
+    if reader.pending_error is not None:
+        exc, reader.pending_error = reader.pending_error, None
+        raise exc
 
 
 def reader_for(bus: Any, interface: str) -> SocketReader | PythonCanReader:

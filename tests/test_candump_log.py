@@ -50,6 +50,7 @@ HAND_WRITTEN = """\
 (1700000000.000006) can0 182##1000102030405060708090A0B
 (1700000000.000007) can0 182##3
 (1700000000.000008) can0 184#
+(1700000000.000009) can0 80000181#0011
 """
 
 
@@ -61,7 +62,7 @@ def test_every_frame_kind_reads_as_python_can_reads_it(tmp_path: Path) -> None:
     assert [(f[1], f[2], f[3], f[5]) for f in ours] == [
         (0x080, False, False, False), (0x181, False, False, False), (0x1ABCDE00, True, False, False),
         (0x183, False, True, False), (0x183, False, True, False), (0x182, False, False, True),
-        (0x182, False, False, True), (0x184, False, False, False)]
+        (0x182, False, False, True), (0x184, False, False, False), (0x181, True, False, False)]
     assert ours[5][-1] == bytes(range(12)) and ours[7][-1] == b""
 
 
@@ -81,7 +82,7 @@ def test_an_error_frame_keeps_its_class_and_data_as_socketcan_delivers_it(tmp_pa
 ])
 @pytest.mark.parametrize("bad", [
     "1.000000 can0 181#00", "(1.0) can0 18100", "(x) can0 181#00", "(1.0) can0 181#0G", "(1.0) can0 XYZ#00",
-    "(1.0) can0 181#00 T extra", "(1.0)", "(1.0) can0 182##",
+    "(1.0) can0 181#00 T extra", "(1.0)", "(1.0) can0 182##", "(1.0) can0 181#00 X", "(1.0) can0 183#R4x",
 ])
 def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: str, bad: str) -> None:
     log = tmp_path / "bad.log"

@@ -136,3 +136,32 @@ def test_interfaces_without_a_socket_fall_back_to_recv() -> None:
         got = reader.read(1.0, 2) + reader.read(1.0, 10)
         assert [m.arbitration_id for m in got] == [m.arbitration_id for m in FRAMES[:3]]
         assert reader.read(0.0, 10) == []
+
+
+class _FailingAfter:
+    """A stand-in bus whose link goes down after `n` frames (a real bus cannot be made to fail
+    between two frames of one read; on vcan, tests/test_vcan_bus_faults.py takes the link down)."""
+
+    def __init__(self, n: int) -> None:
+        self.frames = [can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False) for _ in range(n)]
+
+    def recv(self, timeout: float) -> can.Message | None:
+        if self.frames:
+            return self.frames.pop(0)
+        raise can.CanOperationError("link down", 100)
+
+    def shutdown(self) -> None:
+        pass
+
+
+def test_a_fault_after_some_frames_keeps_those_frames_and_is_raised_by_the_next_read() -> None:
+    reader = PythonCanReader(_FailingAfter(2))  # type: ignore[arg-type]
+    assert len(reader.read(0.1, 16)) == 2
+    with pytest.raises(can.CanOperationError):
+        reader.read(0.1, 16)
+    cfg = config.Can(interface="virtual", channel="rx-fault")
+    managed = ManagedBus(cfg, config.CanIds(), opener=lambda c, i: _FailingAfter(3))
+    assert managed.ensure_open()
+    assert len(managed.recv_batch(0.1, 16)) == 3  # the frames before the fault are delivered
+    assert managed.recv_batch(0.1, 16) == []  # then the fault: ENETDOWN, so the link is down, socket kept
+    assert managed.is_open and managed.link_down and managed.losses == 0

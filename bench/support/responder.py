@@ -39,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sync", action="store_true", help="produce the SYNC too (the daemon follows)")
     args = parser.parse_args(argv)
 
+    import can
+
     from ipecd import config
     from ipecd.bus import open_bus
     from ipecd.core.types import JointReading, WheelReading
@@ -86,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                 answer(frame.data[0])
                 syncs += 1
                 answers += 3
-    except OSError as exc:
+    except (OSError, can.CanError) as exc:
         print(f"responder: bus failed: {exc}", file=sys.stderr)
     finally:
         reader.close()

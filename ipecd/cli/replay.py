@@ -97,6 +97,7 @@ def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None 
         return len(estimates)
 
     frames = poses = 0
+    next_tick = 128
     on_frame = pipeline.on_frame
     try:
         for msg in reader:  # three frames in four complete nothing: the per-frame path is this short
@@ -104,7 +105,8 @@ def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None 
             estimates = on_frame(msg)
             if estimates:
                 poses += write(estimates)
-                if progress is not None and poses % 128 == 0:
+                if progress is not None and poses >= next_tick:
+                    next_tick = poses + 128
                     progress.tick(frames, poses)
     except (ValueError, OSError, IndexError, KeyError, candump_log.CandumpFormatError) as exc:  # bad records
         write(pipeline.flush())
