@@ -140,7 +140,6 @@ class Pipeline:
         # per-frame counts in plain dicts: a Counter's `+=` costs three times `d[k] = d.get(k, 0) + 1`
         self.frames_by_id: dict[int, int] = {}
         self.decode_errors: Counter[str] = Counter()
-        self.node_frames: dict[str, int] = {}  # decoded frames per node, for the stale check
         self.empty_samples = 0
         self.nonfinite_estimates = 0
         self.own_sync_echoes = 0
@@ -182,10 +181,13 @@ class Pipeline:
                 return []
             samples = self.sampler.on_sync(frame.counter, when)
         else:
-            by_node, node = self.node_frames, frame.node
-            by_node[node] = by_node.get(node, 0) + 1
             samples = self._on_node(frame, when)
         return self._estimate(samples) if samples else []
+
+    @property
+    def node_frames(self) -> dict[str, int]:
+        """Decoded frames per node (the sampler counts them), for the stale check."""
+        return self.sampler.stats.frames_by_node
 
     def on_own_sync(self, counter: int, stamp: float) -> list[Estimate]:
         """The daemon sent this SYNC: it opens a sample exactly as a received one would."""
@@ -215,7 +217,7 @@ class Pipeline:
         """Everything counted so far, as plain data for the status message and replay's summary."""
         st = self.sampler.stats
         return {
-            "nodes": {node: {"frames": self.node_frames.get(node, 0), "late": st.late_by_node[node],
+            "nodes": {node: {"frames": st.frames_by_node[node], "late": st.late_by_node[node],
                              "duplicates": st.duplicates_by_node[node], "orphans": st.orphans_by_node[node],
                              "incomplete": st.incomplete[node]} for node in NODES},
             "sampler": self.sampler.stats.as_dict(),

@@ -87,12 +87,7 @@ class SocketReader:
     the daemon is not scheduled wait in the kernel instead of being dropped."""
 
     def __init__(self, bus: can.BusABC, kind: str) -> None:
-        dup = os.dup(bus.fileno())
-        try:
-            self._sock = socket.socket(fileno=dup)
-        except OSError:  # not a socket after all
-            os.close(dup)
-            raise
+        self._sock = _dup_socket(bus.fileno())
         self._fd = self._sock.fileno()
         _enlarge(self._sock, RECEIVE_BUFFER_BYTES)
         self._kind = kind
@@ -206,15 +201,23 @@ def enlarge_receive_buffer(bus: Any, size_bytes: int = RECEIVE_BUFFER_BYTES) -> 
         return
     if fd < 0:
         return
-    dup = os.dup(fd)
     try:
-        sock = socket.socket(fileno=dup)
+        sock = _dup_socket(fd)
     except OSError as exc:  # not a socket (a serial adapter): nothing to enlarge
-        os.close(dup)
         log.debug("cannot enlarge the receive buffer: %s", exc)
         return
     with sock:
         _enlarge(sock, size_bytes)
+
+
+def _dup_socket(fd: int) -> socket.socket:
+    """A socket object of our own on the bus's socket (closing it leaves the bus's descriptor open)."""
+    dup = os.dup(fd)
+    try:
+        return socket.socket(fileno=dup)
+    except OSError:  # not a socket after all
+        os.close(dup)
+        raise
 
 
 def _enlarge(sock: socket.socket, size_bytes: int) -> None:

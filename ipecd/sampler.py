@@ -49,7 +49,6 @@ class SamplerStats:
     sync_duplicates: int = 0
     sync_jumps: int = 0
     counter_gaps: int = 0  # SYNCs lost between two received ones
-    node_frames: int = 0
     used: int = 0
     duplicates: int = 0
     late: int = 0
@@ -57,10 +56,15 @@ class SamplerStats:
     samples: int = 0
     complete: int = 0
     incomplete: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+    frames_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
     # the frames of each node that were not used, and why (counted on the rare paths only)
     late_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
     duplicates_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
     orphans_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+
+    @property
+    def node_frames(self) -> int:
+        return sum(self.frames_by_node.values())
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -140,7 +144,7 @@ class Sampler:
     def on_node(self, frame: NodeFrameLike, stamp: float) -> list[Sample]:
         """A node's answer; returns the samples this completes (and older ones it forces out)."""
         del stamp  # a sample is stamped by its SYNC; the node frame's own time carries no information
-        self.stats.node_frames += 1
+        self.stats.frames_by_node[frame.node] += 1
         counter = frame.counter & (COUNTER_MODULUS - 1)
         pending = self._open.get(counter)
         if pending is None:
