@@ -7,7 +7,10 @@ UDP port of its own, so parallel runs do not hear each other):
 
 - `ipecd emulate` (follow mode: answers the daemon's SYNC with the `random-50m` world, looped);
 - the daemon, `ipecd --config FILE`: SYNC master at `sync.rate_hz`, Zenoh peer listening on
-  tcp/127.0.0.1:<free port>, multicast scouting off;
+  tcp/127.0.0.1:<free port>, multicast scouting off. With `--latency-master nodes` the emulator
+  produces SYNC (`--sync`) and the daemon follows (`sync.produce: false`): a SYNC slot the emulator
+  is late for is then sent late, not skipped, so every sample still comes, and the daemon's own
+  timer is out of the question;
 - a Zenoh subscriber process (this file with `--subscriber`) that stamps every pose on arrival with
   `time.time()` before doing anything else with it;
 - this process, which taps the bus with a raw UDP socket and keeps the kernel's receive timestamp
@@ -210,6 +213,14 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     return out
 
 
+def wakeups(pid: int) -> int:
+    """Times the daemon's loop thread (the main thread, TID = PID) was switched in: its voluntary and
+    involuntary context switches, /proc/PID/task/PID/status. Each costs a wake-up on this VM."""
+    counts = [int(line.split()[1]) for line in Path(f"/proc/{pid}/task/{pid}/status").read_text().splitlines()
+              if "ctxt_switches:" in line]
+    return sum(counts)
+
+
 def steal_s() -> float:
     """CPU time stolen from this VM by its host so far, all vCPUs (/proc/stat, the 8th cpu field)."""
     fields = Path("/proc/stat").read_text().splitlines()[0].split()
@@ -238,6 +249,7 @@ class RunResult:
     daemon_sys: float = 0.0  # the system part of cpu["daemon"]
     daemon_threads: dict[str, float] = field(default_factory=dict)  # % of one core per thread name
     rss_mb: dict[str, float] = field(default_factory=dict)
+    wakeups: int = 0  # context switches of the daemon's loop thread over the window
     rss_trace: list[tuple[float, float]] = field(default_factory=list)  # (s into window, daemon MB)
     daemon_latency_ms: dict[str, Any] = field(default_factory=dict)
     steal_ms: float = 0.0  # time the host ran something else on this VM's vCPUs during the window, all vCPUs
@@ -317,7 +329,8 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             procs["subscriber"] = subprocess.Popen(
                 [*prefix, sys.executable, __file__, "--subscriber", endpoint, f"ipecd/{name}", str(out)],
                 stdout=subprocess.PIPE, text=True)
-            node_cmd = ([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO, "--loop", "--no-zenoh"]
+            node_cmd = ([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO, "--loop", "--no-zenoh",
+                         *([] if daemon_syncs else ["--sync"])]
                         if nodes == "emulator" else
                         [*prefix, sys.executable, str(RESPONDER), "--config", str(cfg),
                          *([] if daemon_syncs else ["--sync"])])
@@ -335,6 +348,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             cpu0 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
             steal0 = steal_s()
             threads0 = thread_cpu_s(pids["daemon"])
+            wakeups0 = wakeups(pids["daemon"])
             t0_wall, t0 = time.time(), time.monotonic()
             if profile_to is not None:
                 procs["daemon"].send_signal(signal.SIGUSR1)
@@ -349,6 +363,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             t1_wall = time.time()
             cpu1 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
             result.steal_ms = 1e3 * (steal_s() - steal0)
+            result.wakeups = wakeups(pids["daemon"]) - wakeups0
             result.cpu = {k: 100.0 * (sum(cpu1[k]) - sum(cpu0[k])) / elapsed for k in pids}
             result.daemon_sys = 100.0 * (cpu1["daemon"][1] - cpu0["daemon"][1]) / elapsed
             result.daemon_threads = {name: 100.0 * (cpu - threads0.get(name, 0.0)) / elapsed
@@ -436,6 +451,7 @@ def print_cpu(results: list[RunResult]) -> None:
               f"{r.cpu['nodes']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}")
         top = sorted(r.daemon_threads.items(), key=lambda kv: -kv[1])
         print(f"{'':8} daemon threads: " + ", ".join(f"{name} {pct:.1f}%" for name, pct in top if pct >= 0.05)
+              + f"; loop thread woke {r.wakeups / max(1, r.expected):.2f} times per sample"
               + f"; the host stole {r.steal_ms:.0f} ms of vCPU time in the window")
 
 
@@ -532,6 +548,9 @@ def main(argv: list[str] | None = None) -> int:
                         "prints where it spends its CPU")
     parser.add_argument("--capacity-master", dest="capacity_master", choices=("both", "daemon", "nodes"),
                         default="both", help="who produces SYNC in the capacity sweep (default: both, one sweep each)")
+    parser.add_argument("--latency-master", dest="latency_master", choices=("daemon", "nodes"), default="daemon",
+                        help="who produces SYNC in the latency part: the daemon (default, `sync.produce: true`) or "
+                        "the emulator (`ipecd emulate --sync`), the daemon following")
     parser.add_argument("--subscriber", nargs=3, metavar=("ENDPOINT", "PREFIX", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     args.capacity_masters = {"both": (True, False), "daemon": (True,), "nodes": (False,)}[args.capacity_master]
@@ -555,13 +574,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--parts: {args.parts!r}: expected latency, capacity and/or memory")
 
     print(f"live bench: CPython {platform.python_version()}, {os.cpu_count()} cores, {platform.machine()}, "
-          f"load average {os.getloadavg()[0]:.2f} at start; scenario {SCENARIO}; scheduling {args.priority}")
+          f"load average {os.getloadavg()[0]:.2f} at start; scenario {SCENARIO}; scheduling {args.priority}; "
+          f"SYNC from the {args.latency_master} in the latency part")
     with tempfile.TemporaryDirectory(prefix="ipecd-bench-live-") as tmp_name:
         tmp = Path(tmp_name)
         runs: list[RunResult] = []
         if "latency" in parts:
-            runs = [live_run(rate, seconds, tmp, rss_every_s=max(1.0, seconds / 10), priority=args.priority)
-                    for rate in (100.0, 1000.0)]
+            runs = [live_run(rate, seconds, tmp, rss_every_s=max(1.0, seconds / 10), priority=args.priority,
+                             daemon_syncs=args.latency_master == "daemon") for rate in (100.0, 1000.0)]
             print_latency(runs)
             print_cpu(runs)
             print_targets(*runs)

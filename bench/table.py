@@ -3,12 +3,13 @@
     python bench/table.py [--minutes M] [--seconds S] [--short]
 
 One process runs, one after the other on the same machine: replay throughput (bench_replay.py's
-contenders over its 310 620-frame log), the estimator step (bench_estimator.py), live latency, lost
-samples and CPU at 100 Hz and 1 kHz under default scheduling and under SCHED_FIFO 10 (what the
-systemd units set), the capacity sweeps (bench_live.py's, nodes by bench/support/responder.py) and the RSS
-of the daemon at 1 kHz over M minutes (default 10). About 20 minutes; `--short` takes ~2 and
-exists so that CI can run it. Each row says which bench file and part measured it, so a single
-figure can be re-run alone.
+contenders over its 310 620-frame log), the estimator step (bench_estimator.py), the bare 1 kHz
+timer (bench_timer.py: what the machine lets any program keep), live latency, lost samples and CPU
+at 100 Hz and 1 kHz under default scheduling and under SCHED_FIFO 10 (what the systemd units set),
+the same under fifo with the emulator as SYNC master and the daemon following, the capacity sweeps
+(bench_live.py's, nodes by bench/support/responder.py) and the RSS of the daemon at 1 kHz over M
+minutes (default 10). About 24 minutes; `--short` takes ~2 and exists so that CI can run it. Each
+row says which bench file and part measured it, so a single figure can be re-run alone.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benches 
 import bench_estimator  # noqa: E402
 import bench_live  # noqa: E402
 import bench_replay  # noqa: E402
+import bench_timer  # noqa: E402
 
 RATES_MASTER = [500.0, 1000.0, 1500.0, 2000.0, 3000.0]
 RATES_FOLLOWER = [2000.0, 3000.0, 4000.0, 4500.0, 5000.0]
@@ -85,6 +87,40 @@ def _lat(r: bench_live.RunResult) -> str:
             f"({len(lat):,} poses)")
 
 
+def timer_rows(seconds: float) -> list[list[str]]:
+    """The bare 1 kHz timer under SCHED_FIFO 10, in a child process (this one keeps its scheduling)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, bench_timer.__file__, "--priority", "fifo", "--seconds", f"{seconds:g}"],
+                         capture_output=True, text=True, check=True).stdout
+    slots, missed, p50, p99, p999, late_max, cpu, stolen = out.splitlines()[-1].split()[2:]
+    return [[f"bare 1 kHz timer, no ipecd, fifo, {seconds:g} s: missed slots (the machine's floor)",
+             f"{missed} of {int(slots):,}; lateness p50 {p50}, p99 {p99}, p99.9 {p999}, max {late_max} µs; "
+             f"the host stole {stolen} ms", "", "", "`python bench/bench_timer.py --priority fifo`"]]
+
+
+def _cpu_row(r: bench_live.RunResult, label: str, target: float | None, cmd: str) -> list[str]:
+    cpu = r.cpu.get("daemon", float("nan"))
+    return [label, f"{cpu:.1f} % of a core (RSS {r.rss_mb.get('daemon', float('nan')):.1f} MB; loop thread woke "
+            f"{r.wakeups / max(1, r.expected):.2f} times per sample)",
+            f"<= {target:g} %" if target else "", yes(cpu <= target) if target else "", cmd]
+
+
+def follower_rows(seconds: float, tmp: Path) -> list[list[str]]:
+    """The same live runs with the emulator as SYNC master: what the daemon does without its own timer."""
+    rows: list[list[str]] = []
+    cmd = "`python bench/bench_live.py --parts latency --priority fifo --latency-master nodes`"
+    for rate in (100.0, 1000.0):
+        r = bench_live.live_run(rate, seconds, tmp, priority="fifo", daemon_syncs=False)
+        rows += [
+            [f"daemon following the emulator's SYNC, {rate:g} Hz, fifo: lost samples over {seconds:g} s "
+             "(missing/incomplete)", f"{r.lost} of {r.expected:,} ({r.missing}/{r.incomplete}); latency "
+             + _lat(r), "", "", cmd],
+            _cpu_row(r, f"daemon CPU following, {rate:g} Hz, fifo", None, cmd),
+        ]
+    return rows
+
+
 def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
     rows: list[list[str]] = []
     for priority in ("fifo", "default"):
@@ -101,10 +137,7 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
             [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
         ]
         for r, target in ((r100, 5.0), (r1k, 35.0)):
-            cpu = r.cpu.get("daemon", float("nan"))
-            rows.append([f"daemon CPU {r.rate_hz:g} Hz over {seconds:g} s, {priority}",
-                         f"{cpu:.1f} % of a core (RSS {r.rss_mb.get('daemon', float('nan')):.1f} MB)",
-                         f"<= {target:g} %", yes(cpu <= target), cmd])
+            rows.append(_cpu_row(r, f"daemon CPU {r.rate_hz:g} Hz over {seconds:g} s, {priority}", target, cmd))
     return rows
 
 
@@ -159,7 +192,9 @@ def main(argv: list[str] | None = None) -> int:
     rows += estimator_rows(args.short)
     with tempfile.TemporaryDirectory(prefix="ipecd-bench-table-") as tmp_name:
         tmp = Path(tmp_name)
+        rows += timer_rows(seconds)
         rows += live_rows(seconds, tmp)
+        rows += follower_rows(seconds, tmp)
         rows += capacity_rows(sweep_s, tmp, args.short)
         rows += memory_rows(minutes, tmp)
     print(f"One run of `python bench/table.py`, {started}, {(time.monotonic() - t0) / 60:.0f} min: CPython "

@@ -265,7 +265,7 @@ class Daemon:
         due = self._sync_start + self._sync_k * self._period_s
         if now < due:
             return
-        k_now = int((now - self._sync_start) / self._period_s)
+        k_now = max(self._sync_k, int((now - self._sync_start) / self._period_s))  # rounding: now >= due
         self.sync_missed_slots += k_now - self._sync_k
         self._sync_k = k_now + 1
         # Answers the kernel queued before this SYNC go first, so the sampler sees the bus order

@@ -57,12 +57,21 @@ def test_live_bench_gets_poses_through_three_processes() -> None:
     assert re.search(r"^capacity:", out, re.M) and re.search(r"^memory: daemon", out, re.M), out
 
 
+def test_bare_timer_bench_counts_every_slot_of_its_window() -> None:
+    out = run_short("bench_timer.py")
+    row = re.search(r"^\s+1000\s+([\d.]+)\s+(\d+)\s+(\d+)\s", out, re.M)
+    assert row, out
+    seconds, slots, missed = float(row.group(1)), int(row.group(2)), int(row.group(3))
+    assert abs(slots - 1000 * seconds) <= 2 and 0 <= missed < slots, out  # the slots are the clock's, met or missed
+
+
 def test_the_one_run_table_has_every_figure_of_issue_7() -> None:
     out = run_short("table.py")
     rows = [ln for ln in out.splitlines() if ln.startswith("| ") and not ln.startswith("| figure")]
     for figure in ("replay / LogReader", "replay / naive", "`ipec` step", "`dead-reckoning` step",
                    "latency 100 Hz", "latency 1 kHz", "lost samples 1 kHz", "daemon CPU 100 Hz",
                    "daemon CPU 1000 Hz", "capacity, daemon as SYNC master", "capacity, daemon following",
-                   "daemon RSS at 1 kHz"):
+                   "daemon RSS at 1 kHz", "bare 1 kHz timer", "daemon following the emulator's SYNC, 1000 Hz",
+                   "daemon CPU following, 100 Hz"):
         assert any(figure in row for row in rows), f"no {figure!r} row:\n{out}"
     assert all(row.count("|") == 6 and "`python bench/" in row for row in rows), out

@@ -362,3 +362,18 @@ def test_link_down_is_degraded_at_once_and_the_stream_resumes_by_itself(zenoh_en
             assert d.bus.opens == 1 and d.bus.losses == 0  # no reopen, no restart: the socket stayed bound
     finally:
         sub.close()
+
+
+def test_a_sync_due_exactly_now_is_sent_and_float_rounding_counts_no_negative_missed_slot(zenoh_endpoint):
+    """start + k x period, divided back by the period, can round to k - 1: that is slot k, on time."""
+    cfg = make_cfg("loop-rounding", zenoh_endpoint, sync={"rate_hz": 1000.0})
+    d = Daemon(cfg)
+    start, k = 12345.678, 5
+    assert int((start + k * 1e-3 - start) / 1e-3) == k - 1  # the case under test
+    try:
+        d.bus.ensure_open()
+        d._sync_start, d._sync_k = start, k
+        d._produce_sync(start + k * 1e-3)
+        assert (d.sync_sent, d.sync_missed_slots, d._sync_k) == (1, 0, k + 1)
+    finally:
+        d.bus.close()
