@@ -10,6 +10,13 @@ Two measurements in this one process, CPU time of its thread:
    between samples, as the live loop is: the same instructions, found by the CPU in caches that
    the sleep (and any neighbour) has cooled.
 
+3. The two outside calls of a sample, paced the same way: the SYNC's send on a python-can
+   `udp_multicast` bus of its own (ipecd's codec and `ManagedBus.send`, as the daemon sends it; the
+   kernel delivers the multicast loopback copy in the sender's time) and the pose's put on a Zenoh
+   publisher declared as the daemon declares it (`DaemonLink`, a peer session with no listener).
+At the end, the daemon's 100 Hz sample as the sum of what it is made of: two wake-ups (the SYNC's,
+then the answers'), the work, the send and the put, against the target's 500 µs.
+
 If the paced figures are several times the back-to-back one, the 100 Hz target (<= 5 % of a core,
 500 µs per sample for everything) is spent on the machine's idle exits and cache misses before
 ipecd's own code is anywhere near it; docs/performance.md has the numbers of the last run.
@@ -23,7 +30,9 @@ import platform
 import select
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_replay (python -P drops the script's dir)
 
@@ -48,7 +57,7 @@ def sample_cost_us(pace_s: float, samples: int) -> float:
 
     path = bench_replay.make_log(*bench_replay.SHORT)
     cfg = config.load()
-    groups: list[list[object]] = []
+    groups: list[list[Any]] = []  # Frame tuples, which Pipeline.on_frame takes as it takes a Message
     for frame in candump_log.frames(path):
         if frame.arbitration_id == cfg.can.ids.sync or not groups:
             groups.append([])
@@ -66,6 +75,47 @@ def sample_cost_us(pace_s: float, samples: int) -> float:
     return 1e6 * cpu / min(samples, len(groups))
 
 
+def _paced_us(call: Callable[[], object], pace_s: float, calls: int) -> float:
+    cpu = 0.0
+    for _ in range(calls):
+        if pace_s:
+            time.sleep(pace_s)
+        c0 = time.thread_time()
+        call()
+        cpu += time.thread_time() - c0
+    return 1e6 * cpu / calls
+
+
+def outside_calls_us(pace_s: float, calls: int) -> tuple[float, float]:
+    """(SYNC send, pose put) µs CPU each, paced by `pace_s`. The put has no subscriber to reach, so
+    Zenoh's transmit thread does less than in the daemon: a lower bound."""
+    from ipecd import config, zenoh_io
+    from ipecd.bus import ManagedBus
+    from ipecd.core import make_estimator
+    from ipecd.pipeline import Pipeline
+
+    group = f"239.{os.getpid() >> 8 & 0xFF}.{os.getpid() & 0xFF}.7"  # a group of its own: nobody else hears it
+    cfg = config.from_mapping({"can": {"interface": "udp_multicast", "channel": group},
+                               "zenoh": {"mode": "peer", "multicast_scouting": False}})
+    codec = Pipeline.from_config(cfg, make_estimator(cfg)).codec
+    bus = ManagedBus(cfg.can, cfg.can.ids)
+    bus.ensure_open()
+    session = zenoh_io.open_session(cfg.zenoh)
+    link = zenoh_io.DaemonLink(session, f"ipecd/bench-cold-{os.getpid()}")
+    line = ('{"seq":123456,"stamp":1765650000.123456,"frame_id":"odom","method":"ipec","robot":{"x":12.3456,'
+            '"y":-4.5678,"theta":1.2345},"trailer":{"x":11.9,"y":-4.9,"theta":1.1},"hitch_deg":12.34,'
+            '"corrections":{"robot_deg":0.012,"trailer_deg":-0.004},"flags":[]}')
+    counter = iter(range(1 << 30))
+    try:
+        send = _paced_us(lambda: bus.send(codec.encode_sync(next(counter) % 256), budget_s=1e-3), pace_s, calls)
+        put = _paced_us(lambda: link.put_pose(line), pace_s, calls)
+    finally:
+        link.close()
+        session.close()
+        bus.close()
+    return send, put
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--short", action="store_true", help="a second or two (CI)")
@@ -79,6 +129,14 @@ def main(argv: list[str] | None = None) -> int:
         label = "back to back" if not pace else f"paced {pace * 1e3:g} ms"
         print(f"  one sample's work (4 frames, estimate, pose JSON), {label:>12}: "
               f"{sample_cost_us(pace, samples):6.1f} µs CPU")
+        send, put = outside_calls_us(pace, samples)
+        print(f"  SYNC send (udp_multicast) {send:6.1f} µs, pose put (Zenoh) {put:6.1f} µs CPU, {label}")
+    wake, work, (send, put) = empty_wakeup_us(100.0, seconds), sample_cost_us(0.01, samples), \
+        outside_calls_us(0.01, samples)
+    total = 2 * wake + work + send + put
+    print(f"  a 100 Hz sample, re-measured: 2 x {wake:.0f} (wake-ups) + {work:.0f} (work) + {send:.0f} (send) + "
+          f"{put:.0f} (put) = {total:.0f} µs = {total / 100:.1f} % of a core at 100 Hz (target 5 %: 500 µs); "
+          f"without ipecd's own work {total - work:.0f} µs")
     return 0
 
 

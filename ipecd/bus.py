@@ -82,6 +82,39 @@ def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
         raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc}", _errno_of(exc)) from exc
 
 
+class PackedSender:
+    """udp_multicast only: python-can packs every frame it sends into a msgpack dict, ~20 µs warm and
+    ~60 cold, and the daemon sends the same 256 SYNC frames over and over. The receivers replace the
+    packed timestamp with their kernel's, so a frame's datagram is the same bytes every time: each
+    distinct frame is packed once, by python-can's own `pack_message`, and its bytes are sent as
+    python-can would send them."""
+
+    LIMIT = 1024  # distinct frames kept; more than that and the cache starts again
+
+    def __init__(self, multicast: Any) -> None:
+        from can.interfaces.udp_multicast.utils import pack_message
+
+        self._pack = pack_message
+        self._send = multicast.send
+        self._packed: dict[tuple[Any, ...], bytes] = {}
+
+    @staticmethod
+    def for_bus(bus: Any) -> PackedSender | None:
+        multicast = getattr(bus, "_multicast", None)  # python-can's UdpMulticastBus keeps its socket there
+        return PackedSender(multicast) if callable(getattr(multicast, "send", None)) else None
+
+    def send(self, msg: can.Message) -> None:
+        """A classic frame (FD frames go through python-can, which checks that the bus allows them)."""
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.dlc,
+               msg.channel, bytes(msg.data))
+        data = self._packed.get(key)
+        if data is None:
+            if len(self._packed) >= self.LIMIT:
+                self._packed.clear()
+            data = self._packed[key] = self._pack(msg)
+        self._send(data, 0)
+
+
 class ManagedBus:
     """A bus that is opened, lost and reopened behind one object; every call returns, none raises
     for a bus fault. `opener` is `open_bus` except in tests of faults a real bus cannot produce."""
@@ -94,6 +127,7 @@ class ManagedBus:
         self._opener = opener
         self._bus: Any = None
         self._reader: SocketReader | PythonCanReader | None = None
+        self._packed_sender: PackedSender | None = None
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -129,6 +163,8 @@ class ManagedBus:
             self._backoff_s = min(2 * self._backoff_s, self._cfg.reopen_max_s)
             return False
         self._reader = reader_for(self._bus, self._cfg.interface)
+        if self._cfg.interface == "udp_multicast":
+            self._packed_sender = PackedSender.for_bus(self._bus)
         self.opens += 1
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -167,7 +203,10 @@ class ManagedBus:
         deadline = time.monotonic() + budget_s
         while True:
             try:
-                self._bus.send(msg, timeout=0)
+                if self._packed_sender is not None and not msg.is_fd:  # python-can's FD check stays its own
+                    self._packed_sender.send(msg)
+                else:
+                    self._bus.send(msg, timeout=0)
             except Exception as exc:  # see recv
                 code = _errno_of(exc)
                 if code in (errno_codes.ENOBUFS, None) and time.monotonic() + RETRY_SLEEP_S < deadline:
@@ -186,6 +225,7 @@ class ManagedBus:
             self._undecodable_before += self._reader.undecodable
             self._reader.close()
             self._reader = None
+        self._packed_sender = None
         if self._bus is not None:
             bus, self._bus = self._bus, None
             try:

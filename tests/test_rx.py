@@ -6,6 +6,7 @@ against python-can's own dissector, and on real vcan in tests/test_vcan_socketca
 
 from __future__ import annotations
 
+import os
 import socket
 import struct
 import time
@@ -165,3 +166,31 @@ def test_a_fault_after_some_frames_keeps_those_frames_and_is_raised_by_the_next_
     assert len(managed.recv_batch(0.1, 16)) == 3  # the frames before the fault are delivered
     assert managed.recv_batch(0.1, 16) == []  # then the fault: ENETDOWN, so the link is down, socket kept
     assert managed.is_open and managed.link_down and managed.losses == 0
+
+
+def test_packed_sends_on_udp_multicast_arrive_as_python_can_sent_them_in_order():
+    """ManagedBus packs each distinct frame once (PackedSender); a plain python-can receiver sees the
+    frames, their contents and their order exactly, repeats included."""
+    from ipecd import config
+    from ipecd.bus import ManagedBus, PackedSender
+
+    group = f"239.{os.getpid() >> 8 & 0xFF}.{os.getpid() & 0xFF}.21"
+    cfg = config.from_mapping({"can": {"interface": "udp_multicast", "channel": group}})
+    bus = ManagedBus(cfg.can, cfg.can.ids)
+    receiver = can.Bus(interface="udp_multicast", channel=group)
+    try:
+        assert bus.ensure_open() and isinstance(bus._packed_sender, PackedSender)
+        frames = [can.Message(arbitration_id=0x080, data=[c], is_extended_id=False) for c in (1, 2, 1, 1)]
+        frames += [can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False),
+                   can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=True),
+                   can.Message(arbitration_id=0x080, is_remote_frame=True, dlc=1, is_extended_id=False)]
+        for msg in frames:
+            assert bus.send(msg, budget_s=0.01)
+        got = [receiver.recv(2.0) for _ in frames]
+        assert all(m is not None for m in got)
+        assert [(m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc, bytes(m.data)) for m in got] == \
+            [(m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc, bytes(m.data)) for m in frames]
+        assert len(bus._packed_sender._packed) == 5  # 0x080 [1] and [2], two 0x181s, the remote frame
+    finally:
+        receiver.shutdown()
+        bus.close()
