@@ -72,6 +72,7 @@ SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not ex
 TAP_BUFFER_BYTES = 8 << 20
 SCENARIO = "random-50m"
 RESPONDER = Path(__file__).resolve().parent / "support" / "responder.py"
+TIMER = Path(__file__).resolve().parent / "bench_timer.py"
 START_TIMEOUT_S = 30.0
 WARMUP_S = 1.5
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -250,6 +251,8 @@ class RunResult:
     daemon_threads: dict[str, float] = field(default_factory=dict)  # % of one core per thread name
     rss_mb: dict[str, float] = field(default_factory=dict)
     wakeups: int = 0  # context switches of the daemon's loop thread over the window
+    probe_slots: int = 0  # bench_timer.py alongside (`probe`): its slots and the ones it missed
+    probe_missed: int = 0
     rss_trace: list[tuple[float, float]] = field(default_factory=list)  # (s into window, daemon MB)
     daemon_latency_ms: dict[str, Any] = field(default_factory=dict)
     steal_ms: float = 0.0  # time the host ran something else on this VM's vCPUs during the window, all vCPUs
@@ -300,12 +303,14 @@ def _percentile(ordered: list[float], q: float) -> float:
 
 def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.0,
              profile_to: Path | None = None, priority: str = "default", nodes: str = "emulator",
-             daemon_syncs: bool = True) -> RunResult:
+             daemon_syncs: bool = True, probe: bool = False) -> RunResult:
     """Nodes, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
     `nodes`: "emulator" (`ipecd emulate`, the world model; the bus tap measures latency) or
     "responder" (bench/support/responder.py, for the capacity sweep; no tap: latency is not its question).
     `daemon_syncs`: the daemon is the SYNC master (`sync.produce: true`), else the responder is
     (`--sync`) and the daemon follows.
+    `probe`: run bench_timer.py alongside over the window, at the same rate and scheduling: the slots a
+    bare timer misses in the same minutes, the machine's share of the daemon's missed slots.
     `profile_to`: profile the daemon's main thread (its loop) over the window with cProfile, timed by
     CPU time of that thread, and write the pstats file there."""
     result = RunResult(rate_hz, window_s)
@@ -349,6 +354,9 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             steal0 = steal_s()
             threads0 = thread_cpu_s(pids["daemon"])
             wakeups0 = wakeups(pids["daemon"])
+            if probe:
+                procs["probe"] = subprocess.Popen([*prefix, sys.executable, str(TIMER), "--rate", f"{rate_hz:g}",
+                                                   "--seconds", f"{window_s:g}"], stdout=subprocess.PIPE, text=True)
             t0_wall, t0 = time.time(), time.monotonic()
             if profile_to is not None:
                 procs["daemon"].send_signal(signal.SIGUSR1)
@@ -370,6 +378,10 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                                      for name, cpu in thread_cpu_s(pids["daemon"]).items()}
             result.rss_mb = {k: proc_rss_mb(pid) for k, pid in pids.items()}
             result.rss_trace.append((elapsed, result.rss_mb["daemon"]))
+            if probe:
+                out_probe, _ = procs["probe"].communicate(timeout=30)
+                slots, missed = out_probe.splitlines()[-1].split()[2:4]
+                result.probe_slots, result.probe_missed = int(slots), int(missed)
             for key in ("daemon", "nodes", "subscriber"):  # the daemon's final status reaches the subscriber
                 procs[key].send_signal(signal.SIGTERM)
                 procs[key].wait(20 if key != "subscriber" else 60 + window_s / 5)  # it parses every pose now
@@ -436,6 +448,9 @@ def print_latency(results: list[RunResult]) -> None:
         sync_txt += f" {_percentile(ans, 0.5):10.3f} {_percentile(ans, 0.99):7.3f}" if ans else f" {'-':>10} {'-':>7}"
         print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
               f"{r.lost:5d} ({r.missing}/{r.incomplete}/{r.missed_slots})" + (f"  ! {r.problem}" if r.problem else ""))
+        if r.probe_slots:
+            print(f"{'':8} a bare timer alongside (bench_timer.py, same rate and scheduling) missed "
+                  f"{r.probe_missed} of {r.probe_slots} slots over the window")
 
 
 def print_cpu(results: list[RunResult]) -> None:
@@ -581,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
         runs: list[RunResult] = []
         if "latency" in parts:
             runs = [live_run(rate, seconds, tmp, rss_every_s=max(1.0, seconds / 10), priority=args.priority,
-                             daemon_syncs=args.latency_master == "daemon") for rate in (100.0, 1000.0)]
+                             daemon_syncs=args.latency_master == "daemon", probe=True) for rate in (100.0, 1000.0)]
             print_latency(runs)
             print_cpu(runs)
             print_targets(*runs)

@@ -100,9 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     seconds = args.seconds or (2.0 if args.short else 60.0)
     set_priority(args.priority)
+    policy = "fifo" if os.sched_getscheduler(0) == os.SCHED_FIFO else "default"  # chrt may have set it
     spinning = ", spinning" if args.spin else ""
     print(f"bare timer: CPython {platform.python_version()}, {os.cpu_count()} cores, load average "
-          f"{os.getloadavg()[0]:.2f}; scheduling {args.priority}{spinning}; lateness of each wake-up after its slot")
+          f"{os.getloadavg()[0]:.2f}; scheduling {policy}{spinning}; lateness of each wake-up after its slot")
     print(HEADER)
     print(line(run(args.rate, seconds, args.spin)))
     return 0

@@ -125,14 +125,15 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
     rows: list[list[str]] = []
     for priority in ("fifo", "default"):
         cmd = f"`python bench/bench_live.py --parts latency{' --priority fifo' if priority == 'fifo' else ''}`"
-        r100, r1k = (bench_live.live_run(rate, seconds, tmp, priority=priority) for rate in (100.0, 1000.0))
+        r100, r1k = (bench_live.live_run(rate, seconds, tmp, priority=priority, probe=True) for rate in (100.0, 1000.0))
         p99 = bench_live._percentile(r1k.latency_ms, 0.99) if r1k.latency_ms else float("inf")
         rows += [
             [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
             [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
             [f"lost samples 1 kHz over {seconds:g} s, {priority} (missing/incomplete/missed SYNC slots)",
-             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots}); the host "
-             f"stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile", "0",
+             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots}); a bare timer "
+             f"alongside missed {r1k.probe_missed} of {r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms "
+             "of vCPU time meanwhile", "0",
              yes(r1k.lost == 0 and not r1k.problem), cmd],
             [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
         ]
