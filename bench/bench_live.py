@@ -68,11 +68,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench_timer (python -P drops the dir)
+
+import bench_timer  # noqa: E402
+
 SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not export it
 TAP_BUFFER_BYTES = 8 << 20
 SCENARIO = "random-50m"
 RESPONDER = Path(__file__).resolve().parent / "support" / "responder.py"
-TIMER = Path(__file__).resolve().parent / "bench_timer.py"
+TIMER = Path(bench_timer.__file__)
 START_TIMEOUT_S = 30.0
 WARMUP_S = 1.5
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -222,12 +226,6 @@ def wakeups(pid: int) -> int:
     return sum(counts)
 
 
-def steal_s() -> float:
-    """CPU time stolen from this VM by its host so far, all vCPUs (/proc/stat, the 8th cpu field)."""
-    fields = Path("/proc/stat").read_text().splitlines()[0].split()
-    return int(fields[8]) / CLK_TCK if len(fields) > 8 else 0.0
-
-
 def proc_rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -351,7 +349,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             time.sleep(WARMUP_S)
             pids = {k: p.pid for k, p in procs.items()}
             cpu0 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
-            steal0 = steal_s()
+            steal0 = bench_timer.steal_s()
             threads0 = thread_cpu_s(pids["daemon"])
             wakeups0 = wakeups(pids["daemon"])
             if probe:
@@ -370,7 +368,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             elapsed = time.monotonic() - t0
             t1_wall = time.time()
             cpu1 = {k: proc_cpu_s(pid) for k, pid in pids.items()}
-            result.steal_ms = 1e3 * (steal_s() - steal0)
+            result.steal_ms = 1e3 * (bench_timer.steal_s() - steal0)
             result.wakeups = wakeups(pids["daemon"]) - wakeups0
             result.cpu = {k: 100.0 * (sum(cpu1[k]) - sum(cpu0[k])) / elapsed for k in pids}
             result.daemon_sys = 100.0 * (cpu1["daemon"][1] - cpu0["daemon"][1]) / elapsed
@@ -380,7 +378,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             result.rss_trace.append((elapsed, result.rss_mb["daemon"]))
             if probe:
                 out_probe, _ = procs["probe"].communicate(timeout=30)
-                slots, missed = out_probe.splitlines()[-1].split()[2:4]
+                slots, missed = bench_timer.parse_row(out_probe)[:2]
                 result.probe_slots, result.probe_missed = int(slots), int(missed)
             for key in ("daemon", "nodes", "subscriber"):  # the daemon's final status reaches the subscriber
                 procs[key].send_signal(signal.SIGTERM)

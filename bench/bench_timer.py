@@ -85,6 +85,12 @@ def line(r: TimerResult) -> str:
             + f" {max(r.late_us, default=float('nan')):7.0f} {r.cpu_pct:6.1f}% {r.steal_ms:8.0f}")
 
 
+def parse_row(out: str) -> list[str]:
+    """The figures of the last row this bench printed (`line`): slots, missed, the four lateness
+    percentiles in µs, CPU and stolen ms, for the benches that run it in a child process."""
+    return out.splitlines()[-1].split()[2:]
+
+
 HEADER = (f"{'rate Hz':>8} {'window s':>8} {'slots':>7} {'missed':>7} {'p50 µs':>7} {'p99':>7} {'p99.9':>7} "
           f"{'max':>7} {'CPU':>7} {'stolen ms':>8}")
 

@@ -93,7 +93,7 @@ def timer_rows(seconds: float) -> list[list[str]]:
 
     out = subprocess.run([sys.executable, bench_timer.__file__, "--priority", "fifo", "--seconds", f"{seconds:g}"],
                          capture_output=True, text=True, check=True).stdout
-    slots, missed, p50, p99, p999, late_max, cpu, stolen = out.splitlines()[-1].split()[2:]
+    slots, missed, p50, p99, p999, late_max, _cpu, stolen = bench_timer.parse_row(out)
     return [[f"bare 1 kHz timer, no ipecd, fifo, {seconds:g} s: missed slots (the machine's floor)",
              f"{missed} of {int(slots):,}; lateness p50 {p50}, p99 {p99}, p99.9 {p999}, max {late_max} µs; "
              f"the host stole {stolen} ms", "", "", "`python bench/bench_timer.py --priority fifo`"]]

@@ -220,7 +220,7 @@ class Pipeline:
             "nodes": {node: {"frames": st.frames_by_node[node], "late": st.late_by_node[node],
                              "duplicates": st.duplicates_by_node[node], "orphans": st.orphans_by_node[node],
                              "incomplete": st.incomplete[node]} for node in NODES},
-            "sampler": self.sampler.stats.as_dict(),
+            "sampler": st.as_dict(),
             "frames_by_id": {frame_id_name(k): v for k, v in sorted(self.frames_by_id.items())},
             "decode_errors": dict(sorted(self.decode_errors.items())),
             "bus": self.bus_state.as_dict(),

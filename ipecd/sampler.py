@@ -50,9 +50,6 @@ class SamplerStats:
     sync_jumps: int = 0
     counter_gaps: int = 0  # SYNCs lost between two received ones
     used: int = 0
-    duplicates: int = 0
-    late: int = 0
-    orphans: int = 0
     samples: int = 0
     complete: int = 0
     incomplete: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
@@ -65,6 +62,18 @@ class SamplerStats:
     @property
     def node_frames(self) -> int:
         return sum(self.frames_by_node.values())
+
+    @property
+    def duplicates(self) -> int:
+        return sum(self.duplicates_by_node.values())
+
+    @property
+    def late(self) -> int:
+        return sum(self.late_by_node.values())
+
+    @property
+    def orphans(self) -> int:
+        return sum(self.orphans_by_node.values())
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -151,17 +160,13 @@ class Sampler:
             emitted = self._emitted.get(counter)
             stats = self.stats
             if emitted is None or emitted[0] <= self._last_seq - self.recent_syncs:
-                stats.orphans += 1
                 stats.orphans_by_node[frame.node] += 1
             elif frame.node in emitted[1]:
-                stats.duplicates += 1
                 stats.duplicates_by_node[frame.node] += 1
             else:
-                stats.late += 1
                 stats.late_by_node[frame.node] += 1
             return []
         if frame.node in pending.readings:
-            self.stats.duplicates += 1
             self.stats.duplicates_by_node[frame.node] += 1
             return []
         self.stats.used += 1
