@@ -116,6 +116,14 @@ def outside_calls_us(pace_s: float, calls: int) -> tuple[float, float]:
     return send, put
 
 
+def hundred_hz_sample_us(seconds: float, samples: int) -> tuple[float, float, float, float]:
+    """(one wake-up, the work, the SYNC send, the pose put) of a 100 Hz sample, µs CPU each; the sample
+    is two wake-ups (the SYNC's, then the answers') and one of each of the rest."""
+    wake, work, (send, put) = empty_wakeup_us(100.0, seconds), sample_cost_us(0.01, samples), \
+        outside_calls_us(0.01, samples)
+    return wake, work, send, put
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--short", action="store_true", help="a second or two (CI)")
@@ -131,8 +139,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{sample_cost_us(pace, samples):6.1f} µs CPU")
         send, put = outside_calls_us(pace, samples)
         print(f"  SYNC send (udp_multicast) {send:6.1f} µs, pose put (Zenoh) {put:6.1f} µs CPU, {label}")
-    wake, work, (send, put) = empty_wakeup_us(100.0, seconds), sample_cost_us(0.01, samples), \
-        outside_calls_us(0.01, samples)
+    wake, work, send, put = hundred_hz_sample_us(seconds, samples)
     total = 2 * wake + work + send + put
     print(f"  a 100 Hz sample, re-measured: 2 x {wake:.0f} (wake-ups) + {work:.0f} (work) + {send:.0f} (send) + "
           f"{put:.0f} (put) = {total:.0f} µs = {total / 100:.1f} % of a core at 100 Hz (target 5 %: 500 µs); "

@@ -3,7 +3,8 @@
     python bench/table.py [--minutes M] [--seconds S] [--short]
 
 One process runs, one after the other on the same machine: replay throughput (bench_replay.py's
-contenders over its 310 620-frame log), the estimator step (bench_estimator.py), the bare 1 kHz
+contenders over its 310 620-frame log), the estimator step (bench_estimator.py), a 100 Hz sample
+from its parts and the same work compiled with mypyc (bench_cold.py, bench_compiled.py), the bare 1 kHz
 timer (bench_timer.py: what the machine lets any program keep), live latency, lost samples and CPU
 at 100 Hz and 1 kHz under default scheduling and under SCHED_FIFO 10 (what the systemd units set),
 the same under fifo with the emulator as SYNC master and the daemon following, the capacity sweeps
@@ -25,6 +26,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benches (python -P drops it)
 
+import bench_cold  # noqa: E402
+import bench_compiled  # noqa: E402
 import bench_estimator  # noqa: E402
 import bench_live  # noqa: E402
 import bench_replay  # noqa: E402
@@ -76,6 +79,23 @@ def estimator_rows(short: bool) -> list[list[str]]:
     cmd = "`python bench/bench_estimator.py --no-accuracy`"
     return [["`ipec` step", f"{ipec:.1f} µs CPU", "<= 20 µs", yes(ipec <= 20), cmd],
             ["`dead-reckoning` step", f"{dr:.1f} µs CPU", "", "", cmd]]
+
+
+def cold_rows(short: bool) -> list[list[str]]:
+    """What a 100 Hz sample is made of, each part paced 10 ms as the live loop paces it; and the same
+    per-sample work compiled with mypyc, beside the interpreted one, in the same minutes."""
+    wake, work, send, put = bench_cold.hundred_hz_sample_us(*((0.5, 50) if short else (5.0, 500)))
+    total = 2 * wake + work + send + put
+    interpreted, compiled, _built_s = bench_compiled.compare(short)
+    cold, warm = "a sample's work, paced 10 ms", "a sample's work, paced 1 ms"
+    return [["a 100 Hz sample from its parts, CPU: 2 wake-ups + ipecd's work + SYNC send + pose put",
+             f"2 x {wake:.0f} + {work:.0f} + {send:.0f} + {put:.0f} = {total:.0f} µs ({total / 100:.1f} % of a "
+             f"core); without ipecd's work {total - work:.0f} µs", "<= 500 µs (5 %)", yes(total <= 500),
+             "`python bench/bench_cold.py`"],
+            ["ipecd's work per sample compiled with mypyc (same poses): paced 10 ms / 1 ms; `ipec` step",
+             f"{interpreted[cold]:.0f} -> {compiled[cold]:.0f} µs / {interpreted[warm]:.0f} -> "
+             f"{compiled[warm]:.0f} µs; {interpreted['ipec step']:.1f} -> {compiled['ipec step']:.1f} µs", "", "",
+             "`python bench/bench_compiled.py`"]]
 
 
 def _lat(r: bench_live.RunResult) -> str:
@@ -191,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[list[Any]] = []
     rows += replay_rows(args.short)
     rows += estimator_rows(args.short)
+    rows += cold_rows(args.short)
     with tempfile.TemporaryDirectory(prefix="ipecd-bench-table-") as tmp_name:
         tmp = Path(tmp_name)
         rows += timer_rows(seconds)
