@@ -244,6 +244,7 @@ class RunResult:
     missing: int = 0
     incomplete: int = 0
     missed_slots: int = 0
+    never_estimated: int = 0  # of the missing: samples the daemon had no pose for (its status says)
     cpu: dict[str, float] = field(default_factory=dict)  # % of one core, user + system
     daemon_sys: float = 0.0  # the system part of cpu["daemon"]
     daemon_threads: dict[str, float] = field(default_factory=dict)  # % of one core per thread name
@@ -259,6 +260,14 @@ class RunResult:
     @property
     def lost(self) -> int:
         return self.missing + self.incomplete + self.missed_slots
+
+    @property
+    def missing_why(self) -> str:
+        """Where the missing poses went, when some are: the daemon's side or Zenoh's."""
+        if not self.missing:
+            return ""
+        return (f"; of the {self.missing} missing, {self.never_estimated} never estimated (SYNC not received or "
+                f"no answer), {self.missing - self.never_estimated} published and not received")
 
 
 def _free_tcp_port() -> int:
@@ -288,11 +297,14 @@ def _wait_line(proc: subprocess.Popen[str], want: str, timeout_s: float) -> bool
     return seen.wait(timeout_s)
 
 
-def _counters(status: dict[str, Any]) -> tuple[int, int]:
-    """(samples estimated without one of their nodes, SYNC slots missed) so far. Samples no node
-    answered give no pose: the subscriber counts them as missing seqs, so they are left out here."""
+def _counters(status: dict[str, Any]) -> tuple[int, int, int]:
+    """(samples estimated without one of their nodes, SYNC slots missed, samples the daemon had no
+    pose for) so far. The last are SYNCs it never received (following) and samples no node answered:
+    the subscriber counts them as missing seqs, and the rest of the missing ones Zenoh or the
+    subscriber dropped."""
     sampler = status["sampler"]
-    return sampler["samples"] - sampler["complete"] - status["empty_samples"], status["sync"]["missed_slots"]
+    return (sampler["samples"] - sampler["complete"] - status["empty_samples"], status["sync"]["missed_slots"],
+            status["counter_gaps"] + status["empty_samples"])
 
 
 def _percentile(ordered: list[float], q: float) -> float:
@@ -417,8 +429,9 @@ def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, floa
     if len(inside) < 2:
         inside = [s for t, s in sub["statuses"] if t <= t0][-1:] + [s for t, s in sub["statuses"] if t >= t1][:1]
     if len(inside) >= 2:
-        (i0, m0), (i1, m1) = _counters(inside[0]), _counters(inside[-1])
+        (i0, m0, n0), (i1, m1, n1) = _counters(inside[0]), _counters(inside[-1])
         result.incomplete, result.missed_slots = i1 - i0, m1 - m0
+        result.never_estimated = min(n1 - n0, result.missing)  # the bracket may reach past the window
         result.daemon_latency_ms = inside[-1].get("latency_ms", {})
     else:
         result.problem = "the daemon's status did not arrive around the window"
@@ -445,7 +458,8 @@ def print_latency(results: list[RunResult]) -> None:
         ans = r.answer_ms
         sync_txt += f" {_percentile(ans, 0.5):10.3f} {_percentile(ans, 0.99):7.3f}" if ans else f" {'-':>10} {'-':>7}"
         print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
-              f"{r.lost:5d} ({r.missing}/{r.incomplete}/{r.missed_slots})" + (f"  ! {r.problem}" if r.problem else ""))
+              f"{r.lost:5d} ({r.missing}/{r.incomplete}/{r.missed_slots})" + (f"  ! {r.problem}" if r.problem else "")
+              + r.missing_why)
         if r.probe_slots:
             print(f"{'':8} a bare timer alongside (bench_timer.py, same rate and scheduling) missed "
                   f"{r.probe_missed} of {r.probe_slots} slots over the window")
@@ -486,7 +500,7 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
           f"bench/support/responder.py; {master}")
     for r in runs:
         verdict = "ok" if r in ok else f"LOST {r.lost} ({r.missing}/{r.incomplete}/{r.missed_slots})" + \
-            (f" {r.problem}" if r.problem else "")
+            (f" {r.problem}" if r.problem else "") + r.missing_why
         cpu = ""
         if r.cpu:
             frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s  # SYNCs actually sent

@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     replay_rate = frames / best["ipecd replay (+ JSON out)"][1]
     naive_rate = frames / best["naive (cantools, dicts)"][1]
     ratio = replay_rate / base
-    print(f"ratios: replay / LogReader {ratio:.2f} (target >= {REPLAY_TARGET}: "
+    print(f"ratios: replay / LogReader {ratio:.3f} (target >= {REPLAY_TARGET}: "
           f"{'met' if ratio >= REPLAY_TARGET else 'NOT met'}); replay / naive {replay_rate / naive_rate:.2f} "
           f"(target > 1: {'met' if replay_rate > naive_rate else 'NOT met'})")
     return 0

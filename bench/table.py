@@ -62,7 +62,7 @@ def replay_rows(short: bool) -> list[list[str]]:
         ["replay: bare `for msg in can.LogReader(path)`", f"{base:,.0f} frames/CPU-s ({1e6 / base:.1f} µs/frame)",
          "", "", cmd],
         ["replay: naive pipeline (`db.decode_message`, dicts)", f"{naive:,.0f} frames/CPU-s", "", "", cmd],
-        ["replay / LogReader", f"{replay / base:.2f}", ">= 0.5", yes(replay / base >= 0.5), cmd],
+        ["replay / LogReader", f"{replay / base:.3f}", ">= 0.5", yes(replay / base >= 0.5), cmd],
         ["replay / naive", f"{replay / naive:.2f}", "> 1", yes(replay > naive), cmd],
     ]
 
@@ -134,7 +134,7 @@ def follower_rows(seconds: float, tmp: Path) -> list[list[str]]:
         r = bench_live.live_run(rate, seconds, tmp, priority="fifo", daemon_syncs=False)
         rows += [
             [f"daemon following the emulator's SYNC, {rate:g} Hz, fifo: lost samples over {seconds:g} s "
-             "(missing/incomplete)", f"{r.lost} of {r.expected:,} ({r.missing}/{r.incomplete}); latency "
+             "(missing/incomplete)", f"{r.lost} of {r.expected:,} ({r.missing}/{r.incomplete}){r.missing_why}; latency "
              + _lat(r), "", "", cmd],
             _cpu_row(r, f"daemon CPU following, {rate:g} Hz, fifo", None, cmd),
         ]
@@ -151,7 +151,8 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
             [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
             [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
             [f"lost samples 1 kHz over {seconds:g} s, {priority} (missing/incomplete/missed SYNC slots)",
-             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots}); a bare timer "
+             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots}){r1k.missing_why}; "
+             "a bare timer "
              f"alongside missed {r1k.probe_missed} of {r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms "
              "of vCPU time meanwhile", "0",
              yes(r1k.lost == 0 and not r1k.problem), cmd],
@@ -173,7 +174,7 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
         best = max((r.rate_hz for r in ok), default=0.0)
         first_lost = next((r for r in runs if r.problem or r.lost), None)
         lost = (f"; {first_lost.rate_hz:g} Hz lost {first_lost.lost} ({first_lost.missing}/{first_lost.incomplete}/"
-                f"{first_lost.missed_slots})" if first_lost else "")
+                f"{first_lost.missed_slots}){first_lost.missing_why}" if first_lost else "")
         who = "daemon as SYNC master" if daemon_syncs else "daemon following the nodes' SYNC"
         cmd = f"`python bench/bench_live.py --parts capacity --priority fifo --capacity-master " \
               f"{'daemon' if daemon_syncs else 'nodes'}`"

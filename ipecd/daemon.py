@@ -103,6 +103,8 @@ class Daemon:
         self._link: Any = None
         self._link_error: str | None = None
         self._link_thread: threading.Thread | None = None
+        self._zenoh_reach: dict[str, int] | None = None  # routers and peers at the last status
+        self._zenoh_lost_at: float | None = None  # when the last router or peer went away
         self._next_link_attempt = 0.0
         self._saver = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ipecd-state")
         self._save_future: concurrent.futures.Future[None] | None = None
@@ -394,7 +396,8 @@ class Daemon:
             "sync": {"produce": self.cfg.sync.produce, "rate_hz": self.cfg.sync.rate_hz, "sent": self.sync_sent,
                      "missed_slots": self.sync_missed_slots, "send_failed": self.sync_send_failed},
             "sampler": sampler,
-            "zenoh": {"up": self._link is not None, "error": self._link_error},
+            "zenoh": {"up": self._link is not None, "error": self._link_error,
+                      **(self._zenoh_reach or {"routers": None, "peers": None})},
             "decimated": self.decimated,
             "unpublished": self.unpublished,
             "internal_errors": self.internal_errors,
@@ -404,6 +407,7 @@ class Daemon:
 
     def _publish_status(self, now: float) -> None:
         self._update_fps(now)
+        self._watch_reach(now)
         message = self.status(now)
         self._last_state = message["state"]
         self._next_status = now + STATUS_INTERVAL_S
@@ -412,6 +416,23 @@ class Daemon:
         self.notifier.status(f"{message['state']}: {message['samples']} samples, {message['poses']} poses, "
                              f"{message['counter_gaps']} gaps" + (f", stale {','.join(self.stale_nodes)}"
                                                                   if self.stale_nodes else ""))
+
+    def _watch_reach(self, now: float) -> None:
+        """Who the Zenoh session reaches, once a second: a router killed or a network gone is logged
+        when the last router or peer goes, and again when one is back (Zenoh itself says nothing)."""
+        connections = getattr(self._link, "connections", None)
+        if connections is None:
+            return
+        before, reach = self._zenoh_reach or {"routers": 0, "peers": 0}, connections()
+        self._zenoh_reach = reach
+        reached, reached_before = sum(reach.values()) > 0, sum(before.values()) > 0
+        if reached_before and not reached:
+            self._zenoh_lost_at = now
+            log.warning("Zenoh: no router or peer reached any more (had %d router(s), %d peer(s)); estimating "
+                        "on, poses go to nobody until one is back", before["routers"], before["peers"])
+        elif reached and not reached_before:
+            again = "" if self._zenoh_lost_at is None else f" again after {now - self._zenoh_lost_at:.1f} s"
+            log.info("Zenoh: reaching %d router(s), %d peer(s)%s", reach["routers"], reach["peers"], again)
 
     def _update_fps(self, now: float) -> None:
         counts = {frame_id_name(k): v for k, v in self.pipeline.frames_by_id.items()}
@@ -582,6 +603,7 @@ class _ZenohLink:
         self.put_status = self._link.put_status
         self.serve_state = self._link.serve_state
         self.serve_set_pose = self._link.serve_set_pose
+        self.connections = self._link.connections
 
     def close(self) -> None:
         self._link.close()

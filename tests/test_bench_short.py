@@ -72,6 +72,6 @@ def test_the_one_run_table_has_every_figure_of_issue_7() -> None:
                    "latency 100 Hz", "latency 1 kHz", "lost samples 1 kHz", "daemon CPU 100 Hz",
                    "daemon CPU 1000 Hz", "capacity, daemon as SYNC master", "capacity, daemon following",
                    "daemon RSS at 1 kHz", "bare 1 kHz timer", "daemon following the emulator's SYNC, 1000 Hz",
-                   "daemon CPU following, 100 Hz"):
+                   "daemon CPU following, 100 Hz", "a 100 Hz sample from its parts", "compiled with mypyc"):
         assert any(figure in row for row in rows), f"no {figure!r} row:\n{out}"
     assert all(row.count("|") == 6 and "`python bench/" in row for row in rows), out

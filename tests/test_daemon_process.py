@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 from daemon_support import M_PER_TICK, SCENARIO, TICKS_PER_SAMPLE, Nodes, Subscriber
+from zenoh_helpers import LineReader, echo_process, free_endpoint, router_process
 
 from ipecd import state_file
 
@@ -164,6 +165,58 @@ def test_sigkill_then_restart_with_resume_continues_from_the_saved_pose(tmp_path
         assert p["robot"]["y"] == pytest.approx(saved["robot"]["y"], abs=1e-9)
 
 
+
+
+def test_a_router_killed_mid_run_the_daemon_says_so_estimates_on_and_poses_flow_again(tmp_path,
+                                                                                      udp_multicast_channel):
+    """Row 11 with the whole daemon as a process: a Zenoh client of a router that is SIGKILLed mid-run
+    and started again on the same endpoint. The daemon stays up, logs the loss and the return, and a
+    subscriber that hears it only through the router (`ipecd echo`, a client of the router) gets
+    poses again: the outage is a gap in seq, no pose comes twice or out of order."""
+    endpoint = free_endpoint()
+    cfg_path = write_config(tmp_path, udp_multicast_channel, endpoint,
+                            zenoh={"mode": "client", "connect": [endpoint], "listen": [], "multicast_scouting": False})
+    log = tmp_path / "daemon.log"
+
+    def until(condition, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}; the daemon's log:\n{log.read_text()}"
+            time.sleep(0.05)
+
+    router = router_process(endpoint)
+    echo = daemon = None
+    try:
+        with Nodes(udp_multicast_channel.bus_kwargs):
+            daemon = start_daemon(cfg_path, udp_multicast_channel, tmp_path)
+            echo = echo_process("--name", "robot1", "--json", "--mode", "client", "--connect", endpoint)
+            out, notices = LineReader(echo.stdout), LineReader(echo.stderr)
+            until(lambda: len(out.lines) >= 20, 30, "poses through the router")
+            router.kill()  # without a goodbye
+            router.wait()
+            until(lambda: "no router or peer reached" in log.read_text(), 10, "the daemon's warning")
+            router = router_process(endpoint)
+            until(lambda: "again after" in log.read_text(), 20, "the daemon's notice that the router is back")
+            resumed = json.loads(out.lines[-1])["seq"]
+            until(lambda: json.loads(out.lines[-1])["seq"] >= resumed + 50, 30, "poses after the router came back")
+            assert daemon.poll() is None, log.read_text()
+            daemon.send_signal(signal.SIGTERM)
+            rc = daemon.wait(10)
+    finally:
+        for proc in (echo, router, daemon):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+    assert rc == 0, log.read_text()
+    out.join()
+    notices.join()
+    seqs = [json.loads(line)["seq"] for line in out.lines]
+    assert seqs == sorted(set(seqs)), "in order, each once"
+    gaps = [b - a - 1 for a, b in zip(seqs, seqs[1:], strict=False) if b != a + 1]
+    # the daemon estimated on through the outage: its samples while nobody heard it are the gap,
+    # at least the time between the kill and the warning (up to one status interval), at 50 Hz
+    assert gaps and max(gaps) >= 10, gaps
+    assert any(line.startswith("# gap: ") for line in notices.lines), notices.lines
 
 
 @pytest.mark.slow

@@ -60,6 +60,7 @@ class _SharedSessionLink:
         self.put_status = self._link.put_status
         self.serve_state = self._link.serve_state
         self.serve_set_pose = self._link.serve_set_pose
+        self.connections = self._link.connections
         self.close = self._link.close
 
 
