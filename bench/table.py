@@ -9,7 +9,7 @@ timer (bench_timer.py: what the machine lets any program keep), live latency, lo
 at 100 Hz and 1 kHz under default scheduling and under SCHED_FIFO 10 (what the systemd units set),
 the same under fifo with the emulator as SYNC master and the daemon following, the capacity sweeps
 (bench_live.py's, nodes by bench/support/responder.py) and the RSS of the daemon at 1 kHz over M
-minutes (default 10). About 21 minutes; `--short` takes ~2 and exists so that CI can run it. Each
+minutes (default 10). About 22 minutes; `--short` takes ~2 and exists so that CI can run it. Each
 row says which bench file and part measured it, so a single figure can be re-run alone.
 """
 
