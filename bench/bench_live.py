@@ -52,6 +52,7 @@ Nothing here asserts: tests/test_bench_short.py runs `--short` and checks only t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -356,7 +357,9 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             procs["daemon"] = subprocess.Popen(daemon, stdout=subprocess.DEVNULL, stderr=daemon_err, env=env,
                                                text=True)
             if not _wait_line(procs["subscriber"], "first pose", START_TIMEOUT_S):
-                result.problem = f"no pose within {START_TIMEOUT_S:.0f} s (see {daemon_err.name})"
+                daemon_err.flush()  # the temporary directory goes with the run: say what the daemon said
+                said = Path(daemon_err.name).read_text().strip().splitlines()[-1:] or ["nothing"]
+                result.problem = f"no pose within {START_TIMEOUT_S:.0f} s; the daemon said: {said[0]}"
                 return result
             time.sleep(WARMUP_S)
             pids = {k: p.pid for k, p in procs.items()}
@@ -595,6 +598,11 @@ def main(argv: list[str] | None = None) -> int:
     minutes = args.minutes if args.minutes is not None else (0.0 if args.short else 10.0)
     default_rates = "2000" if args.short else "500,1000,1500,2000,3000,4000,5000"
     rates = [float(r) for r in (args.rates or default_rates).split(",")]
+    from ipecd import config
+
+    top = {f.name: f for f in dataclasses.fields(config.Sync)}["rate_hz"].metadata["le"]
+    if top is not None and max(rates) > top:
+        parser.error(f"--rates: {max(rates):g} Hz is above what the daemon accepts (sync.rate_hz <= {top:g})")
     sweep_s = min(seconds, 10.0)
     parts = set(args.parts.split(","))
     if not parts <= {"latency", "capacity", "memory"}:
