@@ -65,6 +65,7 @@ import tempfile
 import threading
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -283,8 +284,10 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _wait_line(proc: subprocess.Popen[str], want: str, timeout_s: float) -> bool:
-    """Read `proc`'s stdout until a line equal to `want`, in a helper thread so the timeout holds."""
+def _wait_line(proc: subprocess.Popen[str], want: str, timeout_s: float,
+               alive: Callable[[], bool] = lambda: True) -> bool:
+    """Read `proc`'s stdout until a line equal to `want`, in a helper thread so the timeout holds;
+    give up early once `alive()` is false (the process that was to cause the line has exited)."""
     seen = threading.Event()
 
     def read() -> None:
@@ -295,7 +298,10 @@ def _wait_line(proc: subprocess.Popen[str], want: str, timeout_s: float) -> bool
                 return
 
     threading.Thread(target=read, daemon=True).start()
-    return seen.wait(timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while not seen.wait(0.2) and time.monotonic() < deadline and alive():
+        pass
+    return seen.is_set()
 
 
 def _counters(status: dict[str, Any]) -> tuple[int, int, int]:
@@ -356,10 +362,13 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                 daemon[len(prefix) + 1:len(prefix) + 3] = ["-c", PROFILED_DAEMON, str(profile_to)]
             procs["daemon"] = subprocess.Popen(daemon, stdout=subprocess.DEVNULL, stderr=daemon_err, env=env,
                                                text=True)
-            if not _wait_line(procs["subscriber"], "first pose", START_TIMEOUT_S):
+            if not _wait_line(procs["subscriber"], "first pose", START_TIMEOUT_S,
+                              alive=lambda: procs["daemon"].poll() is None):
                 daemon_err.flush()  # the temporary directory goes with the run: say what the daemon said
                 said = Path(daemon_err.name).read_text().strip().splitlines()[-1:] or ["nothing"]
-                result.problem = f"no pose within {START_TIMEOUT_S:.0f} s; the daemon said: {said[0]}"
+                exited = procs["daemon"].poll()
+                when = f"the daemon exited ({exited})" if exited is not None else f"within {START_TIMEOUT_S:.0f} s"
+                result.problem = f"no pose: {when}; the daemon said: {said[0]}"
                 return result
             time.sleep(WARMUP_S)
             pids = {k: p.pid for k, p in procs.items()}
