@@ -419,7 +419,8 @@ class Daemon:
 
     def _watch_reach(self, now: float) -> None:
         """Who the Zenoh session reaches, once a second: a router killed or a network gone is logged
-        when the last router or peer goes, and again when one is back (Zenoh itself says nothing)."""
+        when the last router or peer goes, and again when one is back (Zenoh itself says nothing).
+        Losing a router is a warning; the last peer leaving (a subscriber closed) is only a notice."""
         connections = getattr(self._link, "connections", None)
         if connections is None:
             return
@@ -428,8 +429,9 @@ class Daemon:
         reached, reached_before = sum(reach.values()) > 0, sum(before.values()) > 0
         if reached_before and not reached:
             self._zenoh_lost_at = now
-            log.warning("Zenoh: no router or peer reached any more (had %d router(s), %d peer(s)); estimating "
-                        "on, poses go to nobody until one is back", before["routers"], before["peers"])
+            log.log(logging.WARNING if before["routers"] else logging.INFO,
+                    "Zenoh: no router or peer reached any more (had %d router(s), %d peer(s)); estimating on, "
+                    "poses go to nobody until one is back", before["routers"], before["peers"])
         elif reached and not reached_before:
             again = "" if self._zenoh_lost_at is None else f" again after {now - self._zenoh_lost_at:.1f} s"
             log.info("Zenoh: reaching %d router(s), %d peer(s)%s", reach["routers"], reach["peers"], again)

@@ -212,8 +212,8 @@ class DaemonLink:
     def connections(self) -> dict[str, int]:
         """The routers and peers this session has a transport to now. Zenoh reconnects by itself and
         says nothing; 0 and 0 after some means that nobody hears the poses any more."""
-        info = self._session.info
         try:
+            info = self._session.info
             return {"routers": len(info.routers_zid()), "peers": len(info.peers_zid())}
         except zenoh.ZError:  # the session is closed
             return {"routers": 0, "peers": 0}

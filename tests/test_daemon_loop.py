@@ -292,6 +292,28 @@ def test_an_absent_zenoh_router_at_start_estimation_goes_on_and_poses_flow_once_
             router.close()
 
 
+def test_the_status_counts_the_peers_reached_and_the_last_one_leaving_is_a_notice(zenoh_endpoint, caplog):
+    """A subscriber that closes is normal for a peer daemon: logged at INFO, not WARNING (losing a
+    router is the warning; tests/test_daemon_process.py kills one)."""
+    cfg = make_cfg("loop-reach", zenoh_endpoint)
+    caplog.set_level("INFO", logger="ipecd.daemon")
+    with Nodes({"interface": "virtual", "channel": "loop-reach"}), running(Daemon(cfg)) as d:
+        sub = Subscriber(zenoh_endpoint)
+        try:
+            assert sub.wait_for(lambda: sub.statuses and sub.statuses[-1]["zenoh"]["peers"] == 1, 10), sub.statuses
+            assert sub.statuses[-1]["zenoh"]["routers"] == 0
+        finally:
+            sub.close()
+        deadline = time.monotonic() + 10
+        while d.status()["zenoh"]["peers"] != 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert d.status()["zenoh"]["peers"] == 0
+    said = [(r.levelname, r.getMessage()) for r in caplog.records if r.getMessage().startswith("Zenoh:")]
+    assert ("INFO", "Zenoh: reaching 0 router(s), 1 peer(s)") in said, said
+    left = [level for level, text in said if text.startswith("Zenoh: no router or peer reached any more (had 0")]
+    assert left == ["INFO"], said
+
+
 def test_a_stalled_subscriber_does_not_slow_the_loop(zenoh_endpoint):
     from ipecd import zenoh_io
 
