@@ -264,6 +264,11 @@ class RunResult:
         return self.missing + self.incomplete + self.missed_slots
 
     @property
+    def split(self) -> str:
+        """The lost samples by kind, as every table prints them: (missing/incomplete/missed slots)."""
+        return f"({self.missing}/{self.incomplete}/{self.missed_slots}){self.missing_why}"
+
+    @property
     def missing_why(self) -> str:
         """Where the missing poses went, when some are: the daemon's side or Zenoh's."""
         if not self.missing:
@@ -470,8 +475,7 @@ def print_latency(results: list[RunResult]) -> None:
         ans = r.answer_ms
         sync_txt += f" {_percentile(ans, 0.5):10.3f} {_percentile(ans, 0.99):7.3f}" if ans else f" {'-':>10} {'-':>7}"
         print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
-              f"{r.lost:5d} ({r.missing}/{r.incomplete}/{r.missed_slots})" + (f"  ! {r.problem}" if r.problem else "")
-              + r.missing_why)
+              f"{r.lost:5d} {r.split}" + (f"  ! {r.problem}" if r.problem else ""))
         if r.probe_slots:
             print(f"{'':8} a bare timer alongside (bench_timer.py, same rate and scheduling) missed "
                   f"{r.probe_missed} of {r.probe_slots} slots over the window")
@@ -511,8 +515,7 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
     print(f"capacity: highest rate with zero lost samples (4 frames per sample); nodes: "
           f"bench/support/responder.py; {master}")
     for r in runs:
-        verdict = "ok" if r in ok else f"LOST {r.lost} ({r.missing}/{r.incomplete}/{r.missed_slots})" + \
-            (f" {r.problem}" if r.problem else "") + r.missing_why
+        verdict = "ok" if r in ok else f"LOST {r.lost} {r.split}" + (f" {r.problem}" if r.problem else "")
         cpu = ""
         if r.cpu:
             frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s  # SYNCs actually sent
@@ -610,7 +613,7 @@ def main(argv: list[str] | None = None) -> int:
     from ipecd import config
 
     top = {f.name: f for f in dataclasses.fields(config.Sync)}["rate_hz"].metadata["le"]
-    if top is not None and max(rates) > top:
+    if max(rates) > top:
         parser.error(f"--rates: {max(rates):g} Hz is above what the daemon accepts (sync.rate_hz <= {top:g})")
     sweep_s = min(seconds, 10.0)
     parts = set(args.parts.split(","))

@@ -151,10 +151,8 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
             [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
             [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
             [f"lost samples 1 kHz over {seconds:g} s, {priority} (missing/incomplete/missed SYNC slots)",
-             f"{r1k.lost} of {r1k.expected:,} ({r1k.missing}/{r1k.incomplete}/{r1k.missed_slots}){r1k.missing_why}; "
-             "a bare timer "
-             f"alongside missed {r1k.probe_missed} of {r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms "
-             "of vCPU time meanwhile", "0",
+             f"{r1k.lost} of {r1k.expected:,} {r1k.split}; a bare timer alongside missed {r1k.probe_missed} of "
+             f"{r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile", "0",
              yes(r1k.lost == 0 and not r1k.problem), cmd],
             [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
         ]
@@ -173,8 +171,7 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
         ok = [r for r in runs if not r.problem and not r.lost]
         best = max((r.rate_hz for r in ok), default=0.0)
         first_lost = next((r for r in runs if r.problem or r.lost), None)
-        lost = (f"; {first_lost.rate_hz:g} Hz lost {first_lost.lost} ({first_lost.missing}/{first_lost.incomplete}/"
-                f"{first_lost.missed_slots}){first_lost.missing_why}" if first_lost else "")
+        lost = f"; {first_lost.rate_hz:g} Hz lost {first_lost.lost} {first_lost.split}" if first_lost else ""
         who = "daemon as SYNC master" if daemon_syncs else "daemon following the nodes' SYNC"
         cmd = f"`python bench/bench_live.py --parts capacity --priority fifo --capacity-master " \
               f"{'daemon' if daemon_syncs else 'nodes'}`"
