@@ -13,6 +13,7 @@ can:
 sync:
   produce: true                   # the daemon sends SYNC; false: follow another master's SYNC
   rate_hz: 100                    # Hz, (0, 5000]: SYNC (sampling) rate
+  timer: daemon                   # daemon | kernel: who keeps the SYNC schedule (kernel: socketcan only)
   stale_after_s: 0.5              # s, (0, 60]: a node silent this long makes the status `stale`
   answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete
 

@@ -128,6 +128,7 @@ class ManagedBus:
         self._bus: Any = None
         self._reader: SocketReader | PythonCanReader | None = None
         self._packed_sender: PackedSender | None = None
+        self._cycle: Any = None  # the kernel's cyclic SYNC task (sync.timer kernel), if running
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -220,7 +221,42 @@ class ManagedBus:
             self.link_down = False
             return True
 
+    @property
+    def cycling(self) -> bool:
+        """The kernel is sending a cycle of frames on this bus (`start_cycle`)."""
+        return self._cycle is not None
+
+    def start_cycle(self, msgs: list[can.Message], period_s: float) -> bool:
+        """Have the kernel send `msgs` in turn, one every `period_s`, until `stop_cycle` or the bus
+        closes (SocketCAN's broadcast manager, TX_SETUP with one frame per message; at most 256). The
+        kernel keeps the schedule on its own timer, so a late or busy process costs no frame, and it
+        ends the cycle by itself when the process exits. False (logged) if it cannot now."""
+        if self._bus is None:
+            return False
+        self.stop_cycle()
+        try:
+            self._cycle = self._bus.send_periodic(msgs, period_s, store_task=False)
+        except Exception as exc:  # no can-bcm module, the interface gone meanwhile, ...
+            error = BusIOError(f"CAN {self._cfg.channel}: the kernel's cyclic send (broadcast manager) "
+                               f"could not start: {exc}", _errno_of(exc))
+            if self.last_error != str(error):
+                log.warning("%s", error)
+            self.last_error = str(error)
+            return False
+        return True
+
+    def stop_cycle(self) -> None:
+        """End the kernel's cycle, if one runs (TX_DELETE). Closing its socket ends it too."""
+        cycle, self._cycle = self._cycle, None
+        if cycle is None:
+            return
+        try:
+            cycle.stop()
+        except Exception as exc:  # the interface is gone, and the cycle with it
+            log.debug("stopping the kernel's cyclic send: %s", exc)
+
     def close(self) -> None:
+        self.stop_cycle()
         if self._reader is not None:
             self._undecodable_before += self._reader.undecodable
             self._reader.close()

@@ -52,6 +52,9 @@ class Can:
 class Sync:
     produce: bool = key(True, "the daemon sends SYNC; false: follow another master's SYNC")
     rate_hz: float = key(100.0, "SYNC (sampling) rate", unit="Hz", gt=0, le=5000)
+    timer: str = key("daemon", "who keeps the SYNC schedule when produce is true: the daemon's loop, or the kernel "
+                               "(SocketCAN's broadcast manager sends the 256 counters in turn; socketcan only)",
+                     choices=("daemon", "kernel"))
     stale_after_s: float = key(0.5, "a node silent this long makes the status `stale`", unit="s", gt=0, le=60)
     answer_window_s: float = key(0.05, "how long a sample waits for late answers before it is used incomplete "
                                  "(a longer wait costs latency only for samples with a missing answer)",
@@ -199,6 +202,11 @@ def _check_relations(cfg: Config) -> None:
     """Constraints between keys, which no single key's bounds can say."""
     if cfg.joint.zero >= 1 << cfg.joint.bits:
         raise ConfigError(f"joint.zero: {cfg.joint.zero} is not < 2^joint.bits = {1 << cfg.joint.bits}")
+    if cfg.sync.timer == "kernel" and not cfg.sync.produce:
+        raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false")
+    if cfg.sync.timer == "kernel" and cfg.can.interface != "socketcan":
+        raise ConfigError(f"sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast "
+                          f"manager); {cfg.can.interface!r} has none: use 'daemon'")
     ids = dataclasses.asdict(cfg.can.ids)
     seen: dict[int, str] = {}
     for name, value in ids.items():

@@ -13,7 +13,9 @@ Behaviour the operator sees (README reliability section):
 - SYNC (sync.produce true) is sent at start + k * period on the monotonic clock: no drift. A slot the
   loop was too late for is skipped and counted (`sync.missed_slots`), never sent late in a burst.
   A full transmit queue is retried for at most a tenth of a period, then that SYNC is dropped and
-  counted (`sync.send_failed`).
+  counted (`sync.send_failed`). With `sync.timer: kernel` (socketcan) the kernel's broadcast manager
+  sends the SYNCs on its own timer instead, started whenever the bus is (re)opened; the daemon samples
+  on the SYNCs the kernel loops back to its socket, as a follower does, and misses no slot when late.
 - A bus that is missing, down or lost: status `waiting` (never open yet) or `degraded`, reopened
   with backoff; the loop, the status and the watchdog keep going. A silent bus is a status, never a
   watchdog failure. READY=1 is sent once the bus is open and Zenoh is up. A link that is down
@@ -92,7 +94,10 @@ class Daemon:
 
             estimator_factory = make_estimator
         self.estimator = estimator_factory(cfg)
-        self.pipeline = Pipeline.from_config(cfg, self.estimator, own_sync=cfg.sync.produce)
+        # sync.timer kernel: the kernel sends the SYNCs and loops them back; they are used as received
+        self._kernel_timer = cfg.sync.produce and cfg.sync.timer == "kernel"
+        self._own_timer = cfg.sync.produce and not self._kernel_timer
+        self.pipeline = Pipeline.from_config(cfg, self.estimator, own_sync=self._own_timer)
         self.state_path = state_file.default_path(cfg.state_file)
 
         self._stop = threading.Event()
@@ -128,6 +133,8 @@ class Daemon:
         self._sync_k = 0
         self._sync_start: float | None = None
         self._next_link_probe = 0.0
+        self._cycle_open = 0  # the bus open (ManagedBus.opens) the kernel's SYNC cycle was started on
+        self._next_cycle_attempt = 0.0
         self._period_s = 1.0 / cfg.sync.rate_hz
         self._coalescer = AnswerCoalescer(self._period_s)
         self._hold_until = 0.0  # after an own SYNC: the bus is not watched before this (ipecd.coalesce)
@@ -201,8 +208,12 @@ class Daemon:
             self.bus.ensure_open()
             now = time.monotonic()
             if self.cfg.sync.produce and (self._link is not None or now - self._started > ZENOH_START_GRACE_S):
-                self._produce_sync(now)  # once poses can go out, so that every SYNC'd sample is published
-                now = time.monotonic()  # the drain before the SYNC, its send and its estimates took time
+                # once poses can go out, so that every SYNC'd sample is published
+                if self._kernel_timer:
+                    self._keep_kernel_cycle(now)
+                else:
+                    self._produce_sync(now)
+                    now = time.monotonic()  # the drain before the SYNC, its send and its estimates took time
             wait = self._wait_s(now)
             if now < self._hold_until and wait > 0.0:  # the hold never reaches past the next SYNC's time
                 time.sleep(min(self._hold_until - now, wait))
@@ -249,7 +260,7 @@ class Daemon:
 
     def _wait_s(self, now: float) -> float:
         wait = min(MAX_WAIT_S, self._next_status - now)
-        if self.cfg.sync.produce and self._sync_start is not None:
+        if self._sync_start is not None:
             wait = min(wait, self._sync_start + self._sync_k * self._period_s - now)
         return max(0.0, wait)
 
@@ -285,6 +296,22 @@ class Daemon:
         if estimates:
             self._publish_all(estimates, t0)
 
+    def _keep_kernel_cycle(self, now: float) -> None:
+        """sync.timer kernel: start the kernel's SYNC cycle on each open of the bus, its counters going
+        on from the last SYNC seen so that a reopen is no counter jump. Retried every LINK_PROBE_S."""
+        if not self.bus.is_open or (self.bus.cycling and self._cycle_open == self.bus.opens):
+            return
+        if now < self._next_cycle_attempt:
+            return
+        self._next_cycle_attempt = now + LINK_PROBE_S
+        last = self.pipeline.sampler.last_counter
+        first = 0 if last is None else last + 1
+        frames = [self.pipeline.codec.encode_sync((first + i) % 256) for i in range(256)]
+        if self.bus.start_cycle(frames, self._period_s):
+            self._cycle_open = self.bus.opens
+            log.info("SYNC: the kernel sends it every %.3f ms from counter %d on (sync.timer kernel)",
+                     1e3 * self._period_s, first % 256)
+
     def _on_frame(self, msg: Any) -> bool:
         t0 = time.perf_counter()
         try:
@@ -296,7 +323,7 @@ class Daemon:
             return False
         if estimates:
             self._publish_all(estimates, t0)
-            if self.cfg.sync.produce:
+            if self._own_timer:
                 self._coalescer.add(msg.timestamp - estimates[-1].stamp)
         return True
 
@@ -393,8 +420,10 @@ class Daemon:
             "corrections": counters.pop("corrections"),
             "latency_ms": self.latency.as_dict(),
             "stale_nodes": self.stale_nodes,
-            "sync": {"produce": self.cfg.sync.produce, "rate_hz": self.cfg.sync.rate_hz, "sent": self.sync_sent,
-                     "missed_slots": self.sync_missed_slots, "send_failed": self.sync_send_failed},
+            "sync": {"produce": self.cfg.sync.produce, "timer": self.cfg.sync.timer, "rate_hz": self.cfg.sync.rate_hz,
+                     "sent": self._kernel_sent() if self._kernel_timer else self.sync_sent,
+                     "missed_slots": self.sync_missed_slots, "send_failed": self.sync_send_failed,
+                     "kernel_cycle": self.bus.cycling},
             "sampler": sampler,
             "zenoh": {"up": self._link is not None, "error": self._link_error,
                       **(self._zenoh_reach or {"routers": None, "peers": None})},
@@ -438,9 +467,13 @@ class Daemon:
 
     def _update_fps(self, now: float) -> None:
         counts = {frame_id_name(k): v for k, v in self.pipeline.frames_by_id.items()}
-        if self.cfg.sync.produce:
+        if self._own_timer:  # socketcan does not loop a socket's own frames back; the kernel's it does
             counts[f"0x{self.cfg.can.ids.sync:03X}"] = self.sync_sent
         self._rates.update(counts, now)
+
+    def _kernel_sent(self) -> int:
+        """sync.timer kernel: the SYNCs the kernel looped back, which is all the daemon can know of them."""
+        return self.pipeline.frames_by_id.get(self.cfg.can.ids.sync, 0)
 
     def _maybe_ready(self) -> None:
         if not self._ready_sent and self.bus.is_open and self._link is not None:
@@ -554,6 +587,7 @@ class Daemon:
 
     def _shutdown(self) -> None:
         self.notifier.stopping("stopping")
+        self.bus.stop_cycle()
         # No more SYNCs; the answers to those already sent are still on their way: wait for them a
         # little (never longer than the answer window), so the last samples are used complete.
         deadline = time.monotonic() + min(self.cfg.sync.answer_window_s, DRAIN_WAIT_S)

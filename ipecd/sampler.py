@@ -121,6 +121,11 @@ class Sampler:
         window = min(100, max(3, math.ceil(window_s * rate_hz - 1e-9)))
         return cls(window_syncs=window, recent_syncs=min(_BACKWARDS - 1, max(32, 2 * window)))
 
+    @property
+    def last_counter(self) -> int | None:
+        """The counter of the last SYNC taken (None before the first)."""
+        return self._last_counter
+
     def on_sync(self, counter: int, stamp: float) -> list[Sample]:
         """A SYNC with this 8-bit counter: opens a sample; returns the samples it closes."""
         counter &= COUNTER_MODULUS - 1

@@ -65,6 +65,12 @@ def test_integers_accepted_for_numbers_and_empty_file(tmp_path):
     ("estimator: {method: kalman}", "estimator.method: 'kalman' is not one of 'ipec', 'ipec-1994', 'dead-reckoning'"),
     ("can: {ids: {sync: 0x800}}", "can.ids.sync: 2048 is not <= 2047"),
     ("can: {ids: {robot: 0x182}}", "can.ids.trailer: 0x182 is already used by can.ids.robot"),
+    ("sync: {timer: bcm}", "sync.timer: 'bcm' is not one of 'daemon', 'kernel'"),
+    ("{can: {interface: udp_multicast}, sync: {timer: kernel}}",
+     "sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast manager); "
+     "'udp_multicast' has none"),
+    ("sync: {timer: kernel, produce: false}", "sync.timer: 'kernel' keeps the daemon's SYNC schedule, and "
+                                             "sync.produce is false"),
     ("zenoh: {connect: tcp/1.2.3.4:7447}", "zenoh.connect: 'tcp/1.2.3.4:7447' is not a list of strings"),
     ("name: robot/1", "name: 'robot/1' does not match"),
     ("robot: 3", "robot: 3 is not a mapping of keys"),

@@ -3,7 +3,8 @@
 for the poses, `candump -L` recording the bus, `ipecd replay` of the recording. And the fault matrix
 rows that need the kernel: 1 link down/up; 3 interface missing at start, 2 deleted and re-created and
 4 error frames (one run, to spare the VM process starts). The bus adapter's side of rows 1-3 is in
-test_vcan_bus_faults.py.
+test_vcan_bus_faults.py. And `sync.timer: kernel`, which only a real kernel has: the broadcast
+manager's SYNC schedule, through rows 1 and 2 and the daemon's end.
 
 Timeouts are generous (processes start in seconds natively, in tens of seconds in the qemu VM);
 nothing here measures speed.
@@ -45,10 +46,10 @@ CAN_ERR_RESTARTED = 0x100
 CAN_ERR_CRTL_RX_OVERFLOW = 0x01
 
 
-def write_config(path: Path, channel: str, endpoint: str) -> Path:
+def write_config(path: Path, channel: str, endpoint: str, timer: str = "daemon") -> Path:
     path.write_text(f"""name: {NAME}
 can: {{interface: socketcan, channel: {channel}}}
-sync: {{rate_hz: {RATE_HZ}, stale_after_s: 2.0, answer_window_s: 1.0}}
+sync: {{rate_hz: {RATE_HZ}, timer: {timer}, stale_after_s: 2.0, answer_window_s: 1.0}}
 zenoh: {{mode: peer, listen: ["{endpoint}"], connect: [], multicast_scouting: false}}
 """)
     return path
@@ -57,11 +58,11 @@ zenoh: {{mode: peer, listen: ["{endpoint}"], connect: [], multicast_scouting: fa
 class Rig:
     """The processes of one run; every one is stopped (and, if it will not stop, killed) at exit."""
 
-    def __init__(self, tmp: Path, channel: str, endpoint: str) -> None:
+    def __init__(self, tmp: Path, channel: str, endpoint: str, timer: str = "daemon") -> None:
         self.tmp = tmp
         self.channel = channel
         self.endpoint = endpoint
-        self.config = write_config(tmp / "ipecd.yaml", channel, endpoint)
+        self.config = write_config(tmp / "ipecd.yaml", channel, endpoint, timer)
         self.truth = tmp / "truth.jsonl"
         self.recording = tmp / "candump.log"
         self.procs: dict[str, subprocess.Popen[Any]] = {}
@@ -146,11 +147,11 @@ class Rig:
 
 
 @pytest.fixture
-def rig_factory(tmp_path: Path, zenoh_endpoint: str) -> Iterator[Callable[[str], Rig]]:
+def rig_factory(tmp_path: Path, zenoh_endpoint: str) -> Iterator[Callable[..., Rig]]:
     rigs: list[Rig] = []
 
-    def make(channel: str) -> Rig:
-        rigs.append(Rig(tmp_path, channel, zenoh_endpoint))
+    def make(channel: str, timer: str = "daemon") -> Rig:
+        rigs.append(Rig(tmp_path, channel, zenoh_endpoint, timer))
         return rigs[-1]
 
     yield make
@@ -254,6 +255,34 @@ def last_seq(sub: Subscriber) -> int:
     return max(p["seq"] for p in sub.poses)
 
 
+def link_down_then_up(rig: Rig, sub: Subscriber, vcan: Any) -> None:
+    """Row 1: down -> degraded with link_down; up -> poses again and state ok, on the same socket."""
+    vcan.down()
+    rig.wait("state degraded", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["link_down"])
+    seq_down = last_seq(sub)
+    time.sleep(1.0)
+    vcan.up()
+    rig.wait("poses after the link returned", lambda: last_seq(sub) > seq_down + 2 * RATE_HZ)
+    rig.wait("state ok", rig.state_is("ok"))
+    status = rig.last_status()
+    assert status["bus"]["opens"] == 1 and status["bus"]["losses"] == 0  # the socket stayed bound
+
+
+def deleted_and_recreated(rig: Rig, sub: Subscriber, vcan: Any) -> None:
+    """Row 2: deleted -> degraded, bus lost; re-created -> reopened (backoff <= can.reopen_max_s = 5 s),
+    poses again and state ok. The emulator's socket is unbound with the interface too (real nodes on
+    a real bus would not notice), so it is stopped first and a new one answers once the interface is back."""
+    rig.stop("emulate")
+    vcan.delete()
+    rig.wait("state degraded", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["losses"] == 1)
+    seq_gone = last_seq(sub)
+    vcan.create()
+    rig.start_emulator()
+    rig.wait("poses after re-creation", lambda: last_seq(sub) > seq_gone + RATE_HZ, START_TIMEOUT_S)
+    rig.wait("state ok", rig.state_is("ok"))
+    assert rig.last_status()["bus"]["opens"] == 2
+
+
 def test_a_candump_recording_of_the_emulator_replays_like_its_own_recording(
         rig_factory: Callable[[str], Rig], vcan_channel: str, tmp_path: Path,
         capsys: pytest.CaptureFixture[str]) -> None:
@@ -289,17 +318,8 @@ def test_row1_link_down_then_up_degraded_then_resumes_with_no_restart_and_no_dis
     rig = rig_factory(scratch_vcan.name)
     sub = start_running(rig)
     pid = rig.procs["daemon"].pid
-
-    scratch_vcan.down()
-    rig.wait("state degraded", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["link_down"])
-    seq_down = last_seq(sub)
-    time.sleep(1.0)
-    scratch_vcan.up()
-    rig.wait("poses after the link returned", lambda: last_seq(sub) > seq_down + 2 * RATE_HZ)
-    rig.wait("state ok", rig.state_is("ok"))
-    status = rig.last_status()
+    link_down_then_up(rig, sub, scratch_vcan)
     assert rig.procs["daemon"].pid == pid and rig.procs["daemon"].poll() is None
-    assert status["bus"]["opens"] == 1 and status["bus"]["losses"] == 0  # the socket stayed bound
 
     # no distance lost: the path the daemon's poses trace is as long as the emulated robot's true
     # path over the same samples (IPEC's heading error bends the path, it does not shorten it;
@@ -327,18 +347,7 @@ def test_rows_3_2_4_missing_at_start_deleted_and_recreated_then_error_frames(
     rig.start_emulator()
     rig.wait("the first poses", lambda: len(sub.poses) >= 10 and rig.state_is("ok")(), START_TIMEOUT_S)
 
-    # row 2: deleted -> degraded, bus lost; re-created -> reopened (backoff <= can.reopen_max_s = 5 s).
-    # The emulator's socket is unbound with the interface too (real nodes on a real bus would not
-    # notice), so it is stopped first and a new one answers once the interface is back.
-    rig.stop("emulate")
-    scratch_vcan.delete()
-    rig.wait("state degraded", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["losses"] == 1)
-    seq_gone = last_seq(sub)
-    scratch_vcan.create()
-    rig.start_emulator()
-    rig.wait("poses after re-creation", lambda: last_seq(sub) > seq_gone + RATE_HZ, START_TIMEOUT_S)
-    rig.wait("state ok", rig.state_is("ok"))
-    assert rig.last_status()["bus"]["opens"] == 2
+    deleted_and_recreated(rig, sub, scratch_vcan)  # row 2
 
     # row 4 (in the same run, to spare the VM a start of both processes): error frames are counted,
     # change the state shown, and are never decoded as data
@@ -353,6 +362,84 @@ def test_rows_3_2_4_missing_at_start_deleted_and_recreated_then_error_frames(
     assert status["bus"]["controller_overflows"] == 1
     assert sum(status["decode_errors"].values()) == 0
     assert rig.stop("daemon") == 0
+
+
+def sync_frames(channel: str, seconds: float) -> list[tuple[float, int]]:
+    """(kernel receive stamp, counter) of every SYNC on `channel` over `seconds`, as a raw socket of
+    this process sees them."""
+    from ipecd.config import CanIds
+    from ipecd.protocol import Codec
+    from ipecd.rx import SO_TIMESTAMPNS, parse_can_frame
+
+    codec, sync_id = Codec(CanIds(), 14), CanIds().sync
+    out: list[tuple[float, int]] = []
+    with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+        s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", sync_id, 0x7FF))
+        s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        s.bind((channel,))
+        s.settimeout(0.05)
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                raw, ancillary, _, _ = s.recvmsg(16, 64)
+            except TimeoutError:
+                continue
+            (sec, nsec), = [struct.unpack("=qq", data) for _, _, data in ancillary]
+            out.append((sec + 1e-9 * nsec, codec.decode(parse_can_frame(raw, 0.0)).counter))
+    return out
+
+
+def assert_kernel_schedule(frames: list[tuple[float, int]], seconds: float) -> None:
+    """SYNC every 1 / RATE_HZ (mean within 1 %), counters one after the other, none missing."""
+    assert len(frames) >= 0.9 * RATE_HZ * seconds, len(frames)
+    steps = [(b[1] - a[1]) % 256 for a, b in itertools.pairwise(frames)]
+    assert set(steps) == {1}, steps
+    period = (frames[-1][0] - frames[0][0]) / (len(frames) - 1)
+    assert period == pytest.approx(1.0 / RATE_HZ, rel=0.01), period
+
+
+def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creation_and_ends_it_with_the_process(
+        rig_factory: Callable[..., Rig], scratch_vcan) -> None:
+    """sync.timer kernel: the broadcast manager sends the SYNC; the daemon samples on its loop-back.
+    Rows 1 and 2 of the fault matrix again, since the cycle must survive the first and be started
+    again after the second; and a SIGKILLed daemon leaves no SYNC behind (the kernel ends the cycle
+    with the socket), where a daemon-timed one could only stop sending."""
+    rig = rig_factory(scratch_vcan.name, timer="kernel")
+    sub = start_running(rig)
+    status = rig.last_status()
+    assert status["sync"]["timer"] == "kernel" and status["sync"]["kernel_cycle"] is True
+    assert status["sync"]["missed_slots"] == 0 and status["sync"]["sent"] > 0
+    assert_kernel_schedule(sync_frames(scratch_vcan.name, 3.0), 3.0)
+    assert "the kernel sends it every 50.000 ms from counter 0 on" in rig.stderr("daemon")
+
+    # row 1: the cycle is the kernel's and goes on through the outage; the poses resume, no restart
+    link_down_then_up(rig, sub, scratch_vcan)
+
+    # row 2: the bus is reopened and the cycle started again on it, its counters going on from the
+    # last SYNC seen: the sampler sees no jump
+    deleted_and_recreated(rig, sub, scratch_vcan)
+    status = rig.last_status()
+    assert status["sync"]["kernel_cycle"] is True
+    assert status["sampler"]["sync_jumps"] == 0 and status["sync"]["missed_slots"] == 0
+    assert rig.stderr("daemon").count("the kernel sends it every") == 2
+    assert_kernel_schedule(sync_frames(scratch_vcan.name, 2.0), 2.0)
+
+    # a daemon killed outright: its sockets close with the process, and the kernel's cycle with them
+    rig.procs["daemon"].kill()
+    rig.procs["daemon"].wait(10)
+    rig.stopped.add("daemon")
+    assert sync_frames(scratch_vcan.name, 1.0) == []
+
+
+def test_kernel_timer_sigterm_exits_cleanly_and_leaves_no_sync_on_the_bus(
+        rig_factory: Callable[..., Rig], scratch_vcan) -> None:
+    rig = rig_factory(scratch_vcan.name, timer="kernel")
+    rig.start_daemon()
+    rig.subscribe()
+    rig.wait("the daemon's status", lambda: rig.last_status() is not None, START_TIMEOUT_S)
+    rig.wait("the kernel's SYNC on the bus", lambda: len(sync_frames(scratch_vcan.name, 0.5)) > 0)
+    assert rig.stop("daemon") == 0
+    assert sync_frames(scratch_vcan.name, 1.0) == []
 
 
 def test_the_vm_runner_sees_the_environment_it_promises() -> None:
