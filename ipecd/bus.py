@@ -245,6 +245,27 @@ class ManagedBus:
             return False
         return True
 
+    def retune_cycle(self, period_s: float) -> bool:
+        """Change the running cycle's interval in place: TX_SETUP with SETTIMER alone, so that no
+        frame goes out of turn and the sequence goes on (python-can's restart sets STARTTIMER too,
+        and the kernel then sends one frame at once). False if no cycle runs or the kernel refused."""
+        cycle = self._cycle
+        if cycle is None:
+            return False
+        from can.interfaces.socketcan import constants
+        from can.interfaces.socketcan.socketcan import build_bcm_header, build_can_frame, send_bcm
+
+        seconds = int(period_s)
+        header = build_bcm_header(constants.CAN_BCM_TX_SETUP, cycle.flags | constants.SETTIMER, 0, 0, 0,
+                                  seconds, round(1e6 * (period_s - seconds)), cycle.task_id, len(cycle.messages))
+        try:
+            send_bcm(cycle.bcm_socket, header + b"".join(build_can_frame(m) for m in cycle.messages))
+        except Exception as exc:  # the interface went away meanwhile: the next open starts a new cycle
+            log.debug("retuning the kernel's cyclic send: %s", exc)
+            return False
+        cycle.period = period_s
+        return True
+
     def stop_cycle(self) -> None:
         """End the kernel's cycle, if one runs (TX_DELETE). Closing its socket ends it too."""
         cycle, self._cycle = self._cycle, None

@@ -73,6 +73,7 @@ DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
+KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
 
 
 class Daemon:
@@ -135,6 +136,8 @@ class Daemon:
         self._next_link_probe = 0.0
         self._cycle_open = 0  # the bus open (ManagedBus.opens) the kernel's SYNC cycle was started on
         self._next_cycle_attempt = 0.0
+        self._kernel_interval_s = 1.0 / cfg.sync.rate_hz  # what the kernel's timer is set to (tuned)
+        self._tune_from: tuple[tuple[int, float], int, int] | None = None  # (last SYNC, gaps, opens)
         self._period_s = 1.0 / cfg.sync.rate_hz
         self._coalescer = AnswerCoalescer(self._period_s)
         self._hold_until = 0.0  # after an own SYNC: the bus is not watched before this (ipecd.coalesce)
@@ -307,10 +310,36 @@ class Daemon:
         last = self.pipeline.sampler.last_counter
         first = 0 if last is None else last + 1
         frames = [self.pipeline.codec.encode_sync((first + i) % 256) for i in range(256)]
-        if self.bus.start_cycle(frames, self._period_s):
+        if self.bus.start_cycle(frames, self._kernel_interval_s):
             self._cycle_open = self.bus.opens
+            self._tune_from = None
             log.info("SYNC: the kernel sends it every %.3f ms from counter %d on (sync.timer kernel)",
-                     1e3 * self._period_s, first % 256)
+                     1e3 * self._kernel_interval_s, first % 256)
+
+    def _tune_kernel_cycle(self) -> None:
+        """sync.timer kernel: the broadcast manager re-arms its timer from each expiry, so SYNCs come
+        every interval plus the timer's latency (docs/sync-timer.md). Once a second the interval is
+        corrected by KERNEL_TUNE_GAIN of the excess measured on the loop-back stamps, so that the
+        rate is sync.rate_hz on average. A window with a counter gap, a jump or a reopen (an outage)
+        says nothing about the timer: a new one starts."""
+        sampler = self.pipeline.sampler
+        mark = sampler.last_sync
+        if mark is None:
+            return
+        start = self._tune_from
+        self._tune_from = (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
+        if start is None or start[1:] != self._tune_from[1:] or not self.bus.cycling:
+            return
+        (seq0, stamp0), (seq1, stamp1) = start[0], mark
+        if seq1 - seq0 < 0.5 * self.cfg.sync.rate_hz:
+            return
+        measured = (stamp1 - stamp0) / (seq1 - seq0)
+        if not 0.5 * self._period_s < measured < 2.0 * self._period_s:
+            return
+        interval = self._kernel_interval_s - KERNEL_TUNE_GAIN * (measured - self._period_s)
+        interval = min(self._period_s, max(0.5 * self._period_s, interval))
+        if abs(interval - self._kernel_interval_s) >= 1e-6 and self.bus.retune_cycle(interval):
+            self._kernel_interval_s = interval
 
     def _on_frame(self, msg: Any) -> bool:
         t0 = time.perf_counter()
@@ -423,7 +452,8 @@ class Daemon:
             "sync": {"produce": self.cfg.sync.produce, "timer": self.cfg.sync.timer, "rate_hz": self.cfg.sync.rate_hz,
                      "sent": self._kernel_sent() if self._kernel_timer else self.sync_sent,
                      "missed_slots": self.sync_missed_slots, "send_failed": self.sync_send_failed,
-                     "kernel_cycle": self.bus.cycling},
+                     "kernel_cycle": self.bus.cycling,
+                     "kernel_interval_us": round(1e6 * self._kernel_interval_s, 1) if self._kernel_timer else None},
             "sampler": sampler,
             "zenoh": {"up": self._link is not None, "error": self._link_error,
                       **(self._zenoh_reach or {"routers": None, "peers": None})},
@@ -435,6 +465,8 @@ class Daemon:
         }
 
     def _publish_status(self, now: float) -> None:
+        if self._kernel_timer:
+            self._tune_kernel_cycle()
         self._update_fps(now)
         self._watch_reach(now)
         message = self.status(now)

@@ -106,6 +106,7 @@ class Sampler:
         self.stats = SamplerStats()
         self._last_counter: int | None = None
         self._last_seq = -1
+        self._last_stamp = 0.0
         self._open: OrderedDict[int, _Open] = OrderedDict()  # by counter, oldest first
         # counter -> (seq, the nodes that answered: the emitted sample's readings, never changed again).
         # One entry per 8-bit counter at most; one older than recent_syncs is ignored where it is looked
@@ -125,6 +126,11 @@ class Sampler:
     def last_counter(self) -> int | None:
         """The counter of the last SYNC taken (None before the first)."""
         return self._last_counter
+
+    @property
+    def last_sync(self) -> tuple[int, float] | None:
+        """(seq, stamp) of the last SYNC taken (None before the first): how fast SYNCs come."""
+        return None if self._last_counter is None else (self._last_seq, self._last_stamp)
 
     def on_sync(self, counter: int, stamp: float) -> list[Sample]:
         """A SYNC with this 8-bit counter: opens a sample; returns the samples it closes."""
@@ -148,6 +154,7 @@ class Sampler:
                 seq = self._last_seq + step
         self._last_counter = counter
         self._last_seq = seq
+        self._last_stamp = stamp
         self._emitted.pop(counter, None)
         self._open[counter] = _Open(seq, counter, stamp)
         # only the sample just opened: the common case when every answer came in time

@@ -365,37 +365,37 @@ def test_rows_3_2_4_missing_at_start_deleted_and_recreated_then_error_frames(
 
 
 def sync_frames(channel: str, seconds: float) -> list[tuple[float, int]]:
-    """(kernel receive stamp, counter) of every SYNC on `channel` over `seconds`, as a raw socket of
-    this process sees them."""
-    from ipecd.config import CanIds
-    from ipecd.protocol import Codec
-    from ipecd.rx import SO_TIMESTAMPNS, parse_can_frame
+    """(kernel receive stamp, counter) of every SYNC on `channel` over `seconds`, read as the daemon
+    reads: a python-can socketcan bus with the protocol's kernel filters, through ipecd.rx."""
+    from ipecd.bus import open_bus
+    from ipecd.config import Can
+    from ipecd.protocol import Codec, SyncFrame
+    from ipecd.rx import SocketReader
 
-    codec, sync_id = Codec(CanIds(), 14), CanIds().sync
+    can_cfg = Can(interface="socketcan", channel=channel)
+    codec, bus = Codec(can_cfg.ids, 14), open_bus(can_cfg, can_cfg.ids)
+    reader = SocketReader(bus, "socketcan")
     out: list[tuple[float, int]] = []
-    with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
-        s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", sync_id, 0x7FF))
-        s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        s.bind((channel,))
-        s.settimeout(0.05)
+    try:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            try:
-                raw, ancillary, _, _ = s.recvmsg(16, 64)
-            except TimeoutError:
-                continue
-            (sec, nsec), = [struct.unpack("=qq", data) for _, _, data in ancillary]
-            out.append((sec + 1e-9 * nsec, codec.decode(parse_can_frame(raw, 0.0)).counter))
+            for frame in reader.read(0.05, 64):
+                decoded = codec.decode(frame)
+                if isinstance(decoded, SyncFrame):
+                    out.append((frame.timestamp, decoded.counter))
+    finally:
+        reader.close()
+        bus.shutdown()
     return out
 
 
-def assert_kernel_schedule(frames: list[tuple[float, int]], seconds: float) -> None:
-    """SYNC every 1 / RATE_HZ (mean within 1 %), counters one after the other, none missing."""
-    assert len(frames) >= 0.9 * RATE_HZ * seconds, len(frames)
+def assert_kernel_schedule(frames: list[tuple[float, int]], seconds: float, rel: float) -> None:
+    """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing."""
+    assert len(frames) >= 0.8 * RATE_HZ * seconds, len(frames)
     steps = [(b[1] - a[1]) % 256 for a, b in itertools.pairwise(frames)]
     assert set(steps) == {1}, steps
     period = (frames[-1][0] - frames[0][0]) / (len(frames) - 1)
-    assert period == pytest.approx(1.0 / RATE_HZ, rel=0.01), period
+    assert period == pytest.approx(1.0 / RATE_HZ, rel=rel), period
 
 
 def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creation_and_ends_it_with_the_process(
@@ -409,7 +409,11 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
     status = rig.last_status()
     assert status["sync"]["timer"] == "kernel" and status["sync"]["kernel_cycle"] is True
     assert status["sync"]["missed_slots"] == 0 and status["sync"]["sent"] > 0
-    assert_kernel_schedule(sync_frames(scratch_vcan.name, 3.0), 3.0)
+    # the broadcast manager re-arms its timer from each expiry, so at first SYNCs come every period
+    # plus the timer's latency (~0.5 ms in the VM); the daemon shortens the interval to make up
+    first = sync_frames(scratch_vcan.name, 3.0)
+    assert_kernel_schedule(first, 3.0, rel=0.05)
+    untuned_excess = (first[-1][0] - first[0][0]) / (len(first) - 1) * RATE_HZ - 1.0
     assert "the kernel sends it every 50.000 ms from counter 0 on" in rig.stderr("daemon")
 
     # row 1: the cycle is the kernel's and goes on through the outage; the poses resume, no restart
@@ -422,7 +426,12 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
     assert status["sync"]["kernel_cycle"] is True
     assert status["sampler"]["sync_jumps"] == 0 and status["sync"]["missed_slots"] == 0
     assert rig.stderr("daemon").count("the kernel sends it every") == 2
-    assert_kernel_schedule(sync_frames(scratch_vcan.name, 2.0), 2.0)
+
+    # by now the interval is tuned (and kept through the reopen): the rate is the configured one.
+    # Where the timer's latency is small (bare metal) there was little to tune; in the VM there was
+    if untuned_excess > 0.002:
+        assert status["sync"]["kernel_interval_us"] < 1e6 / RATE_HZ, (untuned_excess, status["sync"])
+    assert_kernel_schedule(sync_frames(scratch_vcan.name, 4.0), 4.0, rel=0.005)
 
     # a daemon killed outright: its sockets close with the process, and the kernel's cycle with them
     rig.procs["daemon"].kill()

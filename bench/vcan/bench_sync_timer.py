@@ -1,0 +1,185 @@
+"""Who keeps the SYNC schedule, measured on a real SocketCAN bus: the daemon's loop or the kernel.
+
+    python bench/vcan/bench_sync_timer.py [--iface vcan0] [--rates 50,100] [--seconds 30] [--short]
+
+It needs a SocketCAN interface that is up (vcan or real CAN), so it is not in `bench/run`. Where the
+host has none, in the VM that tests/vm/run-vcan-tests boots (docs/sync-timer.md has the command):
+there Python runs ~6x slower than on the host, so its CPU figures compare the two timers with each
+other, not with the host's targets.
+
+For each rate and each `sync.timer` (daemon, kernel), three processes: bench/support/responder.py
+answers every SYNC at once, the daemon (`ipecd --config`, the SYNC master) runs, and this process
+reads the bus on a raw CAN socket with the kernel's receive stamp of every frame. Over the window:
+- the SYNC interval, one SYNC to the next: p50, p99, max;
+- missed slots: an interval of n periods (rounded) is n - 1 slots nobody sent. The daemon's loop
+  skips a slot it woke too late for; the kernel's timer sends every one, late at worst;
+- complete samples: SYNCs followed by all three answers on the bus, against rate x window;
+- the daemon's CPU (% of one core) and its loop thread's wake-ups per sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench_live and bench_timer (python -P drops it)
+
+import bench_live  # noqa: E402
+import bench_timer  # noqa: E402
+
+from ipecd.bus import open_bus  # noqa: E402
+from ipecd.config import Can  # noqa: E402
+from ipecd.protocol import Codec, SyncFrame  # noqa: E402
+from ipecd.rx import SocketReader  # noqa: E402
+
+TIMERS = ("daemon", "kernel")
+START_TIMEOUT_S = 120.0  # the VM starts Python processes in tens of seconds
+WARMUP_S = 5.0  # the daemon tunes the kernel's interval once a second: a few seconds to settle
+
+
+@dataclass
+class Run:
+    rate_hz: float
+    timer: str
+    window_s: float
+    intervals_us: list[float] = field(default_factory=list)
+    syncs: int = 0
+    missed_slots: int = 0
+    complete: int = 0
+    daemon_cpu: float = 0.0
+    wakeups: int = 0
+    steal_ms: float = 0.0
+
+    @property
+    def expected(self) -> int:
+        return round(self.rate_hz * self.window_s)
+
+    @property
+    def achieved_hz(self) -> float:
+        """SYNCs per second over the window, from the first SYNC's stamp to the last's."""
+        return 1e6 * len(self.intervals_us) / sum(self.intervals_us) if self.intervals_us else float("nan")
+
+
+def read_bus(channel: str, seconds: float) -> list[tuple[float, object]]:
+    """(kernel receive stamp, decoded frame) of every protocol frame on `channel` over `seconds`, read
+    as the daemon reads: a python-can socketcan bus with the protocol's kernel filters, through ipecd.rx."""
+    can_cfg = Can(interface="socketcan", channel=channel)
+    codec, bus = Codec(can_cfg.ids, 14), open_bus(can_cfg, can_cfg.ids)
+    reader = SocketReader(bus, "socketcan")
+    frames: list[tuple[float, object]] = []
+    try:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            frames.extend((frame.timestamp, codec.decode(frame)) for frame in reader.read(0.05, 256))
+    finally:
+        reader.close()
+        bus.shutdown()
+    return frames
+
+
+def measure(run: Run, frames: list[tuple[float, object]]) -> None:
+    """The schedule and the complete samples, from what the bus carried."""
+    period_us = 1e6 / run.rate_hz
+    syncs = [stamp for stamp, f in frames if isinstance(f, SyncFrame)]
+    run.syncs = len(syncs)
+    run.intervals_us = sorted(1e6 * (b - a) for a, b in itertools.pairwise(syncs))
+    run.missed_slots = sum(max(0, round(dt / period_us) - 1) for dt in run.intervals_us)
+    answers: dict[int, set[str]] = {}  # the latest SYNC with a counter -> the nodes that answered it
+    sync_index: dict[int, int] = {}
+    for _, f in frames:
+        if isinstance(f, SyncFrame):
+            sync_index[f.counter] = len(answers)
+            answers[len(answers)] = set()
+        elif getattr(f, "counter", None) in sync_index:
+            answers[sync_index[f.counter]].add(f.node)  # type: ignore[attr-defined]
+    run.complete = sum(len(nodes) == 3 for nodes in answers.values())
+
+
+def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path) -> Run:
+    run = Run(rate_hz, timer, window_s)
+    cfg = tmp / f"{timer}-{rate_hz:g}.yaml"
+    endpoint = f"tcp/127.0.0.1:{bench_live._free_tcp_port()}"
+    cfg.write_text(f"name: syncbench\ncan: {{interface: socketcan, channel: {channel}}}\n"
+                   f"sync: {{rate_hz: {rate_hz:g}, timer: {timer}}}\n"
+                   f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n", encoding="utf-8")
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    try:
+        with (tmp / f"{timer}-{rate_hz:g}.err").open("w") as err:
+            procs["nodes"] = subprocess.Popen([sys.executable, "-P", str(bench_live.RESPONDER), "--config", str(cfg)],
+                                              stdout=subprocess.DEVNULL, stderr=err)
+            procs["daemon"] = subprocess.Popen([sys.executable, "-P", "-m", "ipecd", "--log-level", "warning",
+                                                "--config", str(cfg)], stdout=subprocess.DEVNULL, stderr=err)
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while not any(isinstance(f, SyncFrame) for _, f in read_bus(channel, 0.5)):
+                if time.monotonic() > deadline or procs["daemon"].poll() is not None:
+                    err.flush()
+                    said = Path(err.name).read_text().strip().splitlines()[-1:] or ["nothing"]
+                    raise SystemExit(f"bench_sync_timer: no SYNC on {channel} from the daemon ({timer}); "
+                                     f"it said: {said[0]}")
+            time.sleep(WARMUP_S)
+            pid = procs["daemon"].pid
+            cpu0, wake0, steal0, t0 = sum(bench_live.proc_cpu_s(pid)), bench_live.wakeups(pid), \
+                bench_timer.steal_s(), time.monotonic()
+            frames = read_bus(channel, window_s)
+            elapsed = time.monotonic() - t0
+            run.daemon_cpu = 100.0 * (sum(bench_live.proc_cpu_s(pid)) - cpu0) / elapsed
+            run.wakeups = bench_live.wakeups(pid) - wake0
+            run.steal_ms = 1e3 * (bench_timer.steal_s() - steal0)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    measure(run, frames)
+    return run
+
+
+def print_table(runs: list[Run], channel: str) -> None:
+    print(f"SYNC schedule on {channel} (socketcan), the daemon as SYNC master: CPython "
+          f"{platform.python_version()}, {os.cpu_count()} cores, kernel {platform.release()}, load average "
+          f"{os.getloadavg()[0]:.2f}; bus read by a raw socket with kernel stamps")
+    print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'interval p50':>13} "
+          f"{'p99':>7} {'max us':>8} {'complete':>15} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9}")
+    for r in runs:
+        iv = r.intervals_us or [float("nan")]
+        print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} {r.missed_slots:7d} "
+              f"{bench_live._percentile(iv, 0.5):13.0f} {bench_live._percentile(iv, 0.99):7.0f} {iv[-1]:8.0f} "
+              f"{r.complete:7d} of {r.expected:5d} {r.daemon_cpu:10.1f}% "
+              f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iface", default=os.environ.get("IPECD_TEST_CAN", "vcan0"), help="SocketCAN interface")
+    parser.add_argument("--rates", default="50,100", help="SYNC rates, Hz, comma-separated (default 50,100)")
+    parser.add_argument("--seconds", type=float, default=30.0, help="window per run (default 30; --short: 3)")
+    parser.add_argument("--short", action="store_true", help="one rate, a few seconds per timer (CI)")
+    args = parser.parse_args(argv)
+    if not Path("/sys/class/net", args.iface).exists():
+        print(f"bench_sync_timer: no SocketCAN interface {args.iface} here; run it where one is up, or in the "
+              f"VM (docs/sync-timer.md)", file=sys.stderr)
+        return 2
+    rates = [50.0] if args.short else [float(r) for r in args.rates.split(",")]
+    seconds = 3.0 if args.short else args.seconds
+    with tempfile.TemporaryDirectory(prefix="ipecd-syncbench-") as tmp:
+        runs = [one_run(rate, timer, seconds, args.iface, Path(tmp)) for rate in rates for timer in TIMERS]
+    print_table(runs, args.iface)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
