@@ -74,6 +74,7 @@ DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already 
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
+KERNEL_TUNE_BAND = 0.1  # and a second whose mean period is further than this off is not the timer's latency
 
 
 class Daemon:
@@ -320,11 +321,13 @@ class Daemon:
         """sync.timer kernel: the broadcast manager re-arms its timer from each expiry, so SYNCs come
         every interval plus the timer's latency (docs/sync-timer.md). Once a second the interval is
         corrected by KERNEL_TUNE_GAIN of the excess measured on the loop-back stamps, so that the
-        rate is sync.rate_hz on average. A window with a counter gap, a jump or a reopen (an outage)
-        says nothing about the timer: a new one starts."""
+        rate is sync.rate_hz on average. A window with a counter gap, a jump, a reopen or the link
+        down, or whose mean period is more than KERNEL_TUNE_BAND off (an outage, a stall), says
+        nothing about the timer: a new one starts."""
         sampler = self.pipeline.sampler
         mark = sampler.last_sync
-        if mark is None:
+        if mark is None or self.bus.link_down:
+            self._tune_from = None
             return
         start = self._tune_from
         self._tune_from = (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
@@ -334,7 +337,7 @@ class Daemon:
         if seq1 - seq0 < 0.5 * self.cfg.sync.rate_hz:
             return
         measured = (stamp1 - stamp0) / (seq1 - seq0)
-        if not 0.5 * self._period_s < measured < 2.0 * self._period_s:
+        if abs(measured - self._period_s) > KERNEL_TUNE_BAND * self._period_s:
             return
         interval = self._kernel_interval_s - KERNEL_TUNE_GAIN * (measured - self._period_s)
         interval = min(self._period_s, max(0.5 * self._period_s, interval))

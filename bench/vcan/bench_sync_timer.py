@@ -7,13 +7,16 @@ host has none, in the VM that tests/vm/run-vcan-tests boots (docs/sync-timer.md 
 there Python runs ~6x slower than on the host, so its CPU figures compare the two timers with each
 other, not with the host's targets.
 
-For each rate and each `sync.timer` (daemon, kernel), three processes: bench/support/responder.py
-answers every SYNC at once, the daemon (`ipecd --config`, the SYNC master) runs, and this process
-reads the bus on a raw CAN socket with the kernel's receive stamp of every frame. Over the window:
+For each rate and each `sync.timer` (daemon, kernel), four processes: bench/support/responder.py
+answers every SYNC at once, the daemon (`ipecd --config`, the SYNC master) runs, a Zenoh subscriber
+process (bench_live's) stamps each pose on arrival, and this process reads the bus as the daemon
+does, with the kernel's receive stamp of every frame. Over the window:
 - the SYNC interval, one SYNC to the next: p50, p99, max;
 - missed slots: an interval of n periods (rounded) is n - 1 slots nobody sent. The daemon's loop
   skips a slot it woke too late for; the kernel's timer sends every one, late at worst;
 - complete samples: SYNCs followed by all three answers on the bus, against rate x window;
+- latency: the pose's arrival at the subscriber - the bus stamp of the last node frame of its
+  sample (both CLOCK_REALTIME of one machine), p50, p99, max, as bench_live measures it on udp_multicast;
 - the daemon's CPU (% of one core) and its loop thread's wake-ups per sample.
 """
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import os
 import platform
 import signal
@@ -52,6 +56,7 @@ class Run:
     timer: str
     window_s: float
     intervals_us: list[float] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
     syncs: int = 0
     missed_slots: int = 0
     complete: int = 0
@@ -86,22 +91,32 @@ def read_bus(channel: str, seconds: float) -> list[tuple[float, object]]:
     return frames
 
 
-def measure(run: Run, frames: list[tuple[float, object]]) -> None:
-    """The schedule and the complete samples, from what the bus carried."""
-    period_us = 1e6 / run.rate_hz
+def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[float, int, float]]) -> None:
+    """The schedule, the complete samples and the latency, from what the bus carried and what the
+    subscriber got: (arrival, seq, stamp) per pose. A pose is the sample of the SYNC with its counter
+    (seq mod 256) whose bus stamp is nearest its own stamp, within half a period."""
+    period_s = 1.0 / run.rate_hz
     syncs = [stamp for stamp, f in frames if isinstance(f, SyncFrame)]
     run.syncs = len(syncs)
     run.intervals_us = sorted(1e6 * (b - a) for a, b in itertools.pairwise(syncs))
-    run.missed_slots = sum(max(0, round(dt / period_us) - 1) for dt in run.intervals_us)
-    answers: dict[int, set[str]] = {}  # the latest SYNC with a counter -> the nodes that answered it
-    sync_index: dict[int, int] = {}
-    for _, f in frames:
+    run.missed_slots = sum(max(0, round(dt / (1e6 * period_s)) - 1) for dt in run.intervals_us)
+    samples: list[tuple[float, dict[str, float]]] = []  # per SYNC on the bus: its stamp, its answers' stamps
+    by_counter: dict[int, list[int]] = {}
+    for stamp, f in frames:
         if isinstance(f, SyncFrame):
-            sync_index[f.counter] = len(answers)
-            answers[len(answers)] = set()
-        elif getattr(f, "counter", None) in sync_index:
-            answers[sync_index[f.counter]].add(f.node)  # type: ignore[attr-defined]
-    run.complete = sum(len(nodes) == 3 for nodes in answers.values())
+            by_counter.setdefault(f.counter, []).append(len(samples))
+            samples.append((stamp, {}))
+        elif getattr(f, "counter", None) in by_counter:
+            samples[by_counter[f.counter][-1]][1][f.node] = stamp  # type: ignore[attr-defined]
+    run.complete = sum(len(answers) == 3 for _, answers in samples)
+    for arrival, seq, stamp in poses:
+        candidates = [samples[i] for i in by_counter.get(seq % 256, [])]
+        if not candidates:
+            continue
+        sync_stamp, answers = min(candidates, key=lambda c: abs(c[0] - stamp))
+        if abs(sync_stamp - stamp) < 0.5 * period_s and len(answers) == 3:
+            run.latency_ms.append(1e3 * (arrival - max(answers.values())))
+    run.latency_ms.sort()
 
 
 def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path) -> Run:
@@ -112,8 +127,12 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
                    f"sync: {{rate_hz: {rate_hz:g}, timer: {timer}}}\n"
                    f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n", encoding="utf-8")
     procs: dict[str, subprocess.Popen[bytes]] = {}
+    poses_file = tmp / f"{timer}-{rate_hz:g}.poses.json"
     try:
         with (tmp / f"{timer}-{rate_hz:g}.err").open("w") as err:
+            procs["subscriber"] = subprocess.Popen([sys.executable, "-P", bench_live.__file__, "--subscriber", endpoint,
+                                                    "ipecd/syncbench", str(poses_file)],
+                                                   stdout=subprocess.DEVNULL, stderr=err)
             procs["nodes"] = subprocess.Popen([sys.executable, "-P", str(bench_live.RESPONDER), "--config", str(cfg)],
                                               stdout=subprocess.DEVNULL, stderr=err)
             procs["daemon"] = subprocess.Popen([sys.executable, "-P", "-m", "ipecd", "--log-level", "warning",
@@ -144,7 +163,9 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-    measure(run, frames)
+    if not poses_file.exists():
+        raise SystemExit(f"bench_sync_timer: the subscriber process wrote no poses ({timer}, {rate_hz:g} Hz)")
+    measure(run, frames, [tuple(p) for p in json.loads(poses_file.read_text())["poses"]])
     return run
 
 
@@ -153,12 +174,14 @@ def print_table(runs: list[Run], channel: str) -> None:
           f"{platform.python_version()}, {os.cpu_count()} cores, kernel {platform.release()}, load average "
           f"{os.getloadavg()[0]:.2f}; bus read by a raw socket with kernel stamps")
     print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'interval p50':>13} "
-          f"{'p99':>7} {'max us':>8} {'complete':>15} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9}")
+          f"{'p99':>7} {'max us':>8} {'complete':>15} {'poses':>6} {'latency p50':>12} {'p99':>6} {'max ms':>7} "
+          f"{'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9}")
     for r in runs:
-        iv = r.intervals_us or [float("nan")]
+        iv, lat = r.intervals_us or [float("nan")], r.latency_ms or [float("nan")]
         print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} {r.missed_slots:7d} "
               f"{bench_live._percentile(iv, 0.5):13.0f} {bench_live._percentile(iv, 0.99):7.0f} {iv[-1]:8.0f} "
-              f"{r.complete:7d} of {r.expected:5d} {r.daemon_cpu:10.1f}% "
+              f"{r.complete:7d} of {r.expected:5d} {len(r.latency_ms):6d} {bench_live._percentile(lat, 0.5):12.2f} "
+              f"{bench_live._percentile(lat, 0.99):6.2f} {lat[-1]:7.2f} {r.daemon_cpu:10.1f}% "
               f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f}")
 
 
