@@ -13,7 +13,8 @@ can:
 sync:
   produce: true                   # the daemon sends SYNC; false: follow another master's SYNC
   rate_hz: 100                    # Hz, (0, 5000]: SYNC (sampling) rate
-  timer: daemon                   # daemon | kernel: who keeps the SYNC schedule (kernel: socketcan only)
+  timer: daemon                   # daemon | kernel: who keeps the SYNC schedule; kernel (socketcan only) misses
+                                  # no slot when the daemon is late: docs/sync-timer.md
   stale_after_s: 0.5              # s, (0, 60]: a node silent this long makes the status `stale`
   answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete
 

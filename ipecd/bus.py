@@ -129,6 +129,7 @@ class ManagedBus:
         self._reader: SocketReader | PythonCanReader | None = None
         self._packed_sender: PackedSender | None = None
         self._cycle: Any = None  # the kernel's cyclic SYNC task (sync.timer kernel), if running
+        self._retune_failed = False  # said once
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -248,20 +249,25 @@ class ManagedBus:
     def retune_cycle(self, period_s: float) -> bool:
         """Change the running cycle's interval in place: TX_SETUP with SETTIMER alone, so that no
         frame goes out of turn and the sequence goes on (python-can's restart sets STARTTIMER too,
-        and the kernel then sends one frame at once). False if no cycle runs or the kernel refused."""
+        and the kernel then sends one frame at once). It builds the message with python-can's own
+        BCM helpers, which are not its public API: if they change, the cycle keeps its interval and
+        one warning says so. False if no cycle runs or the change was not made."""
         cycle = self._cycle
         if cycle is None:
             return False
-        from can.interfaces.socketcan import constants
-        from can.interfaces.socketcan.socketcan import build_bcm_header, build_can_frame, send_bcm
-
-        seconds = int(period_s)
-        header = build_bcm_header(constants.CAN_BCM_TX_SETUP, cycle.flags | constants.SETTIMER, 0, 0, 0,
-                                  seconds, round(1e6 * (period_s - seconds)), cycle.task_id, len(cycle.messages))
         try:
+            from can.interfaces.socketcan import constants
+            from can.interfaces.socketcan.socketcan import build_bcm_header, build_can_frame, send_bcm
+
+            seconds = int(period_s)
+            header = build_bcm_header(constants.CAN_BCM_TX_SETUP, cycle.flags | constants.SETTIMER, 0, 0, 0,
+                                      seconds, round(1e6 * (period_s - seconds)), cycle.task_id, len(cycle.messages))
             send_bcm(cycle.bcm_socket, header + b"".join(build_can_frame(m) for m in cycle.messages))
-        except Exception as exc:  # the interface went away meanwhile: the next open starts a new cycle
-            log.debug("retuning the kernel's cyclic send: %s", exc)
+        except Exception as exc:  # the interface went away (a reopen starts a new cycle), or python-can changed
+            if not self._retune_failed:
+                log.warning("CAN %s: cannot change the kernel's SYNC interval (%s); it stays at %.1f µs",
+                            self._cfg.channel, exc, 1e6 * cycle.period)
+            self._retune_failed = True
             return False
         cycle.period = period_s
         return True

@@ -115,3 +115,27 @@ def test_the_daemon_timer_is_the_default_and_the_kernel_timer_is_shown_in_the_st
     sync = daemon.status()["sync"]
     assert sync["timer"] == "kernel" and sync["kernel_cycle"] is False and sync["missed_slots"] == 0
     assert sync["kernel_interval_us"] == pytest.approx(1e6 * PERIOD_S) and sync["sent"] == 0
+
+
+def test_a_cycle_the_kernel_does_not_run_cannot_be_retuned_and_says_so_once(caplog) -> None:
+    """python-can's `virtual` bus runs a cyclic send in a Python thread, with none of the broadcast
+    manager's handles: the same path as a python-can whose BCM helpers changed."""
+    import can
+
+    from ipecd.bus import ManagedBus
+    from ipecd.config import Can
+
+    bus = ManagedBus(Can(interface="virtual", channel="kernel-timer-retune"), Can().ids)
+    listener = can.Bus(interface="virtual", channel="kernel-timer-retune")
+    try:
+        assert bus.ensure_open()
+        assert bus.start_cycle([can.Message(arbitration_id=0x080, data=[i], is_extended_id=False)
+                                for i in range(4)], 0.01)
+        assert bus.cycling and listener.recv(2.0) is not None  # the cycle runs
+        assert bus.retune_cycle(0.0099) is False and bus.retune_cycle(0.0098) is False
+        warnings = [r for r in caplog.records if "cannot change the kernel's SYNC interval" in r.getMessage()]
+        assert len(warnings) == 1 and "10000.0 µs" in warnings[0].getMessage()
+    finally:
+        bus.close()
+        listener.shutdown()
+    assert not bus.cycling
