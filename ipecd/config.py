@@ -202,17 +202,22 @@ def _check_relations(cfg: Config) -> None:
     """Constraints between keys, which no single key's bounds can say."""
     if cfg.joint.zero >= 1 << cfg.joint.bits:
         raise ConfigError(f"joint.zero: {cfg.joint.zero} is not < 2^joint.bits = {1 << cfg.joint.bits}")
-    if cfg.sync.timer == "kernel" and not cfg.sync.produce:
-        raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false")
-    if cfg.sync.timer == "kernel" and cfg.can.interface != "socketcan":
-        raise ConfigError(f"sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast "
-                          f"manager); {cfg.can.interface!r} has none: use 'daemon'")
     ids = dataclasses.asdict(cfg.can.ids)
     seen: dict[int, str] = {}
     for name, value in ids.items():
         if value in seen:
             raise ConfigError(f"can.ids.{name}: 0x{value:03X} is already used by can.ids.{seen[value]}")
         seen[value] = name
+
+
+def check_for_daemon(cfg: Config) -> None:
+    """What only the daemon needs of a configuration. The emulator, the demo and replay read the same
+    file for its bus, IDs and geometry, on other interfaces too, and keep no SYNC schedule."""
+    if cfg.sync.timer == "kernel" and not cfg.sync.produce:
+        raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false")
+    if cfg.sync.timer == "kernel" and cfg.can.interface != "socketcan":
+        raise ConfigError(f"sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast "
+                          f"manager); {cfg.can.interface!r} has none: use 'daemon'")
 
 
 def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
@@ -245,8 +250,10 @@ def _deep_copy(data: Any) -> Any:
     return data
 
 
-def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
-    """Load a configuration file (None: the built-in defaults), then apply `overrides`."""
+def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None, *,
+         daemon: bool = False) -> Config:
+    """Load a configuration file (None: the built-in defaults), then apply `overrides`; `daemon`:
+    also check what only the daemon needs (`check_for_daemon`)."""
     data: Any = {}
     if path is not None:
         try:
@@ -258,7 +265,10 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
         except yaml.YAMLError as exc:
             raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
     try:
-        return from_mapping(data, overrides)
+        cfg = from_mapping(data, overrides)
+        if daemon:
+            check_for_daemon(cfg)
+        return cfg
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}" if path is not None else str(exc)) from None
 

@@ -50,7 +50,7 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from ipecd import health, hot_reload, pose, state_file
+from ipecd import config, health, hot_reload, pose, state_file
 from ipecd.bus import ManagedBus
 from ipecd.coalesce import AnswerCoalescer
 from ipecd.config import Config
@@ -86,6 +86,7 @@ class Daemon:
                  notifier: Notifier | None = None, bus: ManagedBus | None = None,
                  link_factory: Callable[[Config], Any] | None = None,
                  estimator_factory: Callable[[Config], Any] | None = None) -> None:
+        config.check_for_daemon(cfg)
         self.cfg = cfg
         self._reload_config = reload
         self.notifier = notifier or Notifier()

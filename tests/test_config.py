@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -80,7 +81,7 @@ def test_errors_name_the_key_the_value_and_the_expectation(tmp_path, text, messa
     f = tmp_path / "bad.yaml"
     f.write_text(text + "\n")
     with pytest.raises(ConfigError) as info:
-        config.load(f)
+        config.load(f, daemon=True)
     assert message in str(info.value)
     assert str(f) in str(info.value)
 
@@ -149,3 +150,26 @@ def test_version_and_help():
     assert res.returncode == 0 and res.stdout.strip() == f"ipecd {__version__}"
     res = _ipecd("--help")
     assert res.returncode == 0 and "check-config" in res.stdout and "--iface" in res.stdout
+
+
+def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):
+    """A robot's file with `sync.timer: kernel` still serves the emulator, the demo and replay on any
+    interface; the daemon, `check-config` and a Daemon built in-process refuse it off socketcan."""
+    from ipecd.cli.demo import _demo_config
+    from ipecd.daemon import Daemon
+
+    f = tmp_path / "robot.yaml"
+    f.write_text("sync: {timer: kernel}\n")
+    assert config.load(f, {"can.interface": "udp_multicast"}).sync.timer == "kernel"  # emulate --interface
+    assert config.load(f, daemon=True).can.interface == "socketcan"
+    with pytest.raises(ConfigError, match="needs can.interface 'socketcan'"):
+        config.load(f, {"can.interface": "virtual"}, daemon=True)
+    with pytest.raises(ConfigError, match="needs can.interface 'socketcan'"):
+        Daemon(config.load(f, {"can.interface": "virtual"}))
+    demo = _demo_config(argparse.Namespace(config=str(f)))
+    assert (demo.can.interface, demo.sync.produce, demo.sync.timer) == ("virtual", False, "daemon")
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 0, res.stderr
+    f.write_text("can: {interface: udp_multicast}\nsync: {timer: kernel}\n")
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 2 and "sync.timer: 'kernel' needs can.interface 'socketcan'" in res.stderr

@@ -12,15 +12,15 @@ from ipecd import config
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "check-config", help="validate a configuration file and print the effective configuration",
-        description="Validate FILE against the configuration schema. Prints the effective configuration "
-        "(every key, defaults filled in) and exits 0, or names the offending key and exits 2.")
+        description="Validate FILE against the configuration schema, as the daemon reads it. Prints the "
+        "effective configuration (every key, defaults filled in) and exits 0, or names the offending key and exits 2.")
     parser.add_argument("file", metavar="FILE", help="configuration file (YAML)")
     parser.add_argument("--keys", action="store_true", help="also list every key with its unit and meaning")
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = config.load(args.file)
+    cfg = config.load(args.file, daemon=True)
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
     if args.keys:
         for path, default, unit, limits, doc in config.describe():

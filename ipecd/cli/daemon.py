@@ -14,5 +14,5 @@ from ipecd.cli import common
 def run(args: argparse.Namespace) -> int:
     from ipecd import daemon
 
-    cfg = common.load_config(args)
-    return daemon.run(cfg, reload=lambda: common.load_config(args))
+    cfg = common.load_config(args, daemon=True)
+    return daemon.run(cfg, reload=lambda: common.load_config(args, daemon=True))

@@ -85,7 +85,7 @@ def _demo_config(args: argparse.Namespace) -> Any:
     base = common.load_config(args)
     data = config.to_mapping(base)
     data["can"].update(interface="virtual", channel=DEMO_CHANNEL)
-    data["sync"]["produce"] = False  # the emulator is the SYNC master, so it can run faster than real time
+    data["sync"].update(produce=False, timer="daemon")  # the emulator is the SYNC master: faster than real time
     data["zenoh"].update(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"], multicast_scouting=False,
                          config_file=None)
     data["state_file"], data["resume"] = None, False
