@@ -23,6 +23,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import asdict
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ipecd.config import Can, CanIds
@@ -67,6 +68,14 @@ def _errno_of(exc: BaseException) -> int | None:
     if code is None and isinstance(exc.__cause__, OSError):
         code = exc.__cause__.errno
     return code if isinstance(code, int) else None
+
+
+def interface_is_up(name: str) -> bool:
+    """IFF_UP of a network interface, from sysfs (Linux); True where sysfs does not say."""
+    try:
+        return bool(int(Path("/sys/class/net", name, "flags").read_text(), 16) & 0x1)
+    except (OSError, ValueError):
+        return True
 
 
 def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
@@ -129,7 +138,8 @@ class ManagedBus:
         self._reader: SocketReader | PythonCanReader | None = None
         self._packed_sender: PackedSender | None = None
         self._cycle: Any = None  # the kernel's cyclic SYNC task (sync.timer kernel), if running
-        self._retune_failed = False  # said once
+        self._retune_failed = False  # said once, until a retune works again
+        self._cycle_error: str | None = None  # why the last start_cycle failed, while it is last_error
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -231,8 +241,14 @@ class ManagedBus:
         """Have the kernel send `msgs` in turn, one every `period_s`, until `stop_cycle` or the bus
         closes (SocketCAN's broadcast manager, TX_SETUP with one frame per message; at most 256). The
         kernel keeps the schedule on its own timer, so a late or busy process costs no frame, and it
-        ends the cycle by itself when the process exits. False (logged) if it cannot now."""
+        ends the cycle by itself when the process exits. False (logged) if it cannot now. Not on a
+        link that is down: the broadcast manager would move on through its frames without sending
+        them, and the counters would jump when the link is up (an interface re-created before it is
+        up is the common case)."""
         if self._bus is None:
+            return False
+        if not interface_is_up(self._cfg.channel):
+            self.link_down = True  # the first frame received once the cycle runs clears it
             return False
         self.stop_cycle()
         try:
@@ -242,8 +258,12 @@ class ManagedBus:
                                f"could not start: {exc}", _errno_of(exc))
             if self.last_error != str(error):
                 log.warning("%s", error)
-            self.last_error = str(error)
+            self.last_error = self._cycle_error = str(error)
             return False
+        if self.last_error is not None and self.last_error == self._cycle_error:
+            self.last_error = None  # the cycle runs now: that error is over
+        self._cycle_error = None
+        self._retune_failed = False
         return True
 
     def retune_cycle(self, period_s: float) -> bool:
@@ -270,6 +290,7 @@ class ManagedBus:
             self._retune_failed = True
             return False
         cycle.period = period_s
+        self._retune_failed = False
         return True
 
     def stop_cycle(self) -> None:

@@ -74,7 +74,7 @@ DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already 
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
-KERNEL_TUNE_BAND = 0.1  # and a second whose mean period is further than this off is not the timer's latency
+KERNEL_TUNE_STEP = 0.05  # and at most this share of the period at once: a stall moves the rate little
 
 
 class Daemon:
@@ -320,29 +320,28 @@ class Daemon:
 
     def _tune_kernel_cycle(self) -> None:
         """sync.timer kernel: the broadcast manager re-arms its timer from each expiry, so SYNCs come
-        every interval plus the timer's latency (docs/sync-timer.md). Once a second the interval is
-        corrected by KERNEL_TUNE_GAIN of the excess measured on the loop-back stamps, so that the
-        rate is sync.rate_hz on average. A window with a counter gap, a jump, a reopen or the link
-        down, or whose mean period is more than KERNEL_TUNE_BAND off (an outage, a stall), says
-        nothing about the timer: a new one starts."""
+        every interval plus the timer's latency (docs/sync-timer.md). At each status (once a second)
+        the interval is corrected by KERNEL_TUNE_GAIN of the excess measured on the loop-back stamps
+        over the SYNCs since the last correction, at most KERNEL_TUNE_STEP of a period at once, so that
+        the rate is sync.rate_hz on average and a stall moves it little. A window with a counter gap
+        or jump, a reopen or the link down (an outage) says nothing about the timer: a new one starts."""
         sampler = self.pipeline.sampler
         mark = sampler.last_sync
         if mark is None or self.bus.link_down:
             self._tune_from = None
             return
-        start = self._tune_from
-        self._tune_from = (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
-        if start is None or start[1:] != self._tune_from[1:] or not self.bus.cycling:
+        start, now = self._tune_from, (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
+        if start is None or start[1:] != now[1:] or not self.bus.cycling:
+            self._tune_from = now
             return
         (seq0, stamp0), (seq1, stamp1) = start[0], mark
         if seq1 - seq0 < 0.5 * self.cfg.sync.rate_hz:
-            return
-        measured = (stamp1 - stamp0) / (seq1 - seq0)
-        if abs(measured - self._period_s) > KERNEL_TUNE_BAND * self._period_s:
-            return
-        interval = self._kernel_interval_s - KERNEL_TUNE_GAIN * (measured - self._period_s)
-        interval = min(self._period_s, max(0.5 * self._period_s, interval))
-        if abs(interval - self._kernel_interval_s) >= 1e-6 and self.bus.retune_cycle(interval):
+            return  # too few SYNCs yet (a status out of turn, on a change of state): the window goes on
+        self._tune_from = now
+        excess = (stamp1 - stamp0) / (seq1 - seq0) - self._period_s
+        step = max(-KERNEL_TUNE_STEP, min(KERNEL_TUNE_STEP, KERNEL_TUNE_GAIN * excess / self._period_s))
+        interval = min(self._period_s, max(0.5 * self._period_s, self._kernel_interval_s - step * self._period_s))
+        if abs(interval - self._kernel_interval_s) >= 0.5e-6 and self.bus.retune_cycle(interval):
             self._kernel_interval_s = interval
 
     def _on_frame(self, msg: Any) -> bool:

@@ -31,81 +31,119 @@ class CycleStandIn:
         return True
 
 
-class Clock:
-    """The SYNCs the sampler takes, as the loop-back would bring them: counter after counter."""
+class Timer:
+    """The broadcast manager as the tuner sees it through the loop-back: a SYNC every interval (the
+    daemon's, as last retuned) plus the timer's latency, counter after counter."""
 
     def __init__(self, daemon: Daemon) -> None:
-        self.sampler = daemon.pipeline.sampler
+        self.daemon = daemon
         self.counter = 0
         self.stamp = 100.0
 
-    def syncs(self, n: int, period_s: float, skip: int = 0) -> None:
+    def run(self, n: int, latency_s: float, stall_s: float = 0.0, skip: int = 0) -> None:
         self.counter += skip
+        self.stamp += stall_s
         for _ in range(n):
-            self.stamp += period_s
-            self.sampler.on_sync(self.counter % 256, self.stamp)
+            self.stamp += self.daemon._kernel_interval_s + latency_s
+            self.daemon.pipeline.sampler.on_sync(self.counter % 256, self.stamp)
             self.counter += 1
+
+    def seconds(self, n: int, latency_s: float) -> None:
+        """n seconds of SYNCs, the tuner looking at each second's end, as the status does."""
+        for _ in range(n):
+            self.run(int(RATE_HZ), latency_s)
+            self.daemon._tune_kernel_cycle()
+
+    def rate_hz(self, latency_s: float) -> float:
+        return 1.0 / (self.daemon._kernel_interval_s + latency_s)
 
 
 @pytest.fixture
-def rig() -> tuple[Daemon, CycleStandIn, Clock]:
+def rig() -> tuple[Daemon, CycleStandIn, Timer]:
     bus = CycleStandIn()
     daemon = Daemon(config.from_mapping({"sync": {"rate_hz": RATE_HZ, "timer": "kernel"}}), bus=bus)  # type: ignore[arg-type]
-    return daemon, bus, Clock(daemon)
+    timer = Timer(daemon)
+    timer.run(1, 0.0)
+    daemon._tune_kernel_cycle()  # the first window starts here
+    return daemon, bus, timer
 
 
 def test_each_second_the_interval_loses_half_the_excess_the_loop_back_shows(rig) -> None:
-    daemon, bus, clock = rig
-    clock.syncs(1, PERIOD_S)
-    daemon._tune_kernel_cycle()  # the first second starts here
-    clock.syncs(100, 1.02 * PERIOD_S)  # the kernel's timer 2 % slow: 0.2 ms of latency per period
-    daemon._tune_kernel_cycle()
-    assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * 0.02 * PERIOD_S)]
-    clock.syncs(100, 1.01 * PERIOD_S)  # half of it made up
-    daemon._tune_kernel_cycle()
-    assert bus.retuned[-1] == pytest.approx(PERIOD_S - 0.015 * PERIOD_S)
+    daemon, bus, timer = rig
+    latency = 0.02 * PERIOD_S  # 0.2 ms: the kernel's timer 2 % slow
+    timer.seconds(1, latency)
+    assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * latency)]
+    timer.seconds(1, latency)
+    assert bus.retuned[-1] == pytest.approx(PERIOD_S - 0.75 * latency)
     assert daemon._kernel_interval_s == bus.retuned[-1]
-    clock.syncs(100, PERIOD_S)  # on the rate: nothing to change
-    daemon._tune_kernel_cycle()
-    assert len(bus.retuned) == 2
+    timer.seconds(10, latency)
+    assert timer.rate_hz(latency) == pytest.approx(RATE_HZ, rel=1e-4)
+    done = len(bus.retuned)
+    timer.seconds(3, latency)  # on the rate, within the kernel's microsecond: nothing more to change
+    assert len(bus.retuned) == done
 
 
-@pytest.mark.parametrize("what", ["an outage, the counters going on", "a counter gap", "the link down", "a reopen"])
-def test_a_second_that_is_not_the_timers_latency_changes_nothing_and_the_next_one_counts(rig, what) -> None:
-    daemon, bus, clock = rig
-    clock.syncs(1, PERIOD_S)
-    daemon._tune_kernel_cycle()
-    if what == "an outage, the counters going on":
-        clock.syncs(100, 1.3 * PERIOD_S)
-    elif what == "a counter gap":
-        clock.syncs(100, 1.02 * PERIOD_S, skip=3)
+def test_a_timer_a_third_slow_is_tuned_too_a_step_at_a_time(rig) -> None:
+    """The VM's latency at 1 kHz would be ~0.3 ms, a third of the period: corrected in steps of at
+    most KERNEL_TUNE_STEP of a period a second, it is tuned all the same."""
+    daemon, bus, timer = rig
+    latency = 0.3 * PERIOD_S
+    timer.seconds(1, latency)
+    assert bus.retuned == [pytest.approx(0.95 * PERIOD_S)]
+    timer.seconds(20, latency)
+    assert timer.rate_hz(latency) == pytest.approx(RATE_HZ, rel=1e-3)
+
+
+def test_a_stall_moves_the_rate_little_and_it_comes_back(rig) -> None:
+    daemon, bus, timer = rig
+    latency = 0.01 * PERIOD_S
+    timer.seconds(15, latency)
+    tuned = daemon._kernel_interval_s
+    timer.run(1, latency, stall_s=0.3)  # the host stopped the VM for 0.3 s within one second
+    timer.seconds(1, latency)
+    assert tuned - daemon._kernel_interval_s <= 0.05 * PERIOD_S + 1e-12
+    timer.seconds(15, latency)  # back on the rate, within the 1 µs the kernel resolves
+    assert abs(daemon._kernel_interval_s - (PERIOD_S - latency)) <= 1e-6
+    assert abs(tuned - (PERIOD_S - latency)) <= 1e-6
+
+
+@pytest.mark.parametrize("what", ["a counter gap", "the link down", "a reopen"])
+def test_a_window_across_an_outage_changes_nothing_and_the_next_one_counts(rig, what) -> None:
+    daemon, bus, timer = rig
+    latency = 0.02 * PERIOD_S
+    if what == "a counter gap":
+        timer.run(100, latency, skip=3)
     elif what == "a reopen":
-        clock.syncs(100, 1.02 * PERIOD_S)
+        timer.run(100, latency)
         bus.opens += 1
     else:
-        clock.syncs(100, 1.02 * PERIOD_S)
+        timer.run(100, latency)
         bus.link_down = True
         daemon._tune_kernel_cycle()
         bus.link_down = False
     daemon._tune_kernel_cycle()
     assert bus.retuned == []
-    clock.syncs(100, 1.02 * PERIOD_S)
+    timer.seconds(1, latency)
+    assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * latency)]
+
+
+def test_a_status_out_of_turn_does_not_cut_the_window_short(rig) -> None:
+    daemon, bus, timer = rig
+    latency = 0.02 * PERIOD_S
+    timer.run(10, latency)
+    daemon._tune_kernel_cycle()  # a change of state published a status: 10 SYNCs say too little
+    assert bus.retuned == []
+    timer.run(90, latency)
     daemon._tune_kernel_cycle()
-    assert bus.retuned == [pytest.approx(0.99 * PERIOD_S)]
+    assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * latency)]  # measured over all 100
 
 
 def test_the_interval_stays_within_half_a_period_and_a_period(rig) -> None:
-    daemon, bus, clock = rig
-    clock.syncs(1, PERIOD_S)
-    daemon._tune_kernel_cycle()
-    for _ in range(30):  # a timer forever 8 % slow, whatever it is set to
-        clock.syncs(100, 1.08 * PERIOD_S)
-        daemon._tune_kernel_cycle()
-    assert min(bus.retuned) == pytest.approx(0.5 * PERIOD_S)
-    for _ in range(30):  # and forever 8 % fast
-        clock.syncs(100, 0.92 * PERIOD_S)
-        daemon._tune_kernel_cycle()
-    assert bus.retuned[-1] == pytest.approx(PERIOD_S)
+    daemon, bus, timer = rig
+    timer.seconds(30, 0.8 * PERIOD_S)  # a timer far slower than any latency
+    assert daemon._kernel_interval_s == pytest.approx(0.5 * PERIOD_S)
+    timer.seconds(30, -0.5 * PERIOD_S)  # and one that runs fast
+    assert daemon._kernel_interval_s == pytest.approx(PERIOD_S)
 
 
 def test_the_daemon_timer_is_the_default_and_the_kernel_timer_is_shown_in_the_status() -> None:

@@ -416,14 +416,19 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
     untuned_excess = (first[-1][0] - first[0][0]) / (len(first) - 1) * RATE_HZ - 1.0
     assert "the kernel sends it every 50.000 ms from counter 0 on" in rig.stderr("daemon")
 
-    # row 1: the cycle is the kernel's and goes on through the outage; the poses resume, no restart
+    # row 1: the cycle is the kernel's and goes on through the outage; the poses resume, no restart.
+    # The broadcast manager moves on to its next frame when a send fails, so the SYNCs of the outage
+    # show as a counter gap, as those of another master that went on sending would
+    gaps = rig.last_status()["counter_gaps"]
     link_down_then_up(rig, sub, scratch_vcan)
+    assert rig.last_status()["counter_gaps"] >= gaps + RATE_HZ // 2  # the link was down >= 1 s
 
     # row 2: the bus is reopened and the cycle started again on it, its counters going on from the
-    # last SYNC seen: the sampler sees no jump
+    # last SYNC seen: no gap, no jump
+    gaps = rig.last_status()["counter_gaps"]
     deleted_and_recreated(rig, sub, scratch_vcan)
     status = rig.last_status()
-    assert status["sync"]["kernel_cycle"] is True
+    assert status["sync"]["kernel_cycle"] is True and status["counter_gaps"] == gaps
     assert status["sampler"]["sync_jumps"] == 0 and status["sync"]["missed_slots"] == 0
     assert rig.stderr("daemon").count("the kernel sends it every") == 2
 
