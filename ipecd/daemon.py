@@ -136,7 +136,6 @@ class Daemon:
         self._sync_k = 0
         self._sync_start: float | None = None
         self._next_link_probe = 0.0
-        self._cycle_open = 0  # the bus open (ManagedBus.opens) the kernel's SYNC cycle was started on
         self._next_cycle_attempt = 0.0
         self._kernel_interval_s = 1.0 / cfg.sync.rate_hz  # what the kernel's timer is set to (tuned)
         self._tune_from: tuple[tuple[int, float], int, int] | None = None  # (last SYNC, gaps, opens)
@@ -304,7 +303,7 @@ class Daemon:
     def _keep_kernel_cycle(self, now: float) -> None:
         """sync.timer kernel: start the kernel's SYNC cycle on each open of the bus, its counters going
         on from the last SYNC seen so that a reopen is no counter jump. Retried every LINK_PROBE_S."""
-        if not self.bus.is_open or (self.bus.cycling and self._cycle_open == self.bus.opens):
+        if not self.bus.is_open or self.bus.cycling:  # a closed bus takes its cycle with it
             return
         if now < self._next_cycle_attempt:
             return
@@ -313,7 +312,6 @@ class Daemon:
         first = 0 if last is None else last + 1
         frames = [self.pipeline.codec.encode_sync((first + i) % 256) for i in range(256)]
         if self.bus.start_cycle(frames, self._kernel_interval_s):
-            self._cycle_open = self.bus.opens
             self._tune_from = None
             log.info("SYNC: the kernel sends it every %.3f ms from counter %d on (sync.timer kernel)",
                      1e3 * self._kernel_interval_s, first % 256)
@@ -330,14 +328,14 @@ class Daemon:
         if mark is None or self.bus.link_down:
             self._tune_from = None
             return
-        start, now = self._tune_from, (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
-        if start is None or start[1:] != now[1:] or not self.bus.cycling:
-            self._tune_from = now
+        start, marks = self._tune_from, (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
+        if start is None or start[1:] != marks[1:] or not self.bus.cycling:
+            self._tune_from = marks
             return
         (seq0, stamp0), (seq1, stamp1) = start[0], mark
         if seq1 - seq0 < 0.5 * self.cfg.sync.rate_hz:
             return  # too few SYNCs yet (a status out of turn, on a change of state): the window goes on
-        self._tune_from = now
+        self._tune_from = marks
         excess = (stamp1 - stamp0) / (seq1 - seq0) - self._period_s
         step = max(-KERNEL_TUNE_STEP, min(KERNEL_TUNE_STEP, KERNEL_TUNE_GAIN * excess / self._period_s))
         interval = min(self._period_s, max(0.5 * self._period_s, self._kernel_interval_s - step * self._period_s))
