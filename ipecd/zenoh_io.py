@@ -55,9 +55,9 @@ def _non_default(zcfg: config.Zenoh) -> set[str]:
 
 _RT_QUEUE = "transport/link/tx/queue/size/real_time"
 _ZENOH_RT_QUEUE_BATCHES = 2
-# Express real-time poses take a queue slot each: with Zenoh's 2 slots, a publisher thread starved
-# for ~20 ms on a loaded machine drops poses even at 100 Hz (seen in tests); 16 (Zenoh's maximum)
-# rides that out, and a stalled subscriber still only makes `put` drop, never wait (bench_zenoh.py).
+# Zenoh's 2 batches of real-time queue drop poses whenever its transmit thread is starved for a few
+# ms on a loaded machine (seen in tests); 16 (Zenoh's maximum) ride that out, and a stalled
+# subscriber still only makes `put` drop, never wait (bench_zenoh.py).
 RT_QUEUE_BATCHES = 16
 
 
@@ -119,9 +119,15 @@ class QueryRefused(IpecdError):
 
 
 def _declare_fast_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher that never makes its caller wait: DROP under congestion, express, real-time."""
+    """A publisher that does not make its caller wait: DROP under congestion, real-time priority.
+
+    Not express: an express message takes a whole batch of the queue, so 16 batches hold 16 poses,
+    3 ms at 5 kHz. Batched, a 64 KiB batch holds ~150 of them, so a transmit thread starved for
+    tens of ms delays poses instead of dropping them, and `put` never meets a full queue (whose
+    first drop waits 1 ms: Zenoh's wait_before_drop). When the link keeps up, a message goes out
+    at once as an express one would (tests/test_zenoh_tx_stall.py, docs/performance.md)."""
     return session.declare_publisher(key, encoding=JSON, congestion_control=zenoh.CongestionControl.DROP,
-                                     express=True, priority=zenoh.Priority.REAL_TIME)
+                                     express=False, priority=zenoh.Priority.REAL_TIME)
 
 
 class _Outlet:

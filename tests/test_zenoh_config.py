@@ -148,7 +148,7 @@ def test_the_pose_publisher_qos_and_encoding():
         assert str(sample.encoding) == "application/json"
         assert sample.priority == zenoh.Priority.REAL_TIME
         assert sample.congestion_control == zenoh.CongestionControl.DROP
-        assert sample.express is True
+        assert sample.express is False  # batched: see zenoh_io._declare_fast_publisher
         assert json.loads(sample.payload.to_string())["seq"] == 7
         subscriber.undeclare()
         link.close()

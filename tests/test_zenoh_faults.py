@@ -2,7 +2,7 @@
 
 Row 11: the router is absent at start, killed mid-run and back again; the publisher keeps putting
 (never raising, never blocking) and a subscriber behind the router sees the gap in `seq`.
-Row 12: a subscriber that stalls does not slow `put_pose` (DROP, express, real-time priority).
+Row 12: a subscriber that stalls does not slow `put_pose` (DROP, real-time priority).
 """
 
 from __future__ import annotations

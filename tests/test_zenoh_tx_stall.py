@@ -1,0 +1,116 @@
+"""Zenoh's transmit thread starved: ipecd's pose publisher delays poses and loses none, where an express
+one (what it was until 2026-12-14) drops them and makes `put` wait.
+
+The stall is real, not faked: the publisher's `tx` thread is pinned to CPU 1 and a SCHED_FIFO process
+spins there for STALL_MS every half second, while the putting thread runs on CPU 0 and a subscriber
+in its own process counts what arrives. So it needs two CPUs and the right to use SCHED_FIFO (root).
+`python -P -m pytest -s tests/test_zenoh_tx_stall.py` prints the figures.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import zenoh
+from zenoh_helpers import free_endpoint, pose_payload, zcfg
+
+from ipecd import zenoh_io
+
+RATE_HZ = 5000.0  # the capacity target's rate: the queue's 16 express batches are 3.2 ms of poses
+STALL_MS = 10.0
+SECONDS = 3.0
+
+SUBSCRIBER = """
+import os, sys
+os.sched_setaffinity(0, {0})
+from ipecd import config, zenoh_io
+session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[sys.argv[1]], multicast_scouting=False))
+got = []
+sub = session.declare_subscriber(sys.argv[2], lambda sample: got.append(1))
+print("ready", flush=True)
+sys.stdin.readline()
+print(len(got), flush=True)
+sub.undeclare()
+session.close()
+"""
+
+HOG = """
+import os, sys, time
+os.sched_setaffinity(0, {1})
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+stall_s, end = float(sys.argv[1]) / 1000, time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    time.sleep(0.5)
+    until = time.monotonic() + stall_s
+    while time.monotonic() < until:
+        pass
+"""
+
+pytestmark = pytest.mark.skipif(
+    os.cpu_count() is None or os.cpu_count() < 2 or os.geteuid() != 0,
+    reason="needs two CPUs and SCHED_FIFO (root) to starve one thread of the publisher")
+
+
+def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
+    """Put RATE_HZ poses for SECONDS while Zenoh's tx thread is starved now and then; (sent, received,
+    the puts that took over 0.5 ms, in s). express None: ipecd's own publisher (zenoh_io.DaemonLink)."""
+    endpoint, key = free_endpoint(), "ipecd/ztest/pose"
+    stopped: list[subprocess.Popen[str]] = []  # killed whatever happens (a no-op once they have exited)
+    session = zenoh_io.open_session(zcfg(listen=(endpoint,)))
+    try:
+        if express is None:
+            put = zenoh_io.DaemonLink(session, "ipecd/ztest").put_pose
+        else:
+            put = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=express,
+                                            priority=zenoh.Priority.REAL_TIME).put
+        sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, key], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+        stopped.append(sub)
+        assert sub.stdout is not None and sub.stdin is not None
+        assert sub.stdout.readline().strip() == "ready"
+        time.sleep(0.5)  # the link is up and the subscription known
+        tx = [int(t) for t in os.listdir("/proc/self/task")
+              if open(f"/proc/self/task/{t}/comm").read().startswith("tx")]
+        assert tx, "Zenoh's transmit thread was not found (its name starts with 'tx')"
+        affinity = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {0})  # this, the putting thread
+        for tid in tx:
+            os.sched_setaffinity(tid, {1})
+        hog = subprocess.Popen([sys.executable, "-c", HOG, str(STALL_MS), str(SECONDS)])
+        stopped.append(hog)
+        sent, slow, period, start = 0, [], 1.0 / RATE_HZ, time.perf_counter()
+        while time.perf_counter() - start < SECONDS:
+            while time.perf_counter() < start + sent * period:
+                pass
+            before = time.perf_counter()
+            put(pose_payload(sent))
+            took = time.perf_counter() - before
+            if took > 0.5e-3:
+                slow.append(took)
+            sent += 1
+        hog.wait(10)
+        os.sched_setaffinity(0, affinity)
+        time.sleep(0.5)  # what was delayed arrives
+        sub.stdin.write("\n")
+        sub.stdin.flush()
+        received = int(sub.stdout.readline())
+        sub.wait(10)
+    finally:
+        for proc in stopped:
+            proc.kill()
+        session.close()
+    print(f"\nexpress={express}: sent {sent}, received {received}, lost {sent - received}, "
+          f"puts over 0.5 ms: {len(slow)}, slowest {max(slow, default=0.0) * 1e3:.2f} ms")
+    return sent, received, slow
+
+
+def test_a_starved_transmit_thread_delays_the_poses_and_loses_none():
+    sent, received, _ = put_through_stalls(express=None)
+    assert received == sent
+    # the same stalls with an express publisher: they are real, and they would have cost poses
+    sent, received, _ = put_through_stalls(express=True)
+    assert received < sent
