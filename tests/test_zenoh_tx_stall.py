@@ -1,8 +1,8 @@
 """Zenoh's transmit thread starved: ipecd's pose publisher delays poses and loses none, where an express
 one (what it was until 2026-12-14) drops them and makes `put` wait.
 
-The stall is real, not faked: the publisher's `tx` thread is pinned to CPU 1 and a SCHED_FIFO process
-spins there for STALL_MS every half second, while the putting thread runs on CPU 0 and a subscriber
+The stall is real, not faked: the publisher's `tx` thread is pinned to one CPU and a SCHED_FIFO process
+spins there for STALL_MS every half second, while the putting thread runs on another and a subscriber
 in its own process counts what arrives. So it needs two CPUs and the right to use SCHED_FIFO (root).
 `python -P -m pytest -s tests/test_zenoh_tx_stall.py` prints the figures.
 """
@@ -26,7 +26,7 @@ SECONDS = 3.0
 
 SUBSCRIBER = """
 import os, sys
-os.sched_setaffinity(0, {0})
+os.sched_setaffinity(0, {int(sys.argv[3])})
 from ipecd import config, zenoh_io
 session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[sys.argv[1]], multicast_scouting=False))
 got = []
@@ -40,7 +40,7 @@ session.close()
 
 HOG = """
 import os, sys, time
-os.sched_setaffinity(0, {1})
+os.sched_setaffinity(0, {int(sys.argv[3])})
 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
 stall_s, end = float(sys.argv[1]) / 1000, time.monotonic() + float(sys.argv[2])
 while time.monotonic() < end:
@@ -50,8 +50,10 @@ while time.monotonic() < end:
         pass
 """
 
+CPUS = sorted(os.sched_getaffinity(0))[:2]  # the putting side, and the starved transmit thread
+
 pytestmark = pytest.mark.skipif(
-    os.cpu_count() is None or os.cpu_count() < 2 or os.geteuid() != 0,
+    len(CPUS) < 2 or os.geteuid() != 0,
     reason="needs two CPUs and SCHED_FIFO (root) to starve one thread of the publisher")
 
 
@@ -67,7 +69,7 @@ def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
         else:
             put = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=express,
                                             priority=zenoh.Priority.REAL_TIME).put
-        sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, key], stdin=subprocess.PIPE,
+        sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, key, str(CPUS[0])], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True)
         stopped.append(sub)
         assert sub.stdout is not None and sub.stdin is not None
@@ -77,10 +79,10 @@ def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
               if open(f"/proc/self/task/{t}/comm").read().startswith("tx")]
         assert tx, "Zenoh's transmit thread was not found (its name starts with 'tx')"
         affinity = os.sched_getaffinity(0)
-        os.sched_setaffinity(0, {0})  # this, the putting thread
+        os.sched_setaffinity(0, {CPUS[0]})  # this, the putting thread
         for tid in tx:
-            os.sched_setaffinity(tid, {1})
-        hog = subprocess.Popen([sys.executable, "-c", HOG, str(STALL_MS), str(SECONDS)])
+            os.sched_setaffinity(tid, {CPUS[1]})
+        hog = subprocess.Popen([sys.executable, "-c", HOG, str(STALL_MS), str(SECONDS), str(CPUS[1])])
         stopped.append(hog)
         sent, slow, period, start = 0, [], 1.0 / RATE_HZ, time.perf_counter()
         while time.perf_counter() - start < SECONDS:
