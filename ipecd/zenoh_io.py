@@ -57,7 +57,7 @@ _RT_QUEUE = "transport/link/tx/queue/size/real_time"
 _ZENOH_RT_QUEUE_BATCHES = 2
 # Zenoh's 2 batches of real-time queue drop poses whenever its transmit thread is starved for a few
 # ms on a loaded machine (seen in tests); 16 (Zenoh's maximum) ride that out, and a stalled
-# subscriber still only makes `put` drop, never wait (bench_zenoh.py).
+# subscriber makes `put` drop, not block (bench_zenoh.py).
 RT_QUEUE_BATCHES = 16
 
 
@@ -123,9 +123,10 @@ def _declare_fast_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher
 
     Not express: an express message takes a whole batch of the queue, so 16 batches hold 16 poses,
     3 ms at 5 kHz. Batched, a 64 KiB batch holds ~150 of them, so a transmit thread starved for
-    tens of ms delays poses instead of dropping them, and `put` never meets a full queue (whose
-    first drop waits 1 ms: Zenoh's wait_before_drop). When the link keeps up, a message goes out
-    at once as an express one would (tests/test_zenoh_tx_stall.py, docs/performance.md)."""
+    tens of ms delays poses instead of dropping them. Only a link stalled for longer (a stalled
+    subscriber) fills the queue; `put` then waits at most Zenoh's wait_before_drop (1 ms) once and
+    drops. When the link keeps up, a message goes out at once as an express one would
+    (tests/test_zenoh_tx_stall.py, docs/performance.md)."""
     return session.declare_publisher(key, encoding=JSON, congestion_control=zenoh.CongestionControl.DROP,
                                      express=False, priority=zenoh.Priority.REAL_TIME)
 

@@ -16,9 +16,7 @@ import time
 
 import pytest
 import zenoh
-from zenoh_helpers import free_endpoint, pose_payload, zcfg
-
-from ipecd import zenoh_io
+from zenoh_helpers import PREFIX, free_endpoint, open_link, pose_payload, zcfg
 
 RATE_HZ = 5000.0  # the capacity target's rate: the queue's 16 express batches are 3.2 ms of poses
 STALL_MS = 10.0
@@ -60,12 +58,13 @@ pytestmark = pytest.mark.skipif(
 def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
     """Put RATE_HZ poses for SECONDS while Zenoh's tx thread is starved now and then; (sent, received,
     the puts that took over 0.5 ms, in s). express None: ipecd's own publisher (zenoh_io.DaemonLink)."""
-    endpoint, key = free_endpoint(), "ipecd/ztest/pose"
-    stopped: list[subprocess.Popen[str]] = []  # killed whatever happens (a no-op once they have exited)
-    session = zenoh_io.open_session(zcfg(listen=(endpoint,)))
+    endpoint, key = free_endpoint(), f"{PREFIX}/pose"
+    stopped: list[subprocess.Popen] = []  # killed whatever happens (a no-op once they have exited)
+    affinity = os.sched_getaffinity(0)  # this thread's, given back whatever happens
+    session, link = open_link(zcfg(listen=(endpoint,)))
     try:
         if express is None:
-            put = zenoh_io.DaemonLink(session, "ipecd/ztest").put_pose
+            put = link.put_pose
         else:
             put = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=express,
                                             priority=zenoh.Priority.REAL_TIME).put
@@ -78,7 +77,6 @@ def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
         tx = [int(t) for t in os.listdir("/proc/self/task")
               if open(f"/proc/self/task/{t}/comm").read().startswith("tx")]
         assert tx, "Zenoh's transmit thread was not found (its name starts with 'tx')"
-        affinity = os.sched_getaffinity(0)
         os.sched_setaffinity(0, {CPUS[0]})  # this, the putting thread
         for tid in tx:
             os.sched_setaffinity(tid, {CPUS[1]})
@@ -95,13 +93,13 @@ def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
                 slow.append(took)
             sent += 1
         hog.wait(10)
-        os.sched_setaffinity(0, affinity)
         time.sleep(0.5)  # what was delayed arrives
         sub.stdin.write("\n")
         sub.stdin.flush()
         received = int(sub.stdout.readline())
         sub.wait(10)
     finally:
+        os.sched_setaffinity(0, affinity)
         for proc in stopped:
             proc.kill()
         session.close()
