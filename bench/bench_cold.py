@@ -11,7 +11,7 @@ Two measurements in this one process, CPU time of its thread:
    the sleep (and any neighbour) has cooled.
 
 3. The two outside calls of a sample, paced the same way: the SYNC's send on a python-can
-   `udp_multicast` bus of its own (ipecd's codec and `ManagedBus.send`, as the daemon sends it; the
+   `udp_multicast` bus of its own (ipecd's SYNC frames and `ManagedBus.send`, as the daemon sends them; the
    kernel delivers the multicast loopback copy in the sender's time) and the pose's put on a Zenoh
    publisher declared as the daemon declares it (`DaemonLink`, a peer session with no listener).
 At the end, the daemon's 100 Hz sample as the sum of what it is made of: two wake-ups (the SYNC's,
@@ -98,6 +98,7 @@ def outside_calls_us(pace_s: float, calls: int) -> tuple[float, float]:
     cfg = config.from_mapping({"can": {"interface": "udp_multicast", "channel": group},
                                "zenoh": {"mode": "peer", "multicast_scouting": False}})
     codec = Pipeline.from_config(cfg, make_estimator(cfg)).codec
+    syncs = [codec.encode_sync(k) for k in range(256)]  # built once, as the daemon builds them
     bus = ManagedBus(cfg.can, cfg.can.ids)
     bus.ensure_open()
     session = zenoh_io.open_session(cfg.zenoh)
@@ -107,7 +108,7 @@ def outside_calls_us(pace_s: float, calls: int) -> tuple[float, float]:
             '"corrections":{"robot_deg":0.012,"trailer_deg":-0.004},"flags":[]}')
     counter = iter(range(1 << 30))
     try:
-        send = _paced_us(lambda: bus.send(codec.encode_sync(next(counter) % 256), budget_s=1e-3), pace_s, calls)
+        send = _paced_us(lambda: bus.send(syncs[next(counter) % 256], budget_s=1e-3), pace_s, calls)
         put = _paced_us(lambda: link.put_pose(line), pace_s, calls)
     finally:
         link.close()

@@ -101,6 +101,9 @@ class Daemon:
         self._kernel_timer = cfg.sync.produce and cfg.sync.timer == "kernel"
         self._own_timer = cfg.sync.produce and not self._kernel_timer
         self.pipeline = Pipeline.from_config(cfg, self.estimator, own_sync=self._own_timer)
+        # the 256 SYNC frames never change: built once, not per send (a can.Message costs ~25 µs of CPU
+        # cold at 100 Hz, a quarter of the send; docs/performance.md)
+        self._sync_frames = [self.pipeline.codec.encode_sync(k) for k in range(256)]
         self.state_path = state_file.default_path(cfg.state_file)
 
         self._stop = threading.Event()
@@ -288,8 +291,7 @@ class Daemon:
         # Answers the kernel queued before this SYNC go first, so the sampler sees the bus order
         # (the order a candump of the same bus shows, and so `ipecd replay` of it).
         self._receive(0.0, now + 0.5 * self._period_s)
-        msg = self.pipeline.codec.encode_sync(self._sync_counter)
-        if not self.bus.send(msg, budget_s=0.1 * self._period_s):
+        if not self.bus.send(self._sync_frames[self._sync_counter], budget_s=0.1 * self._period_s):
             self.sync_send_failed += 1
             return
         self.sync_sent += 1
@@ -309,12 +311,12 @@ class Daemon:
             return
         self._next_cycle_attempt = now + LINK_PROBE_S
         last = self.pipeline.sampler.last_counter
-        first = 0 if last is None else last + 1
-        frames = [self.pipeline.codec.encode_sync((first + i) % 256) for i in range(256)]
+        first = 0 if last is None else (last + 1) % 256
+        frames = self._sync_frames[first:] + self._sync_frames[:first]
         if self.bus.start_cycle(frames, self._kernel_interval_s):
             self._tune_from = None
             log.info("SYNC: the kernel sends it every %.3f ms from counter %d on (sync.timer kernel)",
-                     1e3 * self._kernel_interval_s, first % 256)
+                     1e3 * self._kernel_interval_s, first)
 
     def _tune_kernel_cycle(self) -> None:
         """sync.timer kernel: the broadcast manager re-arms its timer from each expiry, so SYNCs come
