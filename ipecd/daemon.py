@@ -266,7 +266,9 @@ class Daemon:
         self._maybe_ready()
 
     def _wait_s(self, now: float) -> float:
-        wait = min(MAX_WAIT_S, self._next_status - now)
+        # the status is due at _next_status, but only a housekeeping publishes it: waking before the
+        # next one would find nothing to do, again and again, a spin of up to HOUSEKEEPING_S a second
+        wait = min(MAX_WAIT_S, max(self._next_status, self._next_housekeeping) - now)
         if self._sync_start is not None:
             wait = min(wait, self._sync_start + self._sync_k * self._period_s - now)
         return max(0.0, wait)

@@ -399,3 +399,39 @@ def test_a_sync_due_exactly_now_is_sent_and_float_rounding_counts_no_negative_mi
         assert (d.sync_sent, d.sync_missed_slots, d._sync_k) == (1, 0, k + 1)
     finally:
         d.bus.close()
+
+
+def test_a_status_due_between_two_housekeepings_is_waited_for_not_spun_on(zenoh_endpoint):
+    """Only a housekeeping (at most every HOUSEKEEPING_S) publishes the status: the loop sleeps until
+    then, where it used to find a zero wait on every pass until the next housekeeping came."""
+    d = Daemon(make_cfg("loop-status-wait", zenoh_endpoint, sync={"produce": False}))
+    now = 1000.0
+    d._next_status, d._next_housekeeping = now - 0.002, now + 0.006
+    assert d._wait_s(now) == pytest.approx(0.006)
+    d._next_status, d._next_housekeeping = now + 0.02, now - 0.001
+    assert d._wait_s(now) == pytest.approx(0.02)
+
+
+def test_the_loop_passes_about_once_per_sync_across_status_publishes(zenoh_endpoint):
+    """A SYNC master at 100 Hz on a bus nobody answers on: one pass per SYNC, plus a few, over two
+    status publishes; a loop that spins until the next housekeeping makes more, as many as fit."""
+    d = Daemon(make_cfg("loop-no-spin", zenoh_endpoint))
+    passes = 0
+    iterate = d._iterate
+
+    def counted() -> bool:
+        nonlocal passes
+        passes += 1
+        return iterate()
+
+    d._iterate = counted  # type: ignore[method-assign]
+    with running(d):
+        deadline = time.monotonic() + 10.0
+        while d.sync_sent < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        passes, syncs0 = 0, d.sync_sent
+        time.sleep(2.5)
+        syncs = d.sync_sent - syncs0
+    assert syncs >= 100, syncs
+    # measured: 250 passes for 250 SYNCs; with the spin, 259 and 337 (the exact rule is the test above)
+    assert passes <= syncs + 12, (passes, syncs)
