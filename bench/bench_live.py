@@ -1,6 +1,7 @@
 """Live daemon: latency, lost samples, capacity, CPU and memory, with every part in its own process.
 
     python bench/bench_live.py [--short] [--seconds S] [--minutes M] [--rates R,R,...]
+    python bench/bench_live.py --profile HZ | --breakdown HZ [--seconds S] [--priority fifo]
 
 The set-up is the one a user has, on this host's `udp_multicast` python-can bus (a group address and
 UDP port of its own, so parallel runs do not hear each other):
@@ -46,6 +47,10 @@ CPU (4): utime + stime of each process from /proc/PID/stat over the window, as a
 RSS from /proc/PID/status VmRSS. `--minutes M`: the daemon at 1 kHz for M minutes, RSS after the
 warm-up and at the end (default 10; `--short`: the 1 kHz latency window's RSS stands in).
 
+Where the CPU goes: `--profile HZ` runs the daemon's loop under cProfile (which inflates small
+functions); `--breakdown HZ` counts the loop thread's CPU time per part of the loop instead, with a
+clock read around each part only (bench/support/parts_probe.py), and prints it per sample as a tree.
+
 Nothing here asserts: tests/test_bench_short.py runs `--short` and checks only that it ran.
 """
 
@@ -78,6 +83,7 @@ SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not ex
 TAP_BUFFER_BYTES = 8 << 20
 SCENARIO = "random-50m"
 RESPONDER = Path(__file__).resolve().parent / "support" / "responder.py"
+PARTS_PROBE = Path(__file__).resolve().parent / "support" / "parts_probe.py"
 TIMER = Path(bench_timer.__file__)
 START_TIMEOUT_S = 30.0
 WARMUP_S = 1.5
@@ -325,7 +331,7 @@ def _percentile(ordered: list[float], q: float) -> float:
 
 def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.0,
              profile_to: Path | None = None, priority: str = "default", nodes: str = "emulator",
-             daemon_syncs: bool = True, probe: bool = False) -> RunResult:
+             daemon_syncs: bool = True, probe: bool = False, profiler: str = "cprofile") -> RunResult:
     """Nodes, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
     `nodes`: "emulator" (`ipecd emulate`, the world model; the bus tap measures latency) or
     "responder" (bench/support/responder.py, for the capacity sweep; no tap: latency is not its question).
@@ -333,8 +339,9 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
     (`--sync`) and the daemon follows.
     `probe`: run bench_timer.py alongside over the window, at the same rate and scheduling: the slots a
     bare timer misses in the same minutes, the machine's share of the daemon's missed slots.
-    `profile_to`: profile the daemon's main thread (its loop) over the window with cProfile, timed by
-    CPU time of that thread, and write the pstats file there."""
+    `profile_to`: profile the daemon's main thread (its loop) over the window and write the result
+    there: with cProfile, timed by the CPU time of that thread (a pstats file), or with `profiler`
+    "parts", the CPU time of that thread per part of the loop (bench/support/parts_probe.py, JSON)."""
     result = RunResult(rate_hz, window_s)
     tag = f"{os.getpid()}-{rate_hz:g}-{time.monotonic_ns()}"
     digest = zlib.crc32(tag.encode())
@@ -364,7 +371,9 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
             procs["nodes"] = subprocess.Popen(node_cmd, stdout=subprocess.DEVNULL, stderr=emu_err, env=env, text=True)
             daemon = [*ipecd, "--config", str(cfg)]
             if profile_to is not None:
-                daemon[len(prefix) + 1:len(prefix) + 3] = ["-c", PROFILED_DAEMON, str(profile_to)]
+                daemon[len(prefix) + 1:len(prefix) + 3] = (["-c", PROFILED_DAEMON, str(profile_to)]
+                                                           if profiler == "cprofile" else
+                                                           [str(PARTS_PROBE), str(profile_to)])
             procs["daemon"] = subprocess.Popen(daemon, stdout=subprocess.DEVNULL, stderr=daemon_err, env=env,
                                                text=True)
             if not _wait_line(procs["subscriber"], "first pose", START_TIMEOUT_S,
@@ -561,6 +570,57 @@ def print_profile(path: Path, top: int = 25) -> None:
         print(f"{100 * tt / total:5.1f}% {100 * ct / total:5.1f}% {calls:9d}  {func} ({where})")
 
 
+@dataclass
+class Breakdown:
+    """The loop thread's CPU per part of the loop (bench/support/parts_probe.py), per sample."""
+
+    samples: int
+    cpu_us: float  # all of the loop thread's CPU per sample
+    share: float  # % of a core
+    parts: dict[tuple[str, ...], tuple[float, float]]  # path of labels -> (calls, µs) per sample, children included
+    probe_calls: float  # wrapped calls per sample
+    probe_call_us: float  # the probe's own cost per wrapped call, warm
+
+    @classmethod
+    def read(cls, path: Path) -> Breakdown | None:
+        if not path.exists():
+            return None
+        data = json.loads(path.read_text(encoding="utf-8"))
+        raw = {tuple(labels): (calls, ns) for labels, calls, ns in data["parts"]}
+        samples = sum(calls for labels, (calls, _) in raw.items() if labels[-1] == "publish") or 1
+        return cls(samples, data["thread_cpu_ns"] / 1e3 / samples, 100 * data["thread_cpu_ns"] / data["wall_ns"],
+                   {k: (calls / samples, ns / 1e3 / samples) for k, (calls, ns) in raw.items()},
+                   sum(calls for calls, _ in raw.values()) / samples, data["wrapped_call_ns"] / 1e3)
+
+    def us(self, label: str) -> float:
+        """A part's µs per sample, wherever in the loop it was called."""
+        return sum(us for labels, (_, us) in self.parts.items() if labels[-1] == label)
+
+
+def print_breakdown(path: Path) -> None:
+    b = Breakdown.read(path)
+    if b is None:
+        print("no breakdown written (did the daemon exit cleanly?)")
+        return
+    print(f"daemon loop thread, CPU time per part: {b.cpu_us:.0f} µs per sample in all, {b.share:.1f} % of a core, "
+          f"over {b.samples} samples; each part includes the parts under it")
+    print(f"{'µs/sample':>10} {'own':>7} {'calls/sample':>13}  part")
+
+    def show(parent: tuple[str, ...]) -> None:
+        children = sorted((k for k in b.parts if k[:-1] == parent), key=lambda k: -b.parts[k][1])
+        for labels in children:
+            calls, us = b.parts[labels]
+            below = sum(b.parts[k][1] for k in b.parts if k[:-1] == labels)
+            print(f"{us:10.1f} {us - below:7.1f} {calls:13.2f}  {'  ' * len(parent)}{labels[-1]}")
+            show(labels)
+
+    show(())
+    top = sum(us for labels, (_, us) in b.parts.items() if len(labels) == 1)
+    print(f"{b.cpu_us - top:10.1f} {'':7} {'':13}  outside the parts (the loop's own lines between passes)")
+    print(f"the probe's own cost: {b.probe_calls:.1f} wrapped calls per sample, {b.probe_call_us:.2f} µs each "
+          f"warm (more cold), in the figures above")
+
+
 def print_targets(t100: RunResult, t1k: RunResult) -> None:
     if not (t100.cpu and t1k.cpu and t1k.latency_ms):
         print("targets: not judged, a run failed")
@@ -588,6 +648,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", type=float, metavar="HZ",
                         help="only: one run at HZ with the daemon's loop under cProfile (CPU time of its thread); "
                         "prints where it spends its CPU")
+    parser.add_argument("--breakdown", type=float, metavar="HZ",
+                        help="only: one run at HZ with the CPU time of the daemon's loop thread counted per part "
+                        "of the loop (bench/support/parts_probe.py); prints it per sample")
     parser.add_argument("--capacity-master", dest="capacity_master", choices=("both", "daemon", "nodes"),
                         default="both", help="who produces SYNC in the capacity sweep (default: both, one sweep each)")
     parser.add_argument("--latency-master", dest="latency_master", choices=("daemon", "nodes"), default="daemon",
@@ -599,13 +662,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.subscriber:
         return subscriber_main(*args.subscriber)
     seconds = args.seconds or (2.0 if args.short else 60.0)
-    if args.profile:
+    if args.profile or args.breakdown:
         with tempfile.TemporaryDirectory(prefix="ipecd-bench-live-") as tmp_name:
             profile = Path(tmp_name) / "daemon-profile.txt"
-            run = live_run(args.profile, seconds, Path(tmp_name), profile_to=profile, priority=args.priority)
+            run = live_run(args.profile or args.breakdown, seconds, Path(tmp_name), profile_to=profile,
+                           priority=args.priority, daemon_syncs=args.latency_master == "daemon",
+                           profiler="cprofile" if args.profile else "parts")
             print_latency([run])
             print_cpu([run])
-            print_profile(profile)
+            (print_profile if args.profile else print_breakdown)(profile)
         return 0
     minutes = args.minutes if args.minutes is not None else (0.0 if args.short else 10.0)
     default_rates = "2000" if args.short else "500,1000,1500,2000,3000,4000,5000"

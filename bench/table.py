@@ -7,9 +7,10 @@ contenders over its 310 620-frame log), the estimator step (bench_estimator.py),
 from its parts and the same work compiled with mypyc (bench_cold.py, bench_compiled.py), the bare 1 kHz
 timer (bench_timer.py: what the machine lets any program keep), live latency, lost samples and CPU
 at 100 Hz and 1 kHz under default scheduling and under SCHED_FIFO 10 (what the systemd units set),
-the same under fifo with the emulator as SYNC master and the daemon following, the capacity sweeps
-(bench_live.py's, nodes by bench/support/responder.py) and the RSS of the daemon at 1 kHz over M
-minutes (default 10). About 22 minutes; `--short` takes ~2 and exists so that CI can run it. Each
+where the loop thread's CPU goes at 100 Hz (bench_live.py --breakdown), the same live runs under
+fifo with the emulator as SYNC master and the daemon following, the capacity sweeps (bench_live.py's,
+nodes by bench/support/responder.py) and the RSS of the daemon at 1 kHz over M minutes (default 10).
+About 23 minutes; `--short` takes ~2 and exists so that CI can run it. Each
 row says which bench file and part measured it, so a single figure can be re-run alone.
 """
 
@@ -126,6 +127,23 @@ def _cpu_row(r: bench_live.RunResult, label: str, target: float | None, cmd: str
             f"<= {target:g} %" if target else "", yes(cpu <= target) if target else "", cmd]
 
 
+def breakdown_rows(seconds: float, tmp: Path) -> list[list[str]]:
+    """Where the loop thread's CPU goes at 100 Hz as SYNC master under fifo: the profile behind the 100 Hz row."""
+    profile = tmp / "breakdown-100.json"
+    r = bench_live.live_run(100.0, seconds, tmp, profile_to=profile, priority="fifo", profiler="parts")
+    b = bench_live.Breakdown.read(profile)
+    label = f"the loop thread's CPU at 100 Hz by part, fifo, {seconds:g} s (its own probe included)"
+    cmd = f"`python bench/bench_live.py --breakdown 100 --seconds {seconds:g} --priority fifo`"
+    if b is None:
+        return [[label, f"no breakdown: {r.problem or 'the daemon wrote none'}", "", "", cmd]]
+    parts = ", ".join(f"{name} {b.us(part):.0f}" for name, part in (
+        ("the SYNC", "SYNC"), ("its send", "send"), ("reading frames, waits included", "read frames (waits included)"),
+        ("the estimator step", "estimator step"), ("the pose JSON", "pose JSON"), ("the Zenoh put", "Zenoh put"),
+        ("the hold's sleep", "the hold's sleep"), ("housekeeping", "housekeeping")))
+    return [[label, f"{b.cpu_us:.0f} µs per sample ({b.share:.1f} % of a core); of it {parts}; the probe "
+             f"~{b.probe_calls * b.probe_call_us:.0f} µs warm", "", "", cmd]]
+
+
 def follower_rows(seconds: float, tmp: Path) -> list[list[str]]:
     """The same live runs with the emulator as SYNC master: what the daemon does without its own timer."""
     rows: list[list[str]] = []
@@ -214,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tmp_name)
         rows += timer_rows(seconds)
         rows += live_rows(seconds, tmp)
+        rows += breakdown_rows(min(seconds, 30.0), tmp)
         rows += follower_rows(seconds, tmp)
         rows += capacity_rows(sweep_s, tmp, args.short)
         rows += memory_rows(minutes, tmp)

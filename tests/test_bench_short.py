@@ -72,6 +72,25 @@ def test_the_one_run_table_has_every_figure_of_issue_7() -> None:
                    "latency 100 Hz", "latency 1 kHz", "lost samples 1 kHz", "daemon CPU 100 Hz",
                    "daemon CPU 1000 Hz", "capacity, daemon as SYNC master", "capacity, daemon following",
                    "daemon RSS at 1 kHz", "bare 1 kHz timer", "daemon following the emulator's SYNC, 1000 Hz",
-                   "daemon CPU following, 100 Hz", "a 100 Hz sample from its parts", "compiled with mypyc"):
+                   "daemon CPU following, 100 Hz", "a 100 Hz sample from its parts", "compiled with mypyc",
+                   "the loop thread's CPU at 100 Hz by part"):
         assert any(figure in row for row in rows), f"no {figure!r} row:\n{out}"
     assert all(row.count("|") == 6 and "`python bench/" in row for row in rows), out
+
+
+def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
+    done = subprocess.run([sys.executable, "-P", str(BENCH / "bench_live.py"), "--breakdown", "100", "--seconds", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    out = done.stdout
+    total = re.search(r"CPU time per part: (\d+) µs per sample in all, [\d.]+ % of a core, over (\d+) samples", out)
+    assert total and int(total.group(2)) >= 100, out
+    rows = {m.group(4).strip(): (float(m.group(1)), float(m.group(2)), float(m.group(3)), len(m.group(4)) - len(
+        m.group(4).lstrip())) for m in re.finditer(r"^\s*([\d.]+)\s+(-?[\d.]+)\s+([\d.]+)  (\s*\S.*)$", out, re.M)}
+    for part in ("loop pass", "SYNC", "send", "open the sample", "a frame", "estimator step", "publish",
+                 "pose JSON", "Zenoh put", "read frames (waits included)"):
+        assert part in rows, f"no {part!r}:\n{out}"
+    # one SYNC sent and one pose put per sample, the send under the SYNC, the put under publishing
+    assert 0.8 <= rows["send"][2] <= 1.25 and 0.8 <= rows["Zenoh put"][2] <= 1.25, out
+    assert rows["send"][3] > rows["SYNC"][3] > rows["loop pass"][3], out
+    assert rows["loop pass"][0] <= int(total.group(1)) + 1, out  # a part of the thread, not more than it
