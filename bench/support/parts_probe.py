@@ -52,7 +52,6 @@ class Probe:
         self.stack: list[str] = []
         self.tree: dict[tuple[str, ...], list[int]] = {}  # path of labels -> [calls, CPU ns]
         self.cpu0 = self.wall0 = 0
-        self.result: dict[str, Any] = {}
 
     def wrap(self, label: str, target: str) -> None:
         module_name, _, path = target.partition(":")
