@@ -79,6 +79,7 @@ def test_the_one_run_table_has_every_figure_of_issue_7() -> None:
 
 
 def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
+    """`--breakdown` is an option of bench_live rather than its short form: run on its own, 2 s."""
     done = subprocess.run([sys.executable, "-P", str(BENCH / "bench_live.py"), "--breakdown", "100", "--seconds", "2"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -90,7 +91,7 @@ def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
     for part in ("loop pass", "SYNC", "send", "open the sample", "a frame", "estimator step", "publish",
                  "pose JSON", "Zenoh put", "read frames (waits included)"):
         assert part in rows, f"no {part!r}:\n{out}"
-    # one SYNC sent and one pose put per sample, the send under the SYNC, the put under publishing
+    # one SYNC sent and one pose put per sample, the send under the SYNC under a pass of the loop
     assert 0.8 <= rows["send"][2] <= 1.25 and 0.8 <= rows["Zenoh put"][2] <= 1.25, out
     assert rows["send"][3] > rows["SYNC"][3] > rows["loop pass"][3], out
     assert rows["loop pass"][0] <= int(total.group(1)) + 1, out  # a part of the thread, not more than it
