@@ -55,9 +55,9 @@ pytestmark = pytest.mark.skipif(
     reason="needs two CPUs and SCHED_FIFO (root) to starve one thread of the publisher")
 
 
-def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
-    """Put RATE_HZ poses for SECONDS while Zenoh's tx thread is starved now and then; (sent, received,
-    the puts that took over 0.5 ms, in s). express None: ipecd's own publisher (zenoh_io.DaemonLink)."""
+def put_through_stalls(express: bool | None) -> tuple[int, int]:
+    """Put RATE_HZ poses for SECONDS while Zenoh's tx thread is starved now and then; (sent, received).
+    The puts that took over 0.5 ms are printed. express None: ipecd's own publisher (zenoh_io.DaemonLink)."""
     endpoint, key = free_endpoint(), f"{PREFIX}/pose"
     stopped: list[subprocess.Popen] = []  # killed whatever happens (a no-op once they have exited)
     affinity = os.sched_getaffinity(0)  # this thread's, given back whatever happens
@@ -102,15 +102,16 @@ def put_through_stalls(express: bool | None) -> tuple[int, int, list[float]]:
         os.sched_setaffinity(0, affinity)
         for proc in stopped:
             proc.kill()
+        link.close()
         session.close()
     print(f"\nexpress={express}: sent {sent}, received {received}, lost {sent - received}, "
           f"puts over 0.5 ms: {len(slow)}, slowest {max(slow, default=0.0) * 1e3:.2f} ms")
-    return sent, received, slow
+    return sent, received
 
 
 def test_a_starved_transmit_thread_delays_the_poses_and_loses_none():
-    sent, received, _ = put_through_stalls(express=None)
+    sent, received = put_through_stalls(express=None)
     assert received == sent
     # the same stalls with an express publisher: they are real, and they would have cost poses
-    sent, received, _ = put_through_stalls(express=True)
+    sent, received = put_through_stalls(express=True)
     assert received < sent
