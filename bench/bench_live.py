@@ -111,10 +111,12 @@ def subscriber_main(endpoint: str, prefix: str, out: str) -> int:
     """Stamp each pose on arrival; keep every status; write them to `out` on SIGTERM."""
     import zenoh
 
+    from ipecd import signals
+
     arrivals: list[tuple[float, bytes]] = []
     statuses: list[tuple[float, bytes]] = []
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signals.handle({signal.SIGTERM: stop.set})
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -351,7 +353,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
     cfg.write_text(f"name: {name}\ncan: {{interface: udp_multicast, channel: '{group}'}}\n"
                    f"sync: {{produce: {str(daemon_syncs).lower()}, rate_hz: {rate_hz:g}}}\n"
                    f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n", encoding="utf-8")
-    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port}), "PYTHONFAULTHANDLER": "1"}  # see wait_exit
     out = tmp / f"sub-{rate_hz:g}.json"
     prefix = PRIORITY_PREFIX[priority]
     ipecd = [*prefix, sys.executable, "-m", "ipecd", "--log-level", "warning"]  # a subcommand's --config is its own
@@ -362,7 +364,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                 (tmp / f"daemon-{rate_hz:g}.err").open("w") as daemon_err:
             procs["subscriber"] = subprocess.Popen(
                 [*prefix, sys.executable, __file__, "--subscriber", endpoint, f"ipecd/{name}", str(out)],
-                stdout=subprocess.PIPE, text=True)
+                stdout=subprocess.PIPE, env=env, text=True)
             node_cmd = ([*ipecd, "emulate", "--config", str(cfg), "--scenario", SCENARIO, "--loop", "--no-zenoh",
                          *([] if daemon_syncs else ["--sync"])]
                         if nodes == "emulator" else
@@ -418,9 +420,11 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                 out_probe, _ = procs["probe"].communicate(timeout=30)
                 slots, missed = bench_timer.parse_row(out_probe)[:2]
                 result.probe_slots, result.probe_missed = int(slots), int(missed)
+            errs = {"daemon": Path(daemon_err.name), "nodes": Path(emu_err.name)}
             for key in ("daemon", "nodes", "subscriber"):  # the daemon's final status reaches the subscriber
                 procs[key].send_signal(signal.SIGTERM)
-                procs[key].wait(20 if key != "subscriber" else 60 + window_s / 5)  # it parses every pose now
+                wait_exit(procs[key], key, 20 if key != "subscriber" else 60 + window_s / 5,  # it parses every pose
+                          errs.get(key))
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -431,6 +435,23 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
     stamps: tuple[dict[int, float], dict[int, float]] = tap.stamps() if tap is not None else ({}, {})
     _analyse(result, json.loads(out.read_text()), *stamps, t0_wall, t1_wall)
     return result
+
+
+def wait_exit(proc: subprocess.Popen[str], name: str, timeout_s: float, err: Path | None) -> None:
+    """Wait for a process that was told to stop. One that does not stop is made to write its Python
+    stacks (faulthandler's SIGABRT; PYTHONFAULTHANDLER=1 in its environment) to its stderr, and the
+    error shows that stderr's end: what it was stuck in, not only that it was."""
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            pass  # the caller kills it
+        said = err.read_text(errors="replace")[-4000:] if err is not None else "(see this process's stderr)"
+        raise RuntimeError(f"the {name} ({proc.args}) did not exit within {timeout_s:g} s of SIGTERM; "
+                           f"its stderr ends:\n{said}") from None
 
 
 def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, float], bus_stamps: dict[int, float],

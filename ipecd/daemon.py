@@ -50,7 +50,7 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from ipecd import config, health, hot_reload, pose, state_file
+from ipecd import config, health, hot_reload, pose, signals, state_file
 from ipecd.bus import ManagedBus
 from ipecd.coalesce import AnswerCoalescer
 from ipecd.config import Config
@@ -618,9 +618,7 @@ class Daemon:
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():
             return  # embedded (tests, demo): the owner calls stop() / request_reload()
-        signal.signal(signal.SIGTERM, lambda *_: self.stop())
-        signal.signal(signal.SIGINT, lambda *_: self.stop())
-        signal.signal(signal.SIGHUP, lambda *_: self.request_reload())
+        signals.handle({signal.SIGTERM: self.stop, signal.SIGINT: self.stop, signal.SIGHUP: self.request_reload})
 
     def _shutdown(self) -> None:
         self.notifier.stopping("stopping")

@@ -95,3 +95,27 @@ def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
     assert 0.8 <= rows["send"][2] <= 1.25 and 0.8 <= rows["Zenoh put"][2] <= 1.25, out
     assert rows["send"][3] > rows["SYNC"][3] > rows["loop pass"][3], out
     assert rows["loop pass"][0] <= int(total.group(1)) + 1, out  # a part of the thread, not more than it
+
+
+def test_a_process_that_does_not_stop_shows_where_it_is_stuck(tmp_path: Path) -> None:
+    """bench_live's shutdown: a process that ignores SIGTERM is named, with the Python stack it wrote."""
+    sys.path.insert(0, str(BENCH))
+    try:
+        import bench_live
+    finally:
+        sys.path.remove(str(BENCH))
+    err = tmp_path / "stuck.err"
+    script = ("import signal, sys, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('up', flush=True)\n"
+              "def stuck_here():\n    time.sleep(60)\nstuck_here()\n")
+    with err.open("w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=stderr, text=True,
+                                env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+        try:
+            assert proc.stdout is not None and proc.stdout.readline() == "up\n"
+            proc.terminate()
+            with pytest.raises(RuntimeError, match=r"the stuck one .* did not exit within 0.5 s of SIGTERM") as caught:
+                bench_live.wait_exit(proc, "stuck one", 0.5, err)
+        finally:
+            proc.kill()
+            proc.wait()
+    assert "in stuck_here" in str(caught.value)

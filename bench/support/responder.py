@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import can
 
-    from ipecd import config
+    from ipecd import config, signals
     from ipecd.bus import open_bus
     from ipecd.core.types import JointReading, WheelReading
     from ipecd.protocol import Codec
@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     bus = open_bus(cfg.can, cfg.can.ids)
     reader = reader_for(bus, cfg.can.interface)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signals.handle({signal.SIGTERM: stop.set, signal.SIGINT: stop.set})
     m_per_count = {node: 2 * math.pi * c.wheel_radius_m / c.ticks_per_rev
                    for node, c in (("robot", cfg.robot), ("trailer", cfg.trailer))}
     joint = JointReading(int(cfg.joint.zero) % (1 << cfg.joint.bits), 0)

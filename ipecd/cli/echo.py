@@ -84,13 +84,13 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ipecd import config, zenoh_io
+    from ipecd import config, signals, zenoh_io
 
     cfg = config.load(getattr(args, "config", None), _overrides(args))
     prefix = cfg.key_prefix
     events: queue.Queue[tuple[str, Any]] = queue.Queue()
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signals.handle({signal.SIGTERM: stop.set})
     seq = SeqWatch()
     sub = None
     session = zenoh_io.open_session(cfg.zenoh)

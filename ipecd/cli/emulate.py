@@ -16,7 +16,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from ipecd import rx
+from ipecd import rx, signals
 from ipecd.cli import common
 from ipecd.errors import ConfigError
 
@@ -96,8 +96,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--run: {args.run_index} is not a run of {scenario.name} (0..{len(scenario.runs) - 1})")
     speed = _speed(args, cfg.can.interface)
     stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    signals.handle({signal.SIGINT: stop.set, signal.SIGTERM: stop.set})
     with ExitStack() as stack:
         bus = open_bus(cfg.can, cfg.can.ids)
         stack.callback(bus.shutdown)
