@@ -16,7 +16,8 @@ does, with the kernel's receive stamp of every frame. Over the window:
   skips a slot it woke too late for; the kernel's timer sends every one, late at worst;
 - complete samples: SYNCs followed by all three answers on the bus, against rate x window;
 - latency: the pose's arrival at the subscriber - the bus stamp of the last node frame of its
-  sample (both CLOCK_REALTIME of one machine), p50, p99, max, as bench_live measures it on udp_multicast;
+  sample (both CLOCK_REALTIME of one machine), p50, p99, p99.9, max, as bench_live measures it on
+  udp_multicast;
 - the daemon's CPU (% of one core) and its loop thread's wake-ups per sample.
 """
 
@@ -174,14 +175,15 @@ def print_table(runs: list[Run], channel: str) -> None:
           f"{platform.python_version()}, {os.cpu_count()} cores, kernel {platform.release()}, load average "
           f"{os.getloadavg()[0]:.2f}; bus read by a raw socket with kernel stamps")
     print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'interval p50':>13} "
-          f"{'p99':>7} {'max us':>8} {'complete':>15} {'poses':>6} {'latency p50':>12} {'p99':>6} {'max ms':>7} "
-          f"{'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9}")
+          f"{'p99':>7} {'max us':>8} {'complete':>15} {'poses':>6} {'latency p50':>12} {'p99':>6} {'p99.9':>6} "
+          f"{'max ms':>7} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9}")
     for r in runs:
         iv, lat = r.intervals_us or [float("nan")], r.latency_ms or [float("nan")]
         print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} {r.missed_slots:7d} "
               f"{bench_live._percentile(iv, 0.5):13.0f} {bench_live._percentile(iv, 0.99):7.0f} {iv[-1]:8.0f} "
               f"{r.complete:7d} of {r.expected:5d} {len(r.latency_ms):6d} {bench_live._percentile(lat, 0.5):12.2f} "
-              f"{bench_live._percentile(lat, 0.99):6.2f} {lat[-1]:7.2f} {r.daemon_cpu:10.1f}% "
+              f"{bench_live._percentile(lat, 0.99):6.2f} {bench_live._percentile(lat, 0.999):6.2f} {lat[-1]:7.2f} "
+              f"{r.daemon_cpu:10.1f}% "
               f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f}")
 
 
