@@ -4,8 +4,8 @@ A Python signal handler runs in the main thread between two of its bytecodes, an
 `threading.Event.wait` with the event's lock held (its `with self._cond:` calls Python functions, and
 each call is a point where a pending signal is handled). `Event.set` in the handler then waits for
 that lock forever: `ipecd emulate --sync` hung so on SIGTERM in CI, and so could the daemon waiting for
-its bus. Here the handler only writes the signal's number to a pipe, which takes no lock; one thread
-reads the pipe and runs the action, where taking a lock is safe.
+its bus or after a failed pass of its loop. Here the handler only writes the signal's number to a
+pipe, which takes no lock; one thread reads the pipe and runs the action, where taking a lock is safe.
 """
 
 from __future__ import annotations
