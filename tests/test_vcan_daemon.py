@@ -255,17 +255,21 @@ def last_seq(sub: Subscriber) -> int:
     return max(p["seq"] for p in sub.poses)
 
 
-def link_down_then_up(rig: Rig, sub: Subscriber, vcan: Any) -> None:
-    """Row 1: down -> degraded with link_down; up -> poses again and state ok, on the same socket."""
+def link_down_then_up(rig: Rig, sub: Subscriber, vcan: Any) -> float:
+    """Row 1: down -> degraded with link_down; up -> poses again and state ok, on the same socket.
+    Returns how long the link was down, s (the wait for `degraded` is part of it)."""
     vcan.down()
+    down_at = time.monotonic()
     rig.wait("state degraded", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["link_down"])
     seq_down = last_seq(sub)
     time.sleep(1.0)
     vcan.up()
+    outage_s = time.monotonic() - down_at
     rig.wait("poses after the link returned", lambda: last_seq(sub) > seq_down + 2 * RATE_HZ)
     rig.wait("state ok", rig.state_is("ok"))
     status = rig.last_status()
     assert status["bus"]["opens"] == 1 and status["bus"]["losses"] == 0  # the socket stayed bound
+    return outage_s
 
 
 def deleted_and_recreated(rig: Rig, sub: Subscriber, vcan: Any) -> None:
@@ -418,18 +422,26 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
 
     # row 1: the cycle is the kernel's and goes on through the outage; the poses resume, no restart.
     # The broadcast manager moves on to its next frame when a send fails, so the SYNCs of the outage
-    # show as a counter gap, as those of another master that went on sending would
-    gaps = rig.last_status()["counter_gaps"]
-    link_down_then_up(rig, sub, scratch_vcan)
-    assert rig.last_status()["counter_gaps"] >= gaps + RATE_HZ // 2  # the link was down >= 1 s
+    # show as a counter gap, as those of another master that went on sending would. An 8-bit counter
+    # tells a gap from a restart only below 128 SYNCs (ipecd/sampler.py): an outage longer than that
+    # (6.4 s at 20 Hz; a slow VM can take that long to report `degraded`) shows as a sync jump instead
+    before = rig.last_status()
+    outage_s = link_down_then_up(rig, sub, scratch_vcan)
+    after = rig.last_status()
+    gaps = after["counter_gaps"] - before["counter_gaps"]
+    jumps = after["sampler"]["sync_jumps"] - before["sampler"]["sync_jumps"]
+    if outage_s * RATE_HZ < 128 - RATE_HZ:  # a second's margin
+        assert gaps >= RATE_HZ // 2, (outage_s, gaps, jumps)  # the link was down >= 1 s
+    else:
+        assert gaps >= RATE_HZ // 2 or jumps == 1, (outage_s, gaps, jumps)
 
     # row 2: the bus is reopened and the cycle started again on it, its counters going on from the
     # last SYNC seen: no gap, no jump
-    gaps = rig.last_status()["counter_gaps"]
+    before = rig.last_status()
     deleted_and_recreated(rig, sub, scratch_vcan)
     status = rig.last_status()
-    assert status["sync"]["kernel_cycle"] is True and status["counter_gaps"] == gaps
-    assert status["sampler"]["sync_jumps"] == 0 and status["sync"]["missed_slots"] == 0
+    assert status["sync"]["kernel_cycle"] is True and status["counter_gaps"] == before["counter_gaps"]
+    assert status["sampler"]["sync_jumps"] == before["sampler"]["sync_jumps"] and status["sync"]["missed_slots"] == 0
     assert rig.stderr("daemon").count("the kernel sends it every") == 2
 
     # by now the interval is tuned (and kept through the reopen): the rate is the configured one.
