@@ -152,6 +152,29 @@ def test_version_and_help():
     assert res.returncode == 0 and "check-config" in res.stdout and "--iface" in res.stdout
 
 
+@pytest.mark.parametrize("sub", [["emulate", "--scenario", "paper-square"], ["replay", "run.log"], ["demo"],
+                                 ["check-config", "x.yaml"], []])
+def test_options_given_before_the_subcommand_are_kept(tmp_path, sub):
+    """`ipecd --config F --iface can7 emulate ...` runs on F and can7: the subcommand's own options of
+    the same names must not reset them to their defaults (they did: emulate ran on vcan0)."""
+    from ipecd.cli import build_parser, common
+
+    cfg_file = tmp_path / "robot.yaml"
+    cfg_file.write_text("name: from_file\ncan: {channel: can3}\n")
+    args = build_parser().parse_args(["--config", str(cfg_file), "--iface", "can7", "--interface", "virtual",
+                                      "--estimator", "dead-reckoning", *sub])
+    cfg = common.load_config(args)
+    assert (cfg.name, cfg.can.channel, cfg.can.interface, cfg.estimator.method) == \
+        ("from_file", "can7", "virtual", "dead-reckoning")
+    args = build_parser().parse_args(["--name", "r2", *sub])
+    assert common.load_config(args).name == "r2"
+    if sub[:1] in (["emulate"], ["replay"], ["demo"]):  # given after it, its own options count as well
+        args = build_parser().parse_args([*sub, "--config", str(cfg_file)])
+        assert common.load_config(args).can.channel == "can3"
+    args = build_parser().parse_args(sub)
+    assert common.load_config(args) == config.load(None)  # nothing given: the defaults
+
+
 def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):
     """A robot's file with `sync.timer: kernel` still serves the emulator, the demo and replay on any
     interface; the daemon, `check-config` and a Daemon built in-process refuse it off socketcan."""

@@ -7,16 +7,23 @@ import argparse
 from ipecd import config
 
 METHODS = ("ipec", "ipec-1994", "dead-reckoning")
+# The options the top level and a subcommand both have share a dest: a subcommand's default would
+# overwrite what was given before it (`ipecd --config F emulate` would run on the defaults), so
+# neither has one; load_config reads a missing one as None.
+UNSET = argparse.SUPPRESS
 
 
 def add_config_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="configuration file (default: built-in defaults, "
+    parser.add_argument("--config", metavar="FILE", default=UNSET,
+                        help="configuration file (default: built-in defaults, "
                         "the same as config/ipecd.yaml)")
 
 
 def add_bus_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--iface", metavar="CH", help="CAN channel, e.g. vcan0 or can0 (overrides can.channel)")
-    parser.add_argument("--interface", metavar="NAME", help="python-can interface: socketcan, virtual, "
+    parser.add_argument("--iface", metavar="CH", default=UNSET,
+                        help="CAN channel, e.g. vcan0 or can0 (overrides can.channel)")
+    parser.add_argument("--interface", metavar="NAME", default=UNSET,
+                        help="python-can interface: socketcan, virtual, "
                         "udp_multicast, pcan, ... (overrides can.interface)")
 
 
@@ -24,8 +31,10 @@ def add_daemon_options(parser: argparse.ArgumentParser) -> None:
     """The top-level options: they configure the daemon that runs when no subcommand is given."""
     add_config_option(parser)
     add_bus_options(parser)
-    parser.add_argument("--estimator", choices=METHODS, help="estimation method (overrides estimator.method)")
-    parser.add_argument("--name", help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
+    parser.add_argument("--estimator", choices=METHODS, default=UNSET,
+                        help="estimation method (overrides estimator.method)")
+    parser.add_argument("--name", default=UNSET,
+                        help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"),
                         help="logging threshold (default: info)")
 

@@ -35,7 +35,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="a shipped scenario (config/scenarios) or a scenario file (default: paper-square)")
     parser.add_argument("--speed", type=float, default=3.0, metavar="X",
                         help="run the world X times faster than real time (default 3: paper-square in ~13 s)")
-    parser.add_argument("--estimator", choices=common.METHODS, help="estimation method (default: ipec)")
+    parser.add_argument("--estimator", choices=common.METHODS, default=common.UNSET,
+                        help="estimation method (default: ipec)")
     return parser
 
 

@@ -51,7 +51,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--truth", metavar="FILE.jsonl", help="also write the ground truth, one JSON line per sample")
     parser.add_argument("--loop", action="store_true",
                         help="drive the scenario again at its end, counters and truth continuing")
-    parser.add_argument("--name", help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
+    parser.add_argument("--name", default=common.UNSET,
+                        help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
     parser.add_argument("--no-zenoh", action="store_true", help="do not publish the ground truth on Zenoh")
     return parser
 

@@ -34,7 +34,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         epilog="Example: candump -L can0 > run.log; ipecd replay run.log --output poses.jsonl")
     parser.add_argument("log", metavar="LOG", help="the recorded CAN log")
     common.add_config_option(parser)
-    parser.add_argument("--estimator", choices=common.METHODS, help="estimation method (overrides estimator.method)")
+    parser.add_argument("--estimator", choices=common.METHODS, default=common.UNSET,
+                        help="estimation method (overrides estimator.method)")
     parser.add_argument("--output", metavar="FILE.jsonl", help="write the poses here (default: stdout)")
     return parser
 
