@@ -167,9 +167,10 @@ class ManagedBus:
             return False
         try:
             self._bus = self._opener(self._cfg, self._ids)
-        except BusIOError as exc:
+        except (BusIOError, ConfigError) as exc:  # ConfigError: a known interface whose driver is missing here
             if self.last_error != str(exc):
-                log.warning("%s; retrying with backoff up to %.1f s", exc, self._cfg.reopen_max_s)
+                log.log(logging.ERROR if isinstance(exc, ConfigError) else logging.WARNING,
+                        "%s; retrying with backoff up to %.1f s", exc, self._cfg.reopen_max_s)
             self.last_error = str(exc)
             self._next_attempt = now + self._backoff_s
             self._backoff_s = min(2 * self._backoff_s, self._cfg.reopen_max_s)

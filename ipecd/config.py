@@ -42,7 +42,8 @@ class CanIds:
 
 @dataclass(frozen=True)
 class Can:
-    interface: str = key("socketcan", "python-can interface name (socketcan, virtual, udp_multicast, pcan, ...)")
+    interface: str = key("socketcan", "python-can interface name (socketcan, virtual, udp_multicast, pcan, ...); "
+                                       "another name stops the start")
     channel: str = key("vcan0", "python-can channel; `--iface` overrides")
     ids: CanIds = key(CanIds(), "11-bit identifiers of the four protocol v1 frames")
     reopen_max_s: float = key(5.0, "longest wait between attempts to reopen a lost bus", unit="s", gt=0, le=300)
@@ -202,6 +203,11 @@ def _check_relations(cfg: Config) -> None:
     """Constraints between keys, which no single key's bounds can say."""
     if cfg.joint.zero >= 1 << cfg.joint.bits:
         raise ConfigError(f"joint.zero: {cfg.joint.zero} is not < 2^joint.bits = {1 << cfg.joint.bits}")
+    from can.interfaces import VALID_INTERFACES  # python-can's own and its plugins' names
+
+    if cfg.can.interface not in VALID_INTERFACES:
+        raise ConfigError(f"can.interface: {cfg.can.interface!r} is not a python-can interface (one of "
+                          f"{', '.join(sorted(VALID_INTERFACES))})")
     ids = dataclasses.asdict(cfg.can.ids)
     seen: dict[int, str] = {}
     for name, value in ids.items():

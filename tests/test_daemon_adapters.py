@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import errno
 import json
+import logging
 import os
 import socket
+import subprocess
+import sys
 import time
 
 import can
@@ -141,7 +144,7 @@ def test_open_bus_on_virtual_passes_every_frame_to_the_decoder_including_error_f
 
 
 def test_unknown_interface_is_a_config_error():
-    cfg = config.from_mapping({"can": {"interface": "no-such-interface"}}).can
+    cfg = config.Can(interface="no-such-interface")  # past the configuration's own check, which refuses it
     with pytest.raises(ConfigError, match="can.interface"):
         open_bus(cfg, config.CanIds())
 
@@ -178,6 +181,37 @@ def test_missing_bus_is_retried_with_exponential_backoff_up_to_reopen_max():
         assert bus.is_open and bus.opens == 1 and bus.last_error is None
     finally:
         bus.close()
+
+
+def test_a_known_interface_whose_driver_is_missing_here_is_retried_and_said_not_a_loop_of_tracebacks(caplog):
+    """NI-CAN is a python-can interface that needs Windows: opening it here is a ConfigError from
+    python-can's CanInterfaceNotImplementedError (a real open, no fake). The daemon's bus retries it
+    with backoff, logs it once as an error and keeps it in last_error, as it does a missing channel."""
+    cfg = config.from_mapping({"can": {"interface": "nican", "channel": "CAN0", "reopen_max_s": 0.5}}).can
+    clock = Clock()
+    bus = ManagedBus(cfg, config.CanIds(), clock=clock)
+    with caplog.at_level(logging.WARNING, logger="ipecd.bus"):
+        opened = [bus.ensure_open() for _ in range(3)]  # the 2nd and 3rd wait for the backoff
+        clock.t += 1.0
+        opened.append(bus.ensure_open())  # tried again: the same error, not logged again
+    assert opened == [False] * 4 and not bus.is_open and bus.opens == 0
+    assert "can.interface: 'nican' is not usable here" in bus.last_error
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and "retrying with backoff" in errors[0].getMessage()
+
+
+def test_a_misspelt_interface_is_a_configuration_error_naming_the_valid_ones(tmp_path):
+    with pytest.raises(ConfigError, match=r"can.interface: 'socketcann' is not a python-can interface \(one of "
+                                          r".*socketcan, socketcand, .*udp_multicast, .*virtual\)"):
+        config.from_mapping({"can": {"interface": "socketcann"}})
+    cfg_path = tmp_path / "typo.yaml"
+    cfg_path.write_text("can: {interface: socketcann}\n")
+    done = subprocess.run([sys.executable, "-m", "ipecd", "--config", str(cfg_path)], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2 and "can.interface: 'socketcann' is not a python-can interface" in done.stderr
+    done = subprocess.run([sys.executable, "-m", "ipecd", "check-config", str(cfg_path)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 2 and "not a python-can interface" in done.stderr
 
 
 def test_missing_bus_error_names_the_channel_and_errno_meaning():
