@@ -143,6 +143,18 @@ def test_check_config_cli(tmp_path):
     assert res.returncode == 2 and "trailer.wheel_radius: unknown key" in res.stderr
 
 
+def test_a_zenoh_configuration_zenoh_refuses_stops_the_start_and_check_config(tmp_path):
+    """A missing zenoh.config_file or an endpoint Zenoh cannot parse never gets better by retrying:
+    exit 2 naming the key, from the daemon and from check-config (the daemon retried for ever)."""
+    for zenoh, said in (({"config_file": str(tmp_path / "missing.json5")}, "zenoh.config_file: "),
+                        ({"connect": ["nonsense"]}, "zenoh.connect: ['nonsense'] is not accepted by Zenoh")):
+        cfg_path = tmp_path / "robot.yaml"
+        cfg_path.write_text(yaml.safe_dump({"zenoh": zenoh}))
+        for args in (("--config", str(cfg_path)), ("check-config", str(cfg_path))):
+            res = _ipecd(*args)
+            assert res.returncode == 2 and said in res.stderr, (args, res.stderr)
+
+
 def test_version_and_help():
     from ipecd import __version__
 

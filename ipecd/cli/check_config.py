@@ -7,6 +7,7 @@ import argparse
 import yaml
 
 from ipecd import config
+from ipecd.cli import common
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -20,7 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = config.load(args.file, daemon=True)
+    cfg = common.daemon_config(config.load(args.file))
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
     if args.keys:
         for path, default, unit, limits, doc in config.describe():
