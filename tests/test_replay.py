@@ -133,6 +133,39 @@ def test_replay_of_a_missing_log_is_a_clear_error(tmp_path):
     assert "nope.log: no such log file" in result.stderr
 
 
+def test_a_corrupt_or_foreign_blf_is_a_clear_error_not_a_traceback(tmp_path):
+    """python-can's BLF reader raises struct.error on a file that is no BLF and zlib.error on a
+    damaged container: both are named, exit 2, the poses before the damage kept."""
+    garbage = tmp_path / "garbage.blf"
+    garbage.write_bytes(b"LOGG" + bytes(40))
+    result = ipecd("replay", str(garbage))
+    assert result.returncode == 2 and "garbage.blf: cannot read as a CAN log: error(" in result.stderr, result.stderr
+    good = tmp_path / "straight.blf"
+    straight_log(good, 3000)
+    damaged = bytearray(good.read_bytes())
+    damaged[len(damaged) // 2:len(damaged) // 2 + 64] = b"\xff" * 64
+    (tmp_path / "damaged.blf").write_bytes(bytes(damaged))
+    result = ipecd("replay", str(tmp_path / "damaged.blf"), "--estimator", "dead-reckoning")
+    assert result.returncode == 2 and "damaged.blf: error('Error -3 while decompressing" in result.stderr, \
+        result.stderr
+    assert "Traceback" not in result.stderr
+    assert [json.loads(line)["seq"] for line in result.stdout.splitlines()] == \
+        list(range(len(result.stdout.splitlines())))  # what came before the damage, in order
+
+
+def test_a_reader_that_goes_away_ends_replay_quietly_with_141(tmp_path):
+    """`ipecd replay run.log | head -1`: the pipe's reader leaves; replay stops with 128 + SIGPIPE and
+    nothing on stderr, not a "log record" error blaming the log (which it did)."""
+    path = tmp_path / "straight.log"
+    straight_log(path, 20000)
+    proc = subprocess.Popen([sys.executable, "-m", "ipecd", "replay", str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert json.loads(proc.stdout.readline())["seq"] == 0
+    proc.stdout.close()
+    assert proc.wait(60) == 141
+    assert proc.stderr.read() == b""
+
+
 def test_replay_uses_the_log_sync_even_when_the_config_produces_sync(tmp_path):
     path = tmp_path / "s.log"
     straight_log(path, 50)

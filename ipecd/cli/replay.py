@@ -41,8 +41,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 class Log:
-    """The frames of a log: a candump `.log` through ipecd.candump_log (4x faster than python-can's
-    reader), any other format through `can.LogReader`."""
+    """The frames of a log: a candump `.log` through ipecd.candump_log (~3x faster than python-can's
+    reader), any other format through `can.LogReader`, whose readers raise what their parsers raise
+    (struct.error, zlib.error, BLFParseError, ...): each becomes a LogReadError."""
 
     def __init__(self, path: str) -> None:
         import can
@@ -55,15 +56,24 @@ class Log:
             return
         try:
             self._reader = can.LogReader(path)
-        except (ValueError, OSError) as exc:
-            raise LogReadError(f"{path}: cannot read as a CAN log: {exc}") from exc
-        self.frames = self._reader
+        except Exception as exc:  # python-can's format readers: no common error type
+            raise LogReadError(f"{path}: cannot read as a CAN log: {exc!r}") from exc
+        self.frames = _records(self._reader, path)
 
     def close(self) -> None:
         if self._reader is not None:
             self._reader.stop()
         else:
             self.frames.close()  # the generator's file, if replay stopped before its end
+
+
+def _records(reader: Any, path: str) -> Any:
+    """The reader's frames; what its parser raises on a bad record, as a LogReadError. (Only the
+    reader's own errors arrive here: the consumer's never enter the generator.)"""
+    try:
+        yield from reader
+    except Exception as exc:
+        raise LogReadError(f"{path}: {exc!r}") from exc
 
 
 class _Progress:
@@ -109,9 +119,12 @@ def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None 
                 if progress is not None and poses >= next_tick:
                     next_tick = poses + 128
                     progress.tick(frames, poses)
-    except (ValueError, OSError, IndexError, KeyError, candump_log.CandumpFormatError) as exc:  # bad records
+    except BrokenPipeError:  # the output's reader went away (`| head`): not the log's fault
+        raise
+    except (ValueError, OSError, IndexError, KeyError, candump_log.CandumpFormatError, LogReadError) as exc:
         write(pipeline.flush())
-        raise LogReadError(f"log record after frame {frames}: {exc!r} (the poses up to it were written)") from exc
+        said = str(exc) if isinstance(exc, LogReadError) else repr(exc)
+        raise LogReadError(f"log record after frame {frames}: {said} (the poses up to it were written)") from exc
     poses += write(pipeline.flush())
     return frames, poses
 
