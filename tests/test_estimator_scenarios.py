@@ -7,6 +7,7 @@ Loose safety bounds only; the benchmark figures (docs/estimator.md) are tighter:
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -34,7 +35,9 @@ def results():
 def test_table1_is_printed_to_the_papers_digits(capsys):
     assert main(["simulate", "--scenario", "table1"]) == 0
     out = capsys.readouterr().out
-    assert "2.63 mm" in out and "0.44 deg" in out and "77 mm" in out
+    # the computed column, not the "(paper: ...)" one printed beside it
+    assert re.search(r"dD\s+2\.63 mm", out) and re.search(r"dtheta_a\s+0\.44 deg", out), out
+    assert re.search(r"e_lat\(10 m\)\s+7[67] mm", out), out
     # and dead reckoning over that bump then 10 m straight really is 77 mm off sideways
     dr_line = next(line for line in out.splitlines() if line.strip().startswith("dead-reckoning"))
     assert 76.0 < abs(float(dr_line.split()[2])) < 79.0

@@ -12,7 +12,6 @@ from ipecd.world.metrics import (
     final_error,
     max_position_error,
     pose_error,
-    return_error,
     rms_position_error,
     umbmark_emax_syst,
 )
@@ -26,12 +25,11 @@ def estimate(seq, x, y, theta=0.0):
     return Estimate(seq, seq * 0.01, Pose2D(x, y, theta), Pose2D(x - 0.8, y + 0.1, theta), 0.0, 0.0, 0.0, "test")
 
 
-def test_final_and_return_error_are_estimate_minus_truth():
+def test_final_error_is_estimate_minus_truth():
     pairs = [(estimate(0, 0, 0), truth(0, 0, 0)), (estimate(1, 1.03, -0.04, 0.1), truth(1, 1.0, 0.0, -0.05))]
     err = final_error(pairs)
     assert err == pytest.approx(PoseError(0.03, -0.04, 0.15))
     assert err.distance_m == pytest.approx(0.05)
-    assert return_error(pairs) == err
     assert final_error(pairs, part="trailer").dy_m == pytest.approx(0.06)
 
 

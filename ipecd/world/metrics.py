@@ -40,18 +40,13 @@ def pose_error(estimate: Estimate | Pose2D, truth: Truth, part: str = "robot") -
 
 
 def final_error(pairs: Sequence[Pair], part: str = "robot") -> PoseError:
-    """The error at the last sample of the run (the paper's Fig. 5 figures)."""
+    """The error at the last sample of the run (the paper's Fig. 5 figures). On a closed path it is
+    the return error (Fig. 7, UMBmark's epsilon), taken against the truth at the end rather than the
+    start, so that a path which ends slightly off its start does not count against the estimator."""
     if not pairs:
         raise ValueError("final_error: the run has no samples")
     estimate, truth = pairs[-1]
     return pose_error(estimate, truth, part)
-
-
-def return_error(pairs: Sequence[Pair], part: str = "robot") -> PoseError:
-    """Perceived minus actual pose once a closed path has returned to its start (Fig. 7, UMBmark's
-    epsilon): the error at the last sample, with the truth's own closure left out, so a path that
-    ends slightly off its start does not count against the estimator."""
-    return final_error(pairs, part)
 
 
 def average_abs_orientation_error(heading_errors_rad: Iterable[float]) -> float:
