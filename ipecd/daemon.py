@@ -688,11 +688,3 @@ def _zenoh_link(cfg: Config) -> _ZenohLink:
 def run(cfg: Config, reload: Callable[[], Config] | None = None) -> int:
     """Run the daemon with this configuration until SIGTERM; the exit code."""
     return Daemon(cfg, reload=reload).run()
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`ipecd [options]` as a function (what `python -m ipecd` runs when no subcommand is given)."""
-    from ipecd.cli import main as cli_main
-
-    return cli_main(argv)
-

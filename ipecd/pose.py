@@ -69,7 +69,3 @@ def dumps(msg: dict[str, Any]) -> str:
 def _json_dumps(msg: dict[str, Any]) -> str:
     return json.dumps(msg, separators=(",", ":"), allow_nan=False)
 
-
-def robot_pose(msg: dict[str, Any]) -> Pose2D:
-    r = msg["robot"]
-    return Pose2D(float(r["x"]), float(r["y"]), float(r["theta"]))

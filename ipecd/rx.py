@@ -36,7 +36,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; not exported by the socket module
-CAN_MTU = 16
 CANFD_MTU = 72
 CAN_EFF_FLAG = 0x80000000
 CAN_RTR_FLAG = 0x40000000

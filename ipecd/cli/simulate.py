@@ -14,8 +14,6 @@ from typing import Any
 from ipecd.cli import common
 from ipecd.errors import IpecdError
 
-PAPER_SQUARE = {"dead-reckoning": (110.0, 90.0, 26.0), "ipec": (4.2, 4.8, 1.0)}  # Fig. 5: x cm, y cm, deg
-
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(

@@ -63,7 +63,7 @@ class WorldSim:
             vehicle, systematic = ((scenario.robot, sys_r) if wheel.startswith("robot") else (scenario.trailer, sys_t))
             left_d, right_d = wheel_diameters_m(vehicle.wheel_radius_m, systematic.E_d)
             rng = random.Random(f"{self.run.seed}:bumps:{wheel}")
-            track = bump_model.BumpTrack(self._bumps_for(wheel, travel_bound, vehicle.wheel_radius_m, rng),
+            track = bump_model.BumpTrack(self._bumps_for(wheel, travel_bound, rng),
                                          vehicle.wheel_radius_m)
             encoders[wheel] = WheelEncoder(left_d if wheel.endswith("left") else right_d, vehicle.ticks_per_rev,
                                            getattr(counts, wheel), track)
@@ -84,8 +84,7 @@ class WorldSim:
         return (self._profile.length_m + turning * (self._offset + self._link + self._b_robot + self._b_trailer)
                 + 1.0)
 
-    def _bumps_for(self, wheel: str, travel_bound: float, radius_m: float,
-                   rng: random.Random) -> list[bump_model.Bump]:
+    def _bumps_for(self, wheel: str, travel_bound: float, rng: random.Random) -> list[bump_model.Bump]:
         vehicle, side = wheel.split("_")
         bumps_decl = self.scenario.bumps
         if self.run.bump_side is None:
@@ -106,11 +105,6 @@ class WorldSim:
         return out
 
     # ------------------------------------------------------------------ stepping
-    @property
-    def time_s(self) -> float:
-        """Time of the next sample step() returns."""
-        return self._seq / self.rate_hz
-
     @property
     def path_length_m(self) -> float:
         """Progress along the path: the robot centre's distance plus the wheels' distance in turns in place."""
