@@ -75,6 +75,10 @@ RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at betwee
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
 KERNEL_TUNE_STEP = 0.05  # and at most this share of the period at once: a stall moves the rate little
+# behind: the poses of a status interval left a median of more than BEHIND_PERIODS SYNC periods, and
+# BEHIND_MIN_S, after their frames (below ~10 ms an age is the scheduler's time slice, not a queue)
+BEHIND_PERIODS = 2.0
+BEHIND_MIN_S = 0.01
 
 
 class Daemon:
@@ -128,6 +132,7 @@ class Daemon:
         self.unpublished = 0  # estimated while Zenoh was not up
         self.internal_errors = 0
         self.latency = health.Latency()
+        self.age = health.PoseAge(max(BEHIND_PERIODS / cfg.sync.rate_hz, BEHIND_MIN_S))
         self._last_published_seq: int | None = None
         self._decimate_every = 1
         self._configure_runtime(cfg)
@@ -298,11 +303,11 @@ class Daemon:
             return
         self.sync_sent += 1
         self._hold_until = time.monotonic() + self._coalescer.hold_s  # from the send, not the loop's wake-up
-        t0 = time.perf_counter()
-        estimates = self.pipeline.on_own_sync(self._sync_counter, time.time())
+        t0, stamp = time.perf_counter(), time.time()
+        estimates = self.pipeline.on_own_sync(self._sync_counter, stamp)
         self._sync_counter = (self._sync_counter + 1) % 256
         if estimates:
-            self._publish_all(estimates, t0)
+            self._publish_all(estimates, t0, stamp)
 
     def _keep_kernel_cycle(self, now: float) -> None:
         """sync.timer kernel: start the kernel's SYNC cycle on each open of the bus, its counters going
@@ -356,15 +361,19 @@ class Daemon:
                 log.exception("internal error on frame %s (%d so far)", msg, self.internal_errors)
             return False
         if estimates:
-            self._publish_all(estimates, t0)
+            self._publish_all(estimates, t0, msg.timestamp)
             if self._own_timer:
                 self._coalescer.add(msg.timestamp - estimates[-1].stamp)
         return True
 
-    def _publish_all(self, estimates: list[Estimate], t0: float) -> None:
+    def _publish_all(self, estimates: list[Estimate], t0: float, stamp: float) -> None:
+        """Publish what one frame (or own SYNC) completed; `t0` is when it was taken, `stamp` its bus stamp."""
+        put_before = self.poses
         for est in estimates:
             self._publish(est)
         self.latency.add(time.perf_counter() - t0)
+        if self.poses != put_before:
+            self.age.add(time.time() - stamp)
 
     def _publish(self, est: Estimate) -> None:
         msg = pose.estimate_message(est)
@@ -453,6 +462,8 @@ class Daemon:
             "rejected_deltas": health.rejected_deltas(counters["estimator"]),
             "corrections": counters.pop("corrections"),
             "latency_ms": self.latency.as_dict(),
+            "age_ms": self.age.as_dict(),
+            "behind": self.age.behind,
             "stale_nodes": self.stale_nodes,
             "sync": {"produce": self.cfg.sync.produce, "timer": self.cfg.sync.timer, "rate_hz": self.cfg.sync.rate_hz,
                      "sent": self._kernel_sent() if self._kernel_timer else self.sync_sent,
@@ -474,6 +485,7 @@ class Daemon:
             self._tune_kernel_cycle()
         self._update_fps(now)
         self._watch_reach(now)
+        self._judge_age()
         message = self.status(now)
         self._last_state = message["state"]
         self._next_status = now + STATUS_INTERVAL_S
@@ -482,6 +494,17 @@ class Daemon:
         self.notifier.status(f"{message['state']}: {message['samples']} samples, {message['poses']} poses, "
                              f"{message['counter_gaps']} gaps" + (f", stale {','.join(self.stale_nodes)}"
                                                                   if self.stale_nodes else ""))
+
+    def _judge_age(self) -> None:
+        """Behind or not, on the poses since the last status; a change is logged."""
+        was = self.age.behind
+        if self.age.judge() and not was:
+            log.warning("behind the bus: poses leave %.0f ms (median) after their frames, more than %.0f ms; frames "
+                        "wait in the queue (the daemon stalled, or sync.rate_hz %g is too high for this machine)",
+                        1e3 * (self.age.median_s or 0.0), 1e3 * self.age.behind_s, self.cfg.sync.rate_hz)
+        elif was and not self.age.behind:
+            log.info("caught up with the bus: %s", "no pose put in the last second" if self.age.median_s is None
+                     else f"poses leave {1e3 * self.age.median_s:.1f} ms (median) after their frames")
 
     def _watch_reach(self, now: float) -> None:
         """Who the Zenoh session reaches, once a second: a router killed or a network gone is logged
@@ -636,7 +659,7 @@ class Daemon:
             self._on_frame(msg)
         estimates = self.pipeline.flush()
         if estimates:
-            self._publish_all(estimates, time.perf_counter())
+            self._publish_all(estimates, time.perf_counter(), time.time())  # closed now, by the shutdown
         self._save_state(wait=True)
         self._saver.shutdown(wait=True)
         if self._link_thread is not None:

@@ -1,4 +1,4 @@
-"""How the daemon judges its own health: stale nodes, frame rates, processing latency, the state.
+"""How the daemon judges its own health: stale nodes, frame rates, latency, the poses' age, the state.
 
 Pure bookkeeping with the time passed in, so the rules can be read (and tested) apart from the loop.
 The states, as `<p>/status` reports them:
@@ -11,9 +11,12 @@ The states, as `<p>/status` reports them:
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any
+
+MAX_AGE_S = 60.0  # PoseAge: longer than any socket queue holds frames (a 4 MiB buffer, ~5 000 CAN frames)
 
 
 class StaleWatch:
@@ -39,6 +42,19 @@ class StaleWatch:
         return stale
 
 
+def _in_ms(values: Iterable[float], max_too: bool = False) -> dict[str, Any]:
+    """p50 and p99 (and the max) of durations in seconds, in milliseconds; None while there are none."""
+    ordered = sorted(values)
+
+    def pick(q: float) -> float | None:
+        return 1000.0 * ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else None
+
+    out = {"p50": pick(0.50), "p99": pick(0.99)}
+    if max_too:
+        out["max"] = pick(1.0)
+    return {**out, "n": len(ordered)}
+
+
 class Latency:
     """The last `window` frame -> publish processing times, as p50/p99 in milliseconds."""
 
@@ -49,12 +65,41 @@ class Latency:
         self._values.append(seconds)
 
     def as_dict(self) -> dict[str, Any]:
-        ordered = sorted(self._values)
+        return _in_ms(self._values)
 
-        def pick(q: float) -> float | None:
-            return 1000.0 * ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else None
 
-        return {"p50": pick(0.50), "p99": pick(0.99), "n": len(ordered)}
+class PoseAge:
+    """How old the poses are when they leave: from the bus stamp of the frame that completed their
+    sample (the kernel's receive stamp, on the wall clock) to the put. Unlike `Latency` it includes
+    the time the frame waited in the socket's queue, so a daemon that cannot keep up with its bus
+    shows here, and only here. `judge()` (at each status) looks at the poses put since its last call:
+    behind when their median age exceeds `behind_s`, and until it is back under half of that (so that
+    a daemon hovering at the limit does not flip every second); not behind when there were none (the
+    state says why nothing came). An age outside [0, MAX_AGE_S) is not a queue but a stamp from another clock
+    (an interface that stamps nothing, a clock stepped): it is not counted."""
+
+    def __init__(self, behind_s: float, window: int = 2048) -> None:
+        self.behind_s = behind_s
+        self.behind = False
+        self.median_s: float | None = None  # of the poses judged last
+        self._values: deque[float] = deque(maxlen=window)
+        self._since = 0  # poses put since the last judgment
+
+    def add(self, seconds: float) -> None:
+        if 0.0 <= seconds < MAX_AGE_S:
+            self._values.append(seconds)
+            self._since += 1
+
+    def judge(self) -> bool:
+        recent = sorted(itertools.islice(self._values, max(0, len(self._values) - self._since), None))
+        self._since = 0
+        self.median_s = recent[len(recent) // 2] if recent else None
+        limit = 0.5 * self.behind_s if self.behind else self.behind_s
+        self.behind = self.median_s is not None and self.median_s > limit
+        return self.behind
+
+    def as_dict(self) -> dict[str, Any]:
+        return _in_ms(self._values, max_too=True)
 
 
 class FrameRates:

@@ -340,6 +340,37 @@ def test_latency_percentiles_and_frame_rates():
     assert rates.update({"0x181": 150}, 2.0) == {"0x181": 50.0}
 
 
+def test_pose_age_is_judged_behind_on_the_median_of_the_poses_since_the_last_judgment():
+    from ipecd.health import PoseAge
+
+    age = PoseAge(behind_s=0.02, window=8)
+    assert age.as_dict() == {"p50": None, "p99": None, "max": None, "n": 0}
+    assert age.judge() is False and age.median_s is None  # nothing put: not behind
+    for s in (0.001, 0.002, 0.5):  # one stalled pose among fresh ones is not a queue
+        age.add(s)
+    assert age.judge() is False and age.median_s == 0.002
+    for s in (0.5, 0.4, 0.3, 0.001):  # a backlog worked off: most left late
+        age.add(s)
+    assert age.judge() is True and age.median_s == 0.4
+    for s in (0.015, 0.012, 0.011):  # under the limit, but not yet under half of it: still behind
+        age.add(s)
+    assert age.judge() is True and age.median_s == 0.012
+    for s in (0.009, 0.002, 0.001):  # under half: caught up
+        age.add(s)
+    assert age.judge() is False and age.median_s == 0.002
+    assert age.as_dict() == {"p50": 11.0, "p99": 300.0, "max": 300.0, "n": 8}  # the window: the last 8 of 13
+    for s in (0.5, 0.5, 0.5):
+        age.add(s)
+    assert age.judge() is True
+    assert age.judge() is False  # nothing since: the queue is gone, or the state says why
+    for s in (-0.1, 61.0, 1.7e9):  # stamps from another clock: no age, and nothing to judge
+        age.add(s)
+    assert age.judge() is False and age.as_dict()["n"] == 8
+    for s in (0.03,) * 10:  # the window keeps the last 8; the judgment takes the 8 it still has
+        age.add(s)
+    assert age.judge() is True and age.as_dict() == {"p50": 30.0, "p99": 30.0, "max": 30.0, "n": 8}
+
+
 def test_hot_reload_splits_safe_and_unsafe_changes():
     from ipecd import hot_reload
 

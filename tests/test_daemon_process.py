@@ -298,3 +298,43 @@ def test_a_bad_configuration_is_a_clear_message_and_exit_2(tmp_path):
                             text=True, timeout=60)
     assert result.returncode == 2
     assert "sync.rate_hz: -5.0 is not > 0" in result.stderr or "sync.rate_hz" in result.stderr
+
+
+def test_a_daemon_stalled_behind_its_bus_says_behind_with_the_age_then_caught_up(tmp_path, udp_multicast_channel,
+                                                                                 zenoh_endpoint, listening_subscriber):
+    """A real stall: the daemon is SIGSTOPped while the emulator, SYNC master, goes on; the frames wait
+    in its socket, and after SIGCONT its poses leave that much later than their frames."""
+    sub = listening_subscriber
+    cfg_path = write_config(tmp_path, udp_multicast_channel, zenoh_endpoint,
+                            sync={"rate_hz": RATE_HZ, "stale_after_s": 5.0, "produce": False})
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(SCENARIO)
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": udp_multicast_channel.port})}
+    emulator = subprocess.Popen([sys.executable, "-m", "ipecd", "emulate", "--config", str(cfg_path), "--sync",
+                                 "--loop", "--scenario", str(scenario), "--no-zenoh"],
+                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    daemon = start_daemon(cfg_path, udp_multicast_channel, tmp_path)
+    log = tmp_path / "daemon.log"
+    stall_s = 1.5
+    try:
+        assert sub.wait_for(lambda: len(sub.poses) >= 50 and len(sub.statuses) >= 2, 30), log.read_text()
+        assert not any(s["behind"] for s in sub.statuses), sub.statuses[-1]["age_ms"]
+        before = len(sub.statuses)
+        daemon.send_signal(signal.SIGSTOP)
+        time.sleep(stall_s)
+        daemon.send_signal(signal.SIGCONT)
+        assert sub.wait_for(lambda: any(s["behind"] for s in sub.statuses[before:]), 10), \
+            [s["age_ms"] for s in sub.statuses[before:]]
+        late = next(s for s in sub.statuses[before:] if s["behind"])
+        assert late["age_ms"]["max"] >= 0.7 * stall_s * 1e3, late["age_ms"]  # the first frames waited all of it
+        after = sub.statuses.index(late) + 1
+        assert sub.wait_for(lambda: any(not s["behind"] for s in sub.statuses[after:]), 10), \
+            [s["age_ms"] for s in sub.statuses[after:]]
+        assert daemon.poll() is None and late["internal_errors"] == 0
+        daemon.send_signal(signal.SIGTERM)
+        assert daemon.wait(10) == 0
+    finally:
+        stop(emulator)
+        stop(daemon)
+    text = log.read_text()
+    assert "behind the bus: poses leave" in text and "caught up with the bus: poses leave" in text, text

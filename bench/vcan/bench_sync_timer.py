@@ -18,12 +18,16 @@ does, with the kernel's receive stamp of every frame. Over the window:
 - latency: the pose's arrival at the subscriber - the bus stamp of the last node frame of its
   sample (both CLOCK_REALTIME of one machine), p50, p99, p99.9, max, as bench_live measures it on
   udp_multicast;
-- the daemon's CPU (% of one core) and its loop thread's wake-ups per sample.
+- the daemon's CPU (% of one core) and its loop thread's wake-ups per sample;
+- `behind`: how many times the daemon warned, within the window, that it was behind the bus (its
+  poses leaving a median of more than two periods, and 10 ms, after their frames; docs/status.md),
+  from its log; the warnings of the whole run go to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import itertools
 import json
 import os
@@ -64,6 +68,7 @@ class Run:
     daemon_cpu: float = 0.0
     wakeups: int = 0
     steal_ms: float = 0.0
+    behind_warnings: int = 0
 
     @property
     def expected(self) -> int:
@@ -115,9 +120,22 @@ def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[floa
         if not candidates:
             continue
         sync_stamp, answers = min(candidates, key=lambda c: abs(c[0] - stamp))
-        if abs(sync_stamp - stamp) < 0.5 * period_s and len(answers) == 3:
+        # a pose that left before its sample's last frame was estimated without it (the frame came
+        # after the answer window: the responder fell behind): no latency, as in bench_live
+        if abs(sync_stamp - stamp) < 0.5 * period_s and len(answers) == 3 and arrival >= max(answers.values()):
             run.latency_ms.append(1e3 * (arrival - max(answers.values())))
     run.latency_ms.sort()
+
+
+def behind_warnings(log_text: str, window: tuple[float, float], label: str) -> int:
+    """The daemon's "behind the bus" warnings stamped within `window` (wall clock); all of them to stderr."""
+    within = 0
+    for line in log_text.splitlines():
+        if "behind the bus:" in line:
+            print(f"bench_sync_timer ({label}): the daemon said: {line}", file=sys.stderr)
+            stamp = datetime.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()  # local time
+            within += window[0] <= stamp <= window[1]
+    return within
 
 
 def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path) -> Run:
@@ -130,25 +148,28 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
     procs: dict[str, subprocess.Popen[bytes]] = {}
     poses_file = tmp / f"{timer}-{rate_hz:g}.poses.json"
     try:
-        with (tmp / f"{timer}-{rate_hz:g}.err").open("w") as err:
+        daemon_log = tmp / f"{timer}-{rate_hz:g}.daemon.err"
+        with (tmp / f"{timer}-{rate_hz:g}.err").open("w") as err, daemon_log.open("w") as daemon_err:
             procs["subscriber"] = subprocess.Popen([sys.executable, "-P", bench_live.__file__, "--subscriber", endpoint,
                                                     "ipecd/syncbench", str(poses_file)],
                                                    stdout=subprocess.DEVNULL, stderr=err)
             procs["nodes"] = subprocess.Popen([sys.executable, "-P", str(bench_live.RESPONDER), "--config", str(cfg)],
                                               stdout=subprocess.DEVNULL, stderr=err)
             procs["daemon"] = subprocess.Popen([sys.executable, "-P", "-m", "ipecd", "--log-level", "warning",
-                                                "--config", str(cfg)], stdout=subprocess.DEVNULL, stderr=err)
+                                                "--config", str(cfg)], stdout=subprocess.DEVNULL,
+                                               stderr=daemon_err)
             deadline = time.monotonic() + START_TIMEOUT_S
             while not any(isinstance(f, SyncFrame) for _, f in read_bus(channel, 0.5)):
                 if time.monotonic() > deadline or procs["daemon"].poll() is not None:
-                    err.flush()
-                    said = Path(err.name).read_text().strip().splitlines()[-1:] or ["nothing"]
+                    daemon_err.flush()
+                    said = daemon_log.read_text().strip().splitlines()[-1:] or ["nothing"]
                     raise SystemExit(f"bench_sync_timer: no SYNC on {channel} from the daemon ({timer}); "
                                      f"it said: {said[0]}")
             time.sleep(WARMUP_S)
             pid = procs["daemon"].pid
             cpu0, wake0, steal0, t0 = sum(bench_live.proc_cpu_s(pid)), bench_live.wakeups(pid), \
                 bench_timer.steal_s(), time.monotonic()
+            window = (time.time(), time.time() + window_s)
             frames = read_bus(channel, window_s)
             elapsed = time.monotonic() - t0
             run.daemon_cpu = 100.0 * (sum(bench_live.proc_cpu_s(pid)) - cpu0) / elapsed
@@ -167,6 +188,7 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
     if not poses_file.exists():
         raise SystemExit(f"bench_sync_timer: the subscriber process wrote no poses ({timer}, {rate_hz:g} Hz)")
     measure(run, frames, [tuple(p) for p in json.loads(poses_file.read_text())["poses"]])
+    run.behind_warnings = behind_warnings(daemon_log.read_text(), window, f"{timer}, {rate_hz:g} Hz")
     return run
 
 
@@ -176,7 +198,7 @@ def print_table(runs: list[Run], channel: str) -> None:
           f"{os.getloadavg()[0]:.2f}; bus read by a raw socket with kernel stamps")
     print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'interval p50':>13} "
           f"{'p99':>7} {'max us':>8} {'complete':>15} {'poses':>6} {'latency p50':>12} {'p99':>6} {'p99.9':>6} "
-          f"{'max ms':>7} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9}")
+          f"{'max ms':>7} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9} {'behind':>7}")
     for r in runs:
         iv, lat = r.intervals_us or [float("nan")], r.latency_ms or [float("nan")]
         print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} {r.missed_slots:7d} "
@@ -184,7 +206,7 @@ def print_table(runs: list[Run], channel: str) -> None:
               f"{r.complete:7d} of {r.expected:5d} {len(r.latency_ms):6d} {bench_live._percentile(lat, 0.5):12.2f} "
               f"{bench_live._percentile(lat, 0.99):6.2f} {bench_live._percentile(lat, 0.999):6.2f} {lat[-1]:7.2f} "
               f"{r.daemon_cpu:10.1f}% "
-              f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f}")
+              f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f} {r.behind_warnings:7d}")
 
 
 def main(argv: list[str] | None = None) -> int:
