@@ -472,7 +472,7 @@ class Daemon:
                      "kernel_interval_us": round(1e6 * self._kernel_interval_s, 1) if self._kernel_timer else None},
             "sampler": sampler,
             "zenoh": {"up": self._link is not None, "error": self._link_error,
-                      **(self._zenoh_reach or {"routers": None, "peers": None})},
+                      **(self._zenoh_reach or {"routers": None, "peers": None}), **self._zenoh_failures()},
             "decimated": self.decimated,
             "unpublished": self.unpublished,
             "internal_errors": self.internal_errors,
@@ -505,6 +505,10 @@ class Daemon:
         elif was and not self.age.behind:
             log.info("caught up with the bus: %s", "no pose put in the last second" if self.age.median_s is None
                      else f"poses leave {1e3 * self.age.median_s:.1f} ms (median) after their frames")
+
+    def _zenoh_failures(self) -> dict[str, int]:
+        failures = getattr(self._link, "failures", None)  # the link is opened once and kept to the end
+        return failures() if failures is not None else {"put_failures": 0, "query_failures": 0}
 
     def _watch_reach(self, now: float) -> None:
         """Who the Zenoh session reaches, once a second: a router killed or a network gone is logged
@@ -698,6 +702,7 @@ class _ZenohLink:
         self.serve_state = self._link.serve_state
         self.serve_set_pose = self._link.serve_set_pose
         self.connections = self._link.connections
+        self.failures = self._link.failures
 
     def close(self) -> None:
         self._link.close()

@@ -216,6 +216,10 @@ class DaemonLink:
     def status_failures(self) -> int:
         return self._status.failures
 
+    def failures(self) -> dict[str, int]:
+        """For the daemon's status: puts Zenoh refused (pose and status) and query answers it could not send."""
+        return {"put_failures": self._pose.failures + self._status.failures, "query_failures": self.queries_failed}
+
     def connections(self) -> dict[str, int]:
         """The routers and peers this session has a transport to now. Zenoh reconnects by itself and
         says nothing; 0 and 0 after some means that nobody hears the poses any more."""

@@ -435,3 +435,21 @@ def test_the_loop_passes_about_once_per_sync_across_status_publishes(zenoh_endpo
     assert syncs >= 100, syncs
     # measured: 250 passes for 250 SYNCs; with the spin, 259 and 337 (the exact rule is the test above)
     assert passes <= syncs + 12, (passes, syncs)
+
+
+def test_puts_that_zenoh_refuses_are_counted_in_the_status(zenoh_endpoint):
+    """A real session closed under the daemon's link (what a Zenoh runtime shutting down does): the
+    pose and status puts fail, and the status says how many instead of nothing."""
+    from ipecd.core.types import Estimate, Pose2D
+
+    d = Daemon(make_cfg("loop-put-failures", zenoh_endpoint))
+    d._open_link()
+    assert d._link is not None and d.status()["zenoh"]["put_failures"] == 0
+    d._link._session.close()
+    d._publish(Estimate(1, 1.0, Pose2D(0.0, 0.0, 0.0), Pose2D(-0.8, 0.0, 0.0), 0.0, 0.0, 0.0, "dead-reckoning"))
+    d._link.put_status("{}")
+    zenoh_status = d.status()["zenoh"]
+    assert zenoh_status["put_failures"] == 2 and zenoh_status["query_failures"] == 0
+    assert d.poses == 1  # counted as put, as docs/status.md says
+    d._link._link.close()
+    d.bus.close()

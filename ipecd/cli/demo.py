@@ -62,6 +62,7 @@ class _SharedSessionLink:
         self.serve_state = self._link.serve_state
         self.serve_set_pose = self._link.serve_set_pose
         self.connections = self._link.connections
+        self.failures = self._link.failures
         self.close = self._link.close
 
 
