@@ -34,7 +34,7 @@ CLIP_COUNTS = 4.0  # a block's residual is clipped this many counts (plus an enc
 MAX_EPISODE_M = 0.12  # a 15 mm bump under a 75 mm wheel spans 2*sqrt(2Rh - h^2) = 90 mm of travel
 NOISE_SIGMAS = 4.0  # the threshold stays above this many RMS of one sample's residual
 NOISE_GAIN = 0.005  # that RMS is averaged over about 200 samples
-BETA_SIGMA = 0.02  # prior uncertainty of the wheelbase ratio E_b (5 %), shrinking as turns teach it
+BETA_SIGMA = 0.02  # prior uncertainty of the wheelbase ratio E_b (2 %), shrinking as turns teach it
 BACK_TO_BACK_M = 0.12  # an episode opening this soon after the previous one is suspect ...
 SUSPECT_STREAK = 3  # ... and after this many in a row the calibration is off: it learns through them
 
