@@ -229,10 +229,12 @@ def check_for_daemon(cfg: Config) -> None:
 def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
     *parents, last = dotted.split(".")
     node = data
-    for p in parents:
+    for i, p in enumerate(parents):
         child = node.get(p)
-        if not isinstance(child, dict):
+        if child is None:
             child = node[p] = {}
+        elif not isinstance(child, dict):  # the file's mistake: an override must not paper over it
+            raise ConfigError(f"{'.'.join(parents[:i + 1])}: {child!r} is not a mapping of keys")
         node = child
     node[last] = value
 
@@ -240,6 +242,8 @@ def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
 def from_mapping(data: Any, overrides: Mapping[str, Any] | None = None) -> Config:
     """Build a validated `Config` from parsed YAML; `overrides` maps dotted keys (CLI flags) to values."""
     data = dict(data) if isinstance(data, Mapping) else data
+    if overrides and data is not None and not isinstance(data, Mapping):
+        raise ConfigError(f"the configuration: {data!r} is not a mapping of keys")
     if overrides:
         data = _deep_copy(data or {})
         for dotted, value in overrides.items():

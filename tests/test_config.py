@@ -155,6 +155,19 @@ def test_a_zenoh_configuration_zenoh_refuses_stops_the_start_and_check_config(tm
             assert res.returncode == 2 and said in res.stderr, (args, res.stderr)
 
 
+@pytest.mark.parametrize(("data", "said"), [([1, 2], "the configuration: [1, 2] is not a mapping of keys"),
+                                           ("text", "the configuration: 'text' is not a mapping of keys"),
+                                           ({"can": 5}, "can: 5 is not a mapping of keys")])
+def test_a_file_that_is_not_a_mapping_is_refused_with_or_without_a_flag(data, said):
+    """With --iface the flag was applied first: a list crashed (AttributeError) and `can: 5` was
+    replaced by the flag's mapping, silently accepted."""
+    for overrides in (None, {"can.channel": "can7"}):
+        with pytest.raises(ConfigError) as err:
+            config.from_mapping(data, overrides)
+        assert str(err.value) == said
+    assert config.from_mapping({"can": None}, {"can.channel": "can7"}).can.channel == "can7"  # `can:` left empty
+
+
 def test_version_and_help():
     from ipecd import __version__
 
