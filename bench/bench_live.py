@@ -264,6 +264,7 @@ class RunResult:
     probe_missed: int = 0
     rss_trace: list[tuple[float, float]] = field(default_factory=list)  # (s into window, daemon MB)
     daemon_latency_ms: dict[str, Any] = field(default_factory=dict)
+    daemon_age_ms: dict[str, Any] = field(default_factory=dict)  # the status's age_ms: bus stamp -> put
     steal_ms: float = 0.0  # time the host ran something else on this VM's vCPUs during the window, all vCPUs
     problem: str | None = None
 
@@ -480,6 +481,7 @@ def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, floa
         result.incomplete, result.missed_slots = i1 - i0, m1 - m0
         result.never_estimated = min(n1 - n0, result.missing)  # the bracket may reach past the window
         result.daemon_latency_ms = inside[-1].get("latency_ms", {})
+        result.daemon_age_ms = inside[-1].get("age_ms", {})
     else:
         result.problem = "the daemon's status did not arrive around the window"
 
@@ -514,14 +516,14 @@ def print_latency(results: list[RunResult]) -> None:
 def print_cpu(results: list[RunResult]) -> None:
     print("CPU (% of one core) and RSS (MB) over the window")
     print(f"{'rate Hz':>8} {'daemon CPU':>10} {'of it sys':>9} {'RSS':>7} {'emulator CPU':>12} {'subscriber CPU':>14}  "
-          f"in-daemon frame->publish p50/p99 ms")
+          f"in-daemon frame->publish p50/p99 ms; pose age at the put (status age_ms) p50/p99 ms")
     for r in results:
         if not r.cpu:
             continue
-        d = r.daemon_latency_ms
-        inner = f"{d.get('p50') or float('nan'):.3f}/{d.get('p99') or float('nan'):.3f}" if d else "-"
+        inner, age = (f"{d.get('p50') or float('nan'):.3f}/{d.get('p99') or float('nan'):.3f}" if d else "-"
+                      for d in (r.daemon_latency_ms, r.daemon_age_ms))
         print(f"{r.rate_hz:8g} {r.cpu['daemon']:9.1f}% {r.daemon_sys:8.1f}% {r.rss_mb['daemon']:7.1f} "
-              f"{r.cpu['nodes']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}")
+              f"{r.cpu['nodes']:11.1f}% {r.cpu['subscriber']:13.1f}%  {inner}; {age}")
         top = sorted(r.daemon_threads.items(), key=lambda kv: -kv[1])
         print(f"{'':8} daemon threads: " + ", ".join(f"{name} {pct:.1f}%" for name, pct in top if pct >= 0.05)
               + f"; loop thread woke {r.wakeups / max(1, r.expected):.2f} times per sample"
