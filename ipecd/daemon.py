@@ -367,7 +367,8 @@ class Daemon:
         return True
 
     def _publish_all(self, estimates: list[Estimate], t0: float, stamp: float) -> None:
-        """Publish what one frame (or own SYNC) completed; `t0` is when it was taken, `stamp` its bus stamp."""
+        """Publish what one frame (or own SYNC) completed; `t0` is when it was taken, `stamp` its bus stamp
+        (an own SYNC's: its send time)."""
         put_before = self.poses
         for est in estimates:
             self._publish(est)

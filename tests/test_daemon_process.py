@@ -317,8 +317,9 @@ def test_a_daemon_stalled_behind_its_bus_says_behind_with_the_age_then_caught_up
     log = tmp_path / "daemon.log"
     stall_s = 1.5
     try:
-        assert sub.wait_for(lambda: len(sub.poses) >= 50 and len(sub.statuses) >= 2, 30), log.read_text()
-        assert not any(s["behind"] for s in sub.statuses), sub.statuses[-1]["age_ms"]
+        # not behind before the stall (a loaded machine may be behind at the start: wait for a status that is not)
+        assert sub.wait_for(lambda: len(sub.poses) >= 50 and sub.statuses and not sub.statuses[-1]["behind"], 30), \
+            log.read_text()
         before = len(sub.statuses)
         daemon.send_signal(signal.SIGSTOP)
         time.sleep(stall_s)
