@@ -131,13 +131,15 @@ class NodeFirmware:
         while self._implausible and self._implausible[0][0] <= t_s + TIME_EPS_S:
             _, node, ticks = self._implausible.pop(0)
             jumps[node] = jumps.get(node, 0) + ticks
-            self._count(f"implausible_{node}")
         frames: list[tuple[str, Any]] = []
         for node, reading in zip(NODES, (sample.robot, sample.trailer, sample.joint), strict=True):
             if reading is None:
                 continue
-            msg = self._node_frame(node, reading, counter, t_s, jumps.get(node, 0))
-            if _inside(self._silent[node], t_s):
+            # a silent node's counters go on (its frame is made), but what is only in a frame it sends
+            # does not happen: the restarted bit is kept for its first answers, no fault is counted
+            silent = _inside(self._silent[node], t_s)
+            msg = self._node_frame(node, reading, counter, t_s, jumps.get(node, 0), sent=not silent)
+            if silent:
                 self._count(f"silent_{node}")
                 continue
             if self._loss.random() < getattr(self.faults.drop, node):
@@ -196,14 +198,19 @@ class NodeFirmware:
         self._flag_left[node] -= 1
         return NODE_RESTARTED
 
-    def _node_frame(self, node: str, reading: Any, counter: int, t_s: float, jump: int) -> Any:
+    def _node_frame(self, node: str, reading: Any, counter: int, t_s: float, jump: int, sent: bool) -> Any:
+        """The node's answer; `sent`: it goes on the bus (it may still be lost there), so the restarted
+        bit is taken and the faults in it are counted."""
+        if jump and sent:
+            self._count(f"implausible_{node}")
         if node == "joint":
-            status = self._flag(node)
+            status = self._flag(node) if sent else 0
             angle_raw = reading.angle_raw
             if _inside(self._joint_faults, t_s):
                 status |= JOINT_SENSOR_FAULT
                 angle_raw = self._fault_values.randrange(self.joint_modulus)  # what a sensor without magnet says
-                self._count("joint_fault_frames")
+                if sent:
+                    self._count("joint_fault_frames")
             angle_raw = (angle_raw + jump) % self.joint_modulus
             return self.codec.encode_joint(JointReading(angle_raw, status), counter)
         status = 0
@@ -214,9 +221,10 @@ class NodeFirmware:
             if frozen:
                 status |= bit
             ticks.append((self._counters[(node, wheel)].report(raw, frozen) + jump) % TICKS_MODULUS)
-        if status:
+        if status and sent:
             self._count("encoder_fault_frames")
-        status |= self._flag(node)
+        if sent:
+            status |= self._flag(node)
         return self.codec.encode_wheels(node, WheelReading(ticks[0], ticks[1], status), counter)
 
     def _garbage_frame(self, kind: str) -> Any:

@@ -69,6 +69,28 @@ def test_a_restarted_node_counts_from_zero_and_flags_its_first_answers() -> None
     assert fw.injected == {"restart_trailer": 1}
 
 
+def test_a_node_silent_while_it_reboots_flags_its_first_answers_after_the_silence() -> None:
+    """A reboot is silent for a while: the restarted bit goes in the first answers it sends, as the C
+    node (firmware_proto/ipecd_node.c) sets it only in answers it builds. It was used up unsent."""
+    fw = firmware(Faults(restarts=[Restart(node="trailer", at_s=0.02)],
+                         silent=[Silence(node="trailer", from_s=0.02, to_s=0.04)]))
+    trailer = [by_node(decoded(fw, k)).get("trailer") for k in range(8)]
+    assert [t is None for t in trailer] == [False, False, True, True, False, False, False, False]
+    sent = [t.reading for t in trailer if t is not None]
+    assert [r.left_ticks for r in sent] == [0, 100, 200, 300, 400, 500]  # 0 from the reboot at raw 200
+    assert [r.status for r in sent] == [0, 0] + [0x80] * RESTART_FLAG_FRAMES + [0]
+    assert fw.injected == {"restart_trailer": 1, "silent_trailer": 2}
+
+
+def test_faults_in_frames_a_silent_node_never_sent_are_not_counted() -> None:
+    fw = firmware(Faults(silent=[Silence(node="robot", from_s=0.0, to_s=0.05)],
+                         encoder_faults=[EncoderFault(node="robot", wheel="left", from_s=0.01, to_s=0.03)],
+                         implausible=[Implausible(node="robot", at_s=0.02, ticks=5000)]))
+    for k in range(6):
+        decoded(fw, k)
+    assert fw.injected == {"silent_robot": 5}
+
+
 def test_a_faulty_encoder_sets_its_bit_and_freezes_its_count_the_travel_meanwhile_is_lost() -> None:
     fw = firmware(Faults(encoder_faults=[EncoderFault(node="robot", wheel="left", from_s=0.01, to_s=0.03)]))
     robot = [by_node(decoded(fw, k))["robot"].reading for k in range(5)]
