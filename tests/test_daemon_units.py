@@ -52,6 +52,12 @@ def test_the_template_takes_the_interface_from_the_instance():
     u = unit("ipecd@.service")
     assert "--iface %i" in u["Service"]["ExecStart"]
     assert u["Unit"]["BindsTo"] == "sys-subsystem-net-devices-%i.device"
+    assert u["Install"]["WantedBy"] == "sys-subsystem-net-devices-%i.device"  # started when it appears
+
+
+def test_the_modules_the_units_cannot_load_are_loaded_at_boot():
+    lines = (SYSTEMD / "modules-load.d" / "ipecd.conf").read_text().splitlines()
+    assert {"can", "can_raw", "can_bcm"} <= {line.strip() for line in lines if not line.startswith("#")}
 
 
 def test_the_network_example_sets_bitrate_and_bus_off_restart():
