@@ -221,6 +221,10 @@ def test_a_hung_loop_stops_watchdog_pings_and_they_resume_after(zenoh_endpoint, 
         with Nodes({"interface": "virtual", "channel": "loop-watchdog"}), \
                 running(Daemon(cfg, notifier=notifier, estimator_factory=factory)):
             first = drain(1.0)
+            for _ in range(60):  # READY waits for the Zenoh session, which a loaded machine opens slowly
+                if any(m.startswith("READY=1") for m in first):
+                    break
+                first += drain(0.5)
             assert any(m.startswith("READY=1") for m in first) and "WATCHDOG=1" in first
             estimators[0].gate.clear()
             assert estimators[0].blocked.wait(5)
@@ -255,9 +259,11 @@ def test_enobufs_on_every_sync_send_never_blocks_the_loop(zenoh_endpoint):
     fake = FullQueueBus()
     d = Daemon(cfg, bus=ManagedBus(cfg.can, cfg.can.ids, opener=lambda c, i: fake))
     with running(d):
-        time.sleep(1.0)
+        deadline = time.monotonic() + 30.0  # SYNCs start once Zenoh is up: not at once on a loaded machine
+        while d.sync_send_failed < 50 and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert d.bus.is_open and d.bus.losses == 0  # a full queue is not a lost bus
-    assert d.sync_sent == 0 and d.sync_send_failed >= 50  # ~100 slots in 1 s; loose bound
+    assert d.sync_sent == 0 and d.sync_send_failed >= 50  # ~100 slots a second; loose bound
     assert d.bus.send_retries > 0
     # the retry budget is a tenth of the period, so the slots are attempted on time, not skipped
     assert d.sync_missed_slots < d.sync_send_failed

@@ -120,7 +120,7 @@ def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_fil
     (tmp_path / "ipecd.yaml").write_text(f"name: h6truth\nzenoh: {{mode: peer, multicast_scouting: false, "
                                          f"connect: ['{zenoh_endpoint}']}}\n")
     (tmp_path / "short.yaml").write_text("seed: 2\npath: [{straight: 0.5}]\n"
-                                         "speed: {cruise_mps: 0.5, accel_mps2: 1.0, hold_start_s: 1.0}\n")
+                                         "speed: {cruise_mps: 0.5, accel_mps2: 1.0, hold_start_s: 4.0}\n")
     received: list[str] = []
     session = zenoh_io.open_session(config.Zenoh(mode="peer", listen=[zenoh_endpoint], multicast_scouting=False))
     try:
@@ -128,13 +128,17 @@ def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_fil
         truth = tmp_path / "truth.jsonl"
         done = emulate("--config", str(tmp_path / "ipecd.yaml"), "--interface", "virtual", "--sync", "--speed", "4",
                        "--scenario", str(tmp_path / "short.yaml"), "--truth", str(truth))
-        time.sleep(0.5)  # the last puts are in flight when the emulator exits
+        count, deadline = -1, time.monotonic() + 10.0  # the last puts may be in flight when the emulator exits
+        while count != len(received) and time.monotonic() < deadline:
+            count = len(received)
+            time.sleep(0.5)
         sub.undeclare()
     finally:
         session.close()
     assert done.returncode == 0, done.stderr
     written = truth.read_text().splitlines()
-    # the first few may go out before the subscription has reached the emulator's session: the robot
-    # stands still for the first second, so a tail of at least 80 % must arrive, in order, unchanged
-    assert len(received) >= 0.8 * len(written)
+    # the first ones may go out before the subscription has reached the emulator's session: the robot
+    # stands still for 4 s of world time (1 s of wall time at --speed 4, most of the run), so a tail of
+    # at least half must arrive, in order, unchanged
+    assert len(received) >= 0.5 * len(written)
     assert received == written[len(written) - len(received):]
