@@ -16,7 +16,9 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-MAX_AGE_S = 60.0  # PoseAge: longer than any socket queue holds frames (a 4 MiB buffer, ~5 000 CAN frames)
+# PoseAge: older than a socket's queue can hold at any SYNC rate, yet far below the 1.7e9 s an age
+# comes to when a frame's stamp is on another clock (the demo's world time, a monotonic clock)
+MAX_AGE_S = 3600.0
 
 
 class StaleWatch:
@@ -75,8 +77,8 @@ class PoseAge:
     shows here, and only here. `judge()` (at each status) looks at the poses put since its last call:
     behind when their median age exceeds `behind_s`, and until it is back under half of that (so that
     a daemon hovering at the limit does not flip every second); not behind when there were none (the
-    state says why nothing came). An age outside [0, MAX_AGE_S) is not a queue but a stamp from another clock
-    (an interface that stamps nothing, a clock stepped): it is not counted."""
+    state says why nothing came). An age outside [0, MAX_AGE_S) is not a queue but a stamp from
+    another clock, or a clock stepped: it is not counted."""
 
     def __init__(self, behind_s: float, window: int = 2048) -> None:
         self.behind_s = behind_s

@@ -363,7 +363,7 @@ def test_pose_age_is_judged_behind_on_the_median_of_the_poses_since_the_last_jud
         age.add(s)
     assert age.judge() is True
     assert age.judge() is False  # nothing since: the queue is gone, or the state says why
-    for s in (-0.1, 61.0, 1.7e9):  # stamps from another clock: no age, and nothing to judge
+    for s in (-0.1, 3600.0, 1.7e9):  # stamps from another clock: no age, and nothing to judge
         age.add(s)
     assert age.judge() is False and age.as_dict()["n"] == 8
     for s in (0.03,) * 10:  # the window keeps the last 8; the judgment takes the 8 it still has
