@@ -218,7 +218,12 @@ def _check_relations(cfg: Config) -> None:
 
 def check_for_daemon(cfg: Config) -> None:
     """What only the daemon needs of a configuration. The emulator, the demo and replay read the same
-    file for its bus, IDs and geometry, on other interfaces too, and keep no SYNC schedule."""
+    file for its bus, IDs and geometry, on other interfaces too, and keep no SYNC schedule. The Zenoh
+    configuration must be one Zenoh accepts (a missing `zenoh.config_file`, an endpoint it cannot
+    parse): no retry would mend it."""
+    from ipecd import zenoh_io  # the daemon's only; zenoh_io imports this module
+
+    zenoh_io.zenoh_config(cfg.zenoh)
     if cfg.sync.timer == "kernel" and not cfg.sync.produce:
         raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false")
     if cfg.sync.timer == "kernel" and cfg.can.interface != "socketcan":

@@ -122,8 +122,9 @@ def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[floa
         sync_stamp, answers = min(candidates, key=lambda c: abs(c[0] - stamp))
         # a pose that left before its sample's last frame was estimated without it (the frame came
         # after the answer window: the responder fell behind): no latency, as in bench_live
-        if abs(sync_stamp - stamp) < 0.5 * period_s and len(answers) == 3 and arrival >= max(answers.values()):
-            run.latency_ms.append(1e3 * (arrival - max(answers.values())))
+        if abs(sync_stamp - stamp) < 0.5 * period_s and len(answers) == 3 \
+                and (last := max(answers.values())) <= arrival:
+            run.latency_ms.append(1e3 * (arrival - last))
     run.latency_ms.sort()
 
 
@@ -169,7 +170,8 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
             pid = procs["daemon"].pid
             cpu0, wake0, steal0, t0 = sum(bench_live.proc_cpu_s(pid)), bench_live.wakeups(pid), \
                 bench_timer.steal_s(), time.monotonic()
-            window = (time.time(), time.time() + window_s)
+            start = time.time()
+            window = (start, start + window_s)
             frames = read_bus(channel, window_s)
             elapsed = time.monotonic() - t0
             run.daemon_cpu = 100.0 * (sum(bench_live.proc_cpu_s(pid)) - cpu0) / elapsed

@@ -7,7 +7,6 @@ import argparse
 import yaml
 
 from ipecd import config
-from ipecd.cli import common
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -21,7 +20,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = common.daemon_config(config.load(args.file))
+    cfg = config.load(args.file, daemon=True)
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
     if args.keys:
         for path, default, unit, limits, doc in config.describe():

@@ -41,23 +41,11 @@ def add_daemon_options(parser: argparse.ArgumentParser) -> None:
 
 def load_config(args: argparse.Namespace, *, daemon: bool = False) -> config.Config:
     """The configuration file named by --config, with the command-line flags applied on top;
-    `daemon`: checked for the daemon too (`daemon_config`)."""
+    `daemon`: checked for the daemon too (config.check_for_daemon)."""
     overrides = {
         "can.channel": getattr(args, "iface", None),
         "can.interface": getattr(args, "interface", None),
         "estimator.method": getattr(args, "estimator", None),
         "name": getattr(args, "name", None),
     }
-    cfg = config.load(getattr(args, "config", None), overrides)
-    return daemon_config(cfg) if daemon else cfg
-
-
-def daemon_config(cfg: config.Config) -> config.Config:
-    """`cfg`, checked for what only the daemon needs: config.check_for_daemon, and a Zenoh
-    configuration that Zenoh accepts (a missing `zenoh.config_file`, an endpoint it cannot parse),
-    so that these stop the start instead of being retried for ever."""
-    from ipecd import zenoh_io
-
-    config.check_for_daemon(cfg)
-    zenoh_io.zenoh_config(cfg.zenoh)
-    return cfg
+    return config.load(getattr(args, "config", None), overrides, daemon=daemon)
