@@ -200,7 +200,9 @@ class ManagedBus:
         except Exception as exc:  # python-can backends raise CanError, OSError or their own: all a bus fault
             self._fault("receive", exc)
             return []
-        if frames:
+        # frames the socket queued before the link went down still come after ENETDOWN: only a frame
+        # on a link that is up again says it is back
+        if frames and self.link_down and interface_is_up(self._cfg.channel):
             self.link_down = False
         return frames
 

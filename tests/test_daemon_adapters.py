@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -273,6 +274,26 @@ def test_enetdown_keeps_the_socket_and_marks_the_link_down_until_a_frame_arrives
     assert bus.recv(0.01) is None
     assert bus.link_down and bus.is_open and not bus.working and "link down" in bus.last_error
     assert bus.recv(0.01) is not None and bus.working
+
+
+def _down_interface() -> str | None:
+    for flags in Path("/sys/class/net").glob("*/flags"):
+        if not int(flags.read_text(), 16) & 0x1:  # IFF_UP clear
+            return flags.parent.name
+    return None
+
+
+@pytest.mark.skipif(_down_interface() is None, reason="no network interface here is down")
+def test_frames_queued_before_the_link_went_down_do_not_end_the_link_down():
+    """A daemon behind its bus when the link goes down gets ENETDOWN, then the frames its socket had
+    queued before (seen in the VM under load: the status went `stale`, never `degraded`). The link
+    is a real interface of this host that is down; the bus double only replays that order."""
+    fake = FlakyBus(recv_errors=[errno.ENETDOWN])
+    bus = ManagedBus(virtual_cfg(_down_interface()), config.CanIds(), opener=lambda c, i: fake)
+    assert bus.ensure_open()
+    assert bus.recv(0.01) is None and bus.link_down
+    assert bus.recv(0.01) is not None  # a frame from before the outage, delivered after the error
+    assert bus.link_down and not bus.working
 
 
 def test_enodev_closes_the_bus_and_it_is_reopened_after_the_backoff():
