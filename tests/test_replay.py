@@ -7,6 +7,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -164,6 +165,25 @@ def test_a_reader_that_goes_away_ends_replay_quietly_with_141(tmp_path):
     proc.stdout.close()
     assert proc.wait(60) == 141
     assert proc.stderr.read() == b""
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full, a device every write to fails")
+@pytest.mark.parametrize("to_stdout", [False, True])
+def test_a_full_disk_is_the_output_fault_not_a_bad_log_record(tmp_path, to_stdout):
+    """/dev/full fails every write with ENOSPC, as a full disk does (a real fault, not a double). It
+    used to be reported as "log record after frame N: OSError(28, ...)", blaming a good log, and
+    "(the poses up to it were written)", which they were not."""
+    path = tmp_path / "straight.log"
+    straight_log(path, 3000)
+    if to_stdout:
+        with open("/dev/full", "w") as full:
+            result = subprocess.run([sys.executable, "-m", "ipecd", "replay", str(path)], stdout=full,
+                                    stderr=subprocess.PIPE, text=True, timeout=120)
+    else:
+        result = ipecd("replay", str(path), "--output", "/dev/full")
+    assert result.returncode == 2, result.stderr
+    where = "stdout" if to_stdout else "--output /dev/full"
+    assert result.stderr == f"ipecd: {where}: cannot write the poses: No space left on device\n"
 
 
 def test_replay_uses_the_log_sync_even_when_the_config_produces_sync(tmp_path):

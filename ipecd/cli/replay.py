@@ -24,6 +24,10 @@ class LogReadError(IpecdError):
     """The log cannot be opened or a record in it cannot be parsed."""
 
 
+class PoseWriteError(IpecdError):
+    """The poses cannot be written (a full disk, an output gone away): the output's fault, not the log's."""
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "replay", help="run the estimator over a recorded CAN log, one pose JSON per line",
@@ -99,12 +103,18 @@ class _Progress:
 
 
 def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None = None) -> tuple[int, int]:
-    """Feed every frame of `reader` through `pipeline`, writing pose lines to `out`: (frames, poses)."""
+    """Feed every frame of `reader` through `pipeline`, writing pose lines to `out`: (frames, poses).
+    A bad record is a LogReadError, a failed write a PoseWriteError: each says whose fault it is."""
     from ipecd.pose import dumps, estimate_message
 
     def write(estimates: list[Any]) -> int:
-        for est in estimates:
-            out.write(dumps(estimate_message(est)) + "\n")
+        try:
+            for est in estimates:
+                out.write(dumps(estimate_message(est)) + "\n")
+        except BrokenPipeError:  # the output's reader went away (`| head`): cli.main ends quietly
+            raise
+        except OSError as exc:
+            raise _write_error(out, exc) from exc
         return len(estimates)
 
     frames = poses = 0
@@ -119,14 +129,32 @@ def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None 
                 if progress is not None and poses >= next_tick:
                     next_tick = poses + 128
                     progress.tick(frames, poses)
-    except BrokenPipeError:  # the output's reader went away (`| head`): not the log's fault
+    except BrokenPipeError:
         raise
-    except (ValueError, OSError, IndexError, KeyError, candump_log.CandumpFormatError, LogReadError) as exc:
+    except (OSError, candump_log.CandumpFormatError, LogReadError) as exc:  # the reader's (writes raise the above)
         write(pipeline.flush())
-        said = str(exc) if isinstance(exc, LogReadError) else repr(exc)
+        said = str(exc) if isinstance(exc, IpecdError) else repr(exc)
         raise LogReadError(f"log record after frame {frames}: {said} (the poses up to it were written)") from exc
     poses += write(pipeline.flush())
     return frames, poses
+
+
+def _write_error(out: IO[str], exc: OSError) -> PoseWriteError:
+    name = "stdout" if out is sys.stdout else f"--output {getattr(out, 'name', '?')}"
+    return PoseWriteError(f"{name}: cannot write the poses: {exc.strerror or repr(exc)}")
+
+
+def _finish(out: IO[str]) -> None:
+    """Flush the output (and close a file): what is still buffered can fail to write as well."""
+    try:
+        if out is sys.stdout:
+            out.flush()
+        else:
+            out.close()
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        raise _write_error(out, exc) from exc
 
 
 def summary(counters: dict[str, Any], frames: int, poses: int, seconds: float) -> str:
@@ -167,10 +195,7 @@ def run(args: argparse.Namespace) -> int:
             frames, poses = replay(log.frames, pipeline, out, progress)
         finally:
             progress.done()
-            if out is not sys.stdout:
-                out.close()
-            else:
-                out.flush()
+            _finish(out)
     finally:
         log.close()
     print(summary(pipeline.counters(), frames, poses, time.monotonic() - t0), file=sys.stderr)
