@@ -203,7 +203,7 @@ class ManagedBus:
         # frames the socket queued before the link went down still come after ENETDOWN: only a frame
         # on a link that is up again says it is back
         if frames and self.link_down and interface_is_up(self._cfg.channel):
-            self.link_down = False
+            self._link_up()
         return frames
 
     @property
@@ -232,7 +232,8 @@ class ManagedBus:
                 if code not in (errno_codes.ENOBUFS, None):
                     self._fault("send", exc)
                 return False
-            self.link_down = False
+            if self.link_down:
+                self._link_up()
             return True
 
     @property
@@ -319,6 +320,12 @@ class ManagedBus:
                 bus.shutdown()
             except Exception as exc:  # closing a broken bus may fail again; nothing is left to save
                 log.debug("closing the bus: %s", exc)
+
+    def _link_up(self) -> None:
+        """The link works again: its error is over (the status's last_error is null once the bus works)."""
+        self.link_down = False
+        self.last_error = None
+        log.info("CAN %s: the link is up again", self._cfg.channel)
 
     def _fault(self, what: str, exc: BaseException) -> None:
         code = _errno_of(exc)

@@ -276,6 +276,8 @@ class Daemon:
         wait = min(MAX_WAIT_S, max(self._next_status, self._next_housekeeping) - now)
         if self._sync_start is not None:
             wait = min(wait, self._sync_start + self._sync_k * self._period_s - now)
+        elif self._own_timer and self.bus.link_down:  # no schedule while the link is down: the next probe
+            wait = min(wait, self._next_link_probe - now)
         return max(0.0, wait)
 
     def _produce_sync(self, now: float) -> None:
@@ -283,10 +285,10 @@ class Daemon:
             self._sync_start = None  # restart the schedule when the bus is back
             return
         if self.bus.link_down:  # a SYNC now and then is the probe: its success says the link is back
+            self._sync_start = None  # the schedule restarts from the probe that finds the link up
             if now < self._next_link_probe:
                 return
             self._next_link_probe = now + LINK_PROBE_S
-            self._sync_start = None
         if self._sync_start is None:
             self._sync_start, self._sync_k = now, 0
         due = self._sync_start + self._sync_k * self._period_s

@@ -384,10 +384,23 @@ def test_link_down_is_degraded_at_once_and_the_stream_resumes_by_itself(zenoh_en
             fake.down = fake.report_down = True
             assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "degraded", 3)
             assert sub.statuses[-1]["bus"]["link_down"] is True and "link down" in sub.statuses[-1]["bus"]["last_error"]
+            passes, iterate = 0, d._iterate
+
+            def counted() -> bool:
+                nonlocal passes
+                passes += 1
+                return iterate()
+
+            d._iterate = counted  # type: ignore[method-assign]
+            time.sleep(1.0)
+            # waits for the next probe (LINK_PROBE_S) or MAX_WAIT_S: ~25 passes a second; it spun until the
+            # next probe, 135 000 passes a second, a core at real-time priority under the shipped unit
+            assert passes <= 100, passes
             n = len(sub.poses)
             fake.down = False
             assert sub.wait_for(lambda: len(sub.poses) > n + 20 and sub.statuses[-1]["state"] == "ok")
             assert d.bus.opens == 1 and d.bus.losses == 0  # no reopen, no restart: the socket stayed bound
+            assert sub.statuses[-1]["bus"]["last_error"] is None  # docs/status.md: null once the bus works again
     finally:
         sub.close()
 

@@ -255,6 +255,12 @@ def last_seq(sub: Subscriber) -> int:
     return max(p["seq"] for p in sub.poses)
 
 
+def process_cpu_s(pid: int) -> float:
+    """User and system CPU time of a process so far, all its threads (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def link_down_then_up(rig: Rig, sub: Subscriber, vcan: Any) -> float:
     """Row 1: down -> degraded with link_down; up -> poses again and state ok, on the same socket.
     Returns how long the link was down, s (the wait for `degraded` is part of it)."""
@@ -262,9 +268,14 @@ def link_down_then_up(rig: Rig, sub: Subscriber, vcan: Any) -> float:
     down_at = time.monotonic()
     rig.wait("state degraded", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["link_down"])
     seq_down = last_seq(sub)
+    cpu_before = process_cpu_s(rig.procs["daemon"].pid)
     time.sleep(1.0)
+    cpu_down_s = process_cpu_s(rig.procs["daemon"].pid) - cpu_before
+    print(f"link down 1 s: daemon CPU {cpu_down_s:.2f} s")
     vcan.up()
     outage_s = time.monotonic() - down_at
+    # the loop waits for the next probe SYNC while the link is down; it spun until then (a whole core)
+    assert cpu_down_s < 0.5, f"the daemon used {cpu_down_s:.2f} s of CPU in the 1 s the link was down"
     rig.wait("poses after the link returned", lambda: last_seq(sub) > seq_down + 2 * RATE_HZ)
     rig.wait("state ok", rig.state_is("ok"))
     status = rig.last_status()
