@@ -275,6 +275,9 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
             text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror}") from exc
+        except UnicodeDecodeError as exc:  # a comment saved in Latin-1 (a degree sign) is enough
+            raise ConfigError(f"{path}: not UTF-8 text: byte {exc.start} ({exc.object[exc.start:exc.end]!r}) "
+                              f"{exc.reason}; save the file as UTF-8") from exc
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:

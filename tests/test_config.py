@@ -95,6 +95,15 @@ def test_unreadable_and_invalid_yaml(tmp_path):
         config.load(f)
 
 
+def test_a_file_that_is_not_utf8_is_a_config_error_naming_the_byte(tmp_path):
+    """A degree sign saved in Latin-1 was a UnicodeDecodeError: a traceback from check-config and the
+    start, and on SIGHUP an "internal error" (logged only at the 1st, 2nd, 4th, ...) instead of "not reloaded"."""
+    f = tmp_path / "latin1.yaml"
+    f.write_bytes("name: robot1\n# the hitch turns 90\u00b0 each way\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"latin1.yaml: not UTF-8 text: byte 33 \(b'\\xb0'\) invalid start byte"):
+        config.load(f)
+
+
 def test_overrides_apply_on_top_of_the_file(tmp_path):
     f = tmp_path / "c.yaml"
     f.write_text("can: {channel: can1}\n")
