@@ -123,6 +123,8 @@ class Daemon:
         self._next_link_attempt = 0.0
         self._saver = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ipecd-state")
         self._save_future: concurrent.futures.Future[None] | None = None
+        self.saves = self.save_failures = 0  # written by the saver's thread, read by the status
+        self.save_error: str | None = None
 
         self.latest_json: str | None = None
         self._latest_msg: dict[str, Any] | None = None
@@ -479,6 +481,8 @@ class Daemon:
             "decimated": self.decimated,
             "unpublished": self.unpublished,
             "internal_errors": self.internal_errors,
+            "state_file": {"path": None if self.state_path is None else str(self.state_path), "saves": self.saves,
+                           "save_failures": self.save_failures, "last_error": self.save_error},
             "method": self.cfg.estimator.method,
             **counters,
         }
@@ -629,7 +633,9 @@ class Daemon:
         self.estimator.set_pose(robot)
         self.resumed_from = saved
         self._latest_msg = self._saved_msg = saved
-        log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f", self.state_path, *robot)
+        self.latest_json = pose.dumps(saved)  # what `<p>/state` answers until the first pose
+        log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f (seq %s, %s)", self.state_path, *robot,
+                 saved.get("seq"), _saved_when(saved.get("stamp")))
 
     def _save_state(self, wait: bool) -> None:
         msg = self._latest_msg
@@ -638,12 +644,28 @@ class Daemon:
         if self._save_future is not None and not self._save_future.done():
             if not wait:
                 return
-            self._save_future.result()
+            concurrent.futures.wait([self._save_future])  # its failure is _saved's to report, not the shutdown's
         self._saved_msg = msg
         self._save_future = self._saver.submit(state_file.save, self.state_path, msg)
-        self._save_future.add_done_callback(_log_save_failure)
+        self._save_future.add_done_callback(self._saved)
         if wait:
             concurrent.futures.wait([self._save_future])
+
+    def _saved(self, future: concurrent.futures.Future[None]) -> None:
+        """A save finished (on the saver's thread): counted for the status, a failure logged when it changes."""
+        exc = future.exception()
+        if exc is None:
+            self.saves += 1
+            if self.save_error is not None:
+                log.info("state file %s: saved again", self.state_path)
+            self.save_error = None
+            return
+        self.save_failures += 1
+        error = f"{exc.strerror}" if isinstance(exc, OSError) and exc.strerror else repr(exc)
+        if error != self.save_error:
+            log.error("cannot save the pose to %s: %s (a restart with resume: true would start from the last "
+                      "pose saved)", self.state_path, error)
+        self.save_error = error
 
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():
@@ -682,10 +704,11 @@ class Daemon:
         log.info("stopped: %d samples, %d poses", self.pipeline.sampler.stats.samples, self.poses)
 
 
-def _log_save_failure(future: concurrent.futures.Future[None]) -> None:
-    exc = future.exception()
-    if exc is not None:
-        log.error("cannot save the pose: %s", exc)
+def _saved_when(stamp: Any) -> str:
+    """How old a saved pose is, when its stamp is on the wall clock (SocketCAN's and udp_multicast's are)."""
+    if isinstance(stamp, (int, float)) and 0.0 <= time.time() - stamp < 10 * 365 * 86400.0:
+        return f"saved {time.time() - stamp:.0f} s ago"
+    return f"stamp {stamp!r}"
 
 
 class _ZenohLink:

@@ -57,18 +57,23 @@ def save(path: Path, message: dict[str, Any]) -> None:
 def load(path: Path) -> dict[str, Any] | None:
     """The saved pose message, or None if there is no file; StateFileError if it is unusable."""
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except FileNotFoundError:
         return None
     except OSError as exc:
         raise StateFileError(f"{path}: cannot read the saved pose: {exc.strerror}") from exc
     try:
-        payload = json.loads(text)
+        # bytes: json finds the encoding, and bytes that are no text are a ValueError; so is a NaN
+        payload = json.loads(raw, parse_constant=_no_constant)
         message = payload["pose"]
         robot_pose(message)
     except (ValueError, KeyError, TypeError) as exc:
         raise StateFileError(f"{path}: not a saved ipecd pose ({exc!r})") from exc
     return message
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} in the saved pose (ipecd writes none)")
 
 
 def robot_pose(message: dict[str, Any]) -> Pose2D:

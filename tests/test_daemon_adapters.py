@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import math
 import os
 import socket
 import subprocess
@@ -98,6 +99,14 @@ def test_state_file_missing_is_none_and_corrupt_is_a_clear_error(tmp_path):
         state_file.load(bad)
     bad.write_text("{not json")
     with pytest.raises(state_file.StateFileError):
+        state_file.load(bad)
+    # not text (a torn write on a FAT card): was a UnicodeDecodeError, a traceback at the start instead
+    # of "starting at the origin"; and a NaN, which ipecd never writes
+    bad.write_bytes(json.dumps({"version": 1, "pose": MSG}).encode() + b"\xff")
+    with pytest.raises(state_file.StateFileError, match="bad.json: not a saved ipecd pose"):
+        state_file.load(bad)
+    bad.write_text(json.dumps({"version": 1, "pose": {**MSG, "phi": math.nan}}))
+    with pytest.raises(state_file.StateFileError, match="NaN in the saved pose"):
         state_file.load(bad)
 
 

@@ -170,6 +170,53 @@ def test_state_is_saved_on_stop_and_resumed(zenoh_endpoint, tmp_path):
             time.sleep(0.02)
     assert second.resumed_from == saved
     assert json.loads(second.latest_json)["robot"]["x"] > saved["robot"]["x"]
+    third = Daemon(cfg)
+    third._resume()  # before its first pose, `<p>/state` answers the resumed one (it said "no pose yet")
+    assert json.loads(third.latest_json) == state_file.load(path)
+
+
+def test_saves_that_fail_are_in_the_status_and_the_daemon_still_stops_cleanly(zenoh_endpoint, tmp_path):
+    """A state file under a regular file cannot be written (its directory cannot be made: EEXIST, for real). The failure
+    was only an error line in the log, with no path; the status now counts it."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    cfg = make_cfg("loop-save-fails", zenoh_endpoint, state_file=str(blocker / "pose.json"), state_save_interval_s=0.1)
+    d = Daemon(cfg)
+    returned: list[int] = []
+    thread = threading.Thread(target=lambda: returned.append(d.run()))
+    with Nodes({"interface": "virtual", "channel": "loop-save-fails"}):
+        thread.start()
+        try:
+            deadline = time.monotonic() + 10
+            while d.save_failures < 2 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            saving = d.status()["state_file"]
+        finally:
+            d.stop()
+            thread.join(10)
+    assert returned == [0]
+    assert saving["path"] == str(blocker / "pose.json") and saving["saves"] == 0
+    assert saving["save_failures"] >= 2 and saving["last_error"] == "File exists"  # the mkdir of its directory
+
+
+def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(zenoh_endpoint, tmp_path):
+    """The shutdown waits for a save still running, then saves the last pose. A save that then failed
+    re-raised out of the shutdown: exit 1, no final status, Zenoh and the bus left open. The slow,
+    failing save (an SD card filling up) is a job of this test on the daemon's own saver: its timing
+    cannot be produced otherwise."""
+    path = tmp_path / "pose.json"
+    d = Daemon(make_cfg("loop-save-inflight", zenoh_endpoint, state_file=str(path)))
+
+    def slow_failing_save() -> None:
+        time.sleep(0.3)
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    d._save_future = d._saver.submit(slow_failing_save)
+    d._save_future.add_done_callback(d._saved)
+    d._latest_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 1.0, "y": 2.0, "theta": 0.5}}
+    d._save_state(wait=True)
+    assert (d.save_failures, d.saves, d.save_error) == (1, 1, None)  # the failure counted, the next save written
+    assert state_file.load(path) == d._latest_msg
 
 
 class GatedEstimator:
