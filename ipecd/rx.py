@@ -132,8 +132,11 @@ class SocketReader:
             return parse_can_frame(raw, stamp)
         try:
             m = self._unpack(raw)
-            return _new(Frame, (stamp, m["arbitration_id"], m["data"], m["is_extended_id"], m["is_remote_frame"],
-                                m["is_error_frame"], m["is_fd"]))
+            ident, data = m["arbitration_id"], m["data"]
+            if type(ident) is not int or not 0 <= ident <= CAN_EFF_MASK or type(data) is not bytes or len(data) > 64:
+                raise ValueError(f"arbitration_id {ident!r}, data {type(data).__name__} of {len(data)}")
+            return _new(Frame, (stamp, ident, data, bool(m["is_extended_id"]), bool(m["is_remote_frame"]),
+                                bool(m["is_error_frame"]), bool(m["is_fd"])))
         except Exception as exc:  # msgpack raises several types; none of them is a CAN frame
             self.undecodable += 1
             if self.undecodable & (self.undecodable - 1) == 0:

@@ -13,8 +13,10 @@ import time
 from typing import Any
 
 import can
+import msgpack
 import pytest
 from can.interfaces.socketcan.socketcan import build_can_frame
+from can.interfaces.udp_multicast.utils import pack_message
 
 from ipecd import config
 from ipecd.bus import ManagedBus
@@ -101,13 +103,19 @@ def test_a_datagram_that_is_no_frame_is_counted_and_skipped(udp_multicast_channe
             raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             raw.sendto(b"\xc1not msgpack", (udp.channel, udp.port))
             raw.sendto(b"\x93\x01\x02\x03", (udp.channel, udp.port))  # msgpack, but a list, not a frame
+            # a frame's map with values no frame has: an identifier of None was a Frame, and its key in the
+            # pipeline's counts then made every status fail (TypeError) for the rest of the run
+            good = msgpack.unpackb(pack_message(FRAMES[0]))
+            for wrong in ({"arbitration_id": None}, {"arbitration_id": "0x181"}, {"arbitration_id": -1},
+                          {"arbitration_id": 1 << 29}, {"data": "ab"}, {"data": bytes(65)}):
+                raw.sendto(msgpack.packb({**good, **wrong}), (udp.channel, udp.port))
         tx.send(FRAMES[0])
         got = []
         deadline = time.monotonic() + 2.0
         while not got and time.monotonic() < deadline:
             got = managed.recv_batch(0.5, 10)
         assert [f.arbitration_id for f in got] == [0x181]
-        assert managed.undecodable == 2
+        assert managed.undecodable == 8
         assert managed.working  # garbage on the bus is not a bus fault
     finally:
         managed.close()
