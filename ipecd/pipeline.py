@@ -43,6 +43,9 @@ CAN_ERR_CRTL_WARNING = 0x04 | 0x08
 CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
 _OWN_SYNC_MEMORY = 100  # own SYNCs echoed back this late (in SYNCs) are still known; < 128
+# identifiers counted one by one (the protocol's own always): a bus with thousands (J1939, a fuzzer)
+# must not grow the status, its JSON and the loop's time with them; the frames of the rest are counted together
+MAX_COUNTED_IDS = 64
 EXTENDED_KEY = 1 << 31  # frames_by_id: a 29-bit identifier is counted apart from the 11-bit one it resembles
 
 
@@ -139,6 +142,8 @@ class Pipeline:
         self.corrections = CorrectionStats()
         # per-frame counts in plain dicts: a Counter's `+=` costs three times `d[k] = d.get(k, 0) + 1`
         self.frames_by_id: dict[int, int] = {}
+        self.frames_of_other_ids = 0  # beyond MAX_COUNTED_IDS identifiers
+        self._protocol_ids: frozenset[int] = codec.ids
         self.decode_errors: Counter[str] = Counter()
         self.empty_samples = 0
         self.nonfinite_estimates = 0
@@ -165,7 +170,13 @@ class Pipeline:
         by_id, ident = self.frames_by_id, msg.arbitration_id
         if msg.is_extended_id:
             ident |= EXTENDED_KEY
-        by_id[ident] = by_id.get(ident, 0) + 1
+        count = by_id.get(ident)
+        if count is not None:
+            by_id[ident] = count + 1
+        elif len(by_id) < MAX_COUNTED_IDS or ident in self._protocol_ids:
+            by_id[ident] = 1
+        else:
+            self.frames_of_other_ids += 1
         try:
             frame = self._decode(msg)
         except ProtocolError as exc:
@@ -222,6 +233,7 @@ class Pipeline:
                              "incomplete": st.incomplete[node]} for node in NODES},
             "sampler": st.as_dict(),
             "frames_by_id": {frame_id_name(k): v for k, v in sorted(self.frames_by_id.items())},
+            "frames_of_other_ids": self.frames_of_other_ids,
             "decode_errors": dict(sorted(self.decode_errors.items())),
             "bus": self.bus_state.as_dict(),
             "estimator": plain_stats(getattr(self.estimator, "stats", None)),

@@ -263,3 +263,20 @@ def test_a_29_bit_frame_is_counted_apart_from_the_11_bit_id_it_resembles() -> No
     c = p.counters()
     assert c["frames_by_id"] == {"0x181": 1, "0x00000181": 1, "0x1ABCDE00": 1}
     assert c["decode_errors"] == {"extended": 2}
+
+
+def test_a_bus_with_thousands_of_identifiers_keeps_the_counts_bounded_and_the_protocol_s_own() -> None:
+    """Interfaces without kernel filters (all but socketcan) hand the daemon every frame on the bus: one
+    key per identifier grew the status without bound (200 000 keys, 3.4 MB of JSON, a second per
+    status in the loop). The protocol's identifiers are counted one by one even when they come last."""
+    p = pipeline()
+    for ident in range(0x1000000, 0x1000000 + 5000):
+        p.on_frame(can.Message(arbitration_id=ident, data=bytes(8), is_extended_id=True, timestamp=1.0))
+    for msg, stamp in frames(10):
+        p.on_frame(msg, stamp)
+    c = p.counters()
+    assert len(c["frames_by_id"]) == 64 + 4
+    assert {k: c["frames_by_id"][k] for k in ("0x080", "0x181", "0x182", "0x183")} == \
+        {"0x080": 10, "0x181": 10, "0x182": 10, "0x183": 10}
+    assert c["frames_of_other_ids"] == 5000 - 64
+    assert sum(c["frames_by_id"].values()) + c["frames_of_other_ids"] == 5000 + 40
