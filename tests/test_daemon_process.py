@@ -108,6 +108,7 @@ def test_notify_ready_watchdog_sighup_reload_then_sigterm_saves_state_and_exits_
             proc.send_signal(signal.SIGHUP)
             log = tmp_path / "daemon.log"
             assert sub.wait_for(lambda: "SIGHUP: applied publish.rate_hz=10.0" in log.read_text(), 10)
+            assert sub.wait_for(lambda: sum("decimation" in p for p in sub.poses) >= 3, 10)
             t0 = time.monotonic()
             proc.send_signal(signal.SIGTERM)
             rc = proc.wait(10)
@@ -125,6 +126,11 @@ def test_notify_ready_watchdog_sighup_reload_then_sigterm_saves_state_and_exits_
     assert sub.wait_for(lambda: sub.statuses and sub.statuses[-1].get("final") is True, 2)
     seqs = [p["seq"] for p in sub.poses]
     assert seqs == sorted(set(seqs))  # in order, each once
+    assert all("decimation" not in p for p in sub.poses[:undecimated])
+    decimated = [p for p in sub.poses[undecimated:] if "decimation" in p]  # the poses after the SIGHUP's
+    every = round(RATE_HZ / 10.0)  # one sample in `every` makes 10 Hz
+    assert len(decimated) >= 3 and {p["decimation"] for p in decimated} == {every}
+    assert all(b["seq"] - a["seq"] >= every for a, b in zip(decimated, decimated[1:], strict=False))
     seqs = seqs[:undecimated]  # before SIGHUP, every sample; Zenoh DROP may shed a few on a loaded host
     assert len(seqs) >= 0.8 * (seqs[-1] - seqs[0] + 1)
 

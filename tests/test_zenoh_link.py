@@ -232,6 +232,10 @@ def test_seq_watch():
     assert [watch.notice(s) for s in (5, 6, 9, 10, 2, None)] == [
         None, None, "# gap: 2 missing (seq 7..8)", None, "# seq went back from 10 to 2 (daemon restarted?)", None]
     assert watch.missing == 2
+    decimated = SeqWatch()  # publish.rate_hz: one sample in 10, and sample 40 lost
+    assert [decimated.notice(s, 10) for s in (10, 20, 30, 41, 51)] == [
+        None, None, None, "# gap: 1 missing (seq 40..40)", None]
+    assert decimated.missing == 1
 
 
 def test_echo_ctrl_c_ends_cleanly_with_no_daemon_around():

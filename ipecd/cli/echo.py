@@ -60,21 +60,24 @@ def format_pose(msg: dict[str, Any]) -> str:
 
 
 class SeqWatch:
-    """Notices for a stream whose `seq` should grow by one: gaps, and going back (a restart)."""
+    """Notices for a stream whose `seq` should grow by one (by `decimation`, where the daemon publishes
+    one sample in N): gaps, and going back (a restart)."""
 
     def __init__(self) -> None:
         self.last: int | None = None
         self.missing = 0
 
-    def notice(self, seq: Any) -> str | None:
+    def notice(self, seq: Any, step: Any = 1) -> str | None:
         if not isinstance(seq, int) or isinstance(seq, bool):
             return None
+        if not isinstance(step, int) or isinstance(step, bool) or step < 1:
+            step = 1
         last, self.last = self.last, seq
-        if last is None or seq == last + 1:
+        if last is None or last < seq <= last + step:
             return None
-        if seq > last + 1:
-            self.missing += seq - last - 1
-            return f"# gap: {seq - last - 1} missing (seq {last + 1}..{seq - 1})"
+        if seq > last + step:
+            self.missing += seq - last - step
+            return f"# gap: {seq - last - step} missing (seq {last + step}..{seq - 1})"
         return f"# seq went back from {last} to {seq} (daemon restarted?)"
 
 
@@ -125,7 +128,7 @@ def _print_loop(args: argparse.Namespace, prefix: str, events: queue.Queue[tuple
             print(f"# daemon {prefix} {'alive' if value else 'gone'}", file=sys.stderr, flush=True)
             continue
         msg = json.loads(value)
-        notice = seq.notice(msg.get("seq")) if args.key != "status" else None
+        notice = seq.notice(msg.get("seq"), msg.get("decimation", 1)) if args.key != "status" else None
         if notice:
             print(notice, file=sys.stderr, flush=True)
         if args.json or args.key == "status":
