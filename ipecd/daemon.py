@@ -114,7 +114,7 @@ class Daemon:
         self._reload_requested = False
         # set_pose requests from Zenoh threads: deque.append and popleft are atomic, and an empty deque
         # is one truth test for the loop (a Queue takes a lock and raises Empty on every look)
-        self._requests: deque[tuple[Pose2D, queue.Queue[str | Exception]]] = deque()
+        self._requests: deque[tuple[Pose2D, queue.Queue[str | Exception], threading.Lock]] = deque()
         self._link: Any = None
         self._link_error: str | None = None
         self._link_thread: threading.Thread | None = None
@@ -200,11 +200,18 @@ class Daemon:
     def set_pose(self, request: Mapping[str, float]) -> str:
         """The `<p>/set_pose` handler, called on a Zenoh thread: the loop applies it and answers."""
         reply: queue.Queue[str | Exception] = queue.Queue(maxsize=1)
-        self._requests.append((Pose2D(request["x"], request["y"], request["theta"]), reply))
+        claim = threading.Lock()  # taken by the loop to apply it, or by this thread to give up: never both
+        self._requests.append((Pose2D(request["x"], request["y"], request["theta"]), reply, claim))
         try:
             answer = reply.get(timeout=SET_POSE_WAIT_S)
         except queue.Empty:
-            raise ValueError(f"the daemon did not apply set_pose within {SET_POSE_WAIT_S:g} s") from None
+            if claim.acquire(blocking=False):
+                raise ValueError(f"the daemon did not apply set_pose within {SET_POSE_WAIT_S:g} s; "
+                                 "it will not be applied") from None
+            try:  # the loop took it just now: its answer is coming, unless the loop failed in between
+                answer = reply.get(timeout=SET_POSE_WAIT_S)
+            except queue.Empty:
+                raise ValueError("the daemon took set_pose but did not answer") from None
         if isinstance(answer, Exception):
             raise ValueError(f"set_pose failed: {answer}") from answer
         return answer
@@ -402,7 +409,9 @@ class Daemon:
 
     def _serve_requests(self) -> None:
         while self._requests:  # only this thread takes from it: non-empty here means popleft succeeds
-            new_pose, reply = self._requests.popleft()
+            new_pose, reply, claim = self._requests.popleft()
+            if not claim.acquire(blocking=False):
+                continue  # the querier was told it timed out: applying it now would contradict that
             try:
                 reply.put(self._apply_set_pose(new_pose))
             except (ValueError, IpecdError) as exc:

@@ -93,6 +93,16 @@ def test_bad_set_pose_is_refused_with_a_reason(zenoh_endpoint):
         sub.close()
 
 
+def test_a_set_pose_that_timed_out_is_not_applied_later(zenoh_endpoint):
+    """The querier is told "did not apply within 2 s": the loop, when it comes to the request, must not
+    apply it then (it did, so an operator who gave up or sent another got the pose he was told was not set)."""
+    d = Daemon(make_cfg("loop-late-pose", zenoh_endpoint))  # no loop runs: nothing takes the request in time
+    with pytest.raises(ValueError, match="did not apply set_pose within 2 s; it will not be applied"):
+        d.set_pose({"x": 5.0, "y": 0.0, "theta": 0.0})
+    d._serve_requests()
+    assert d.latest_json is None and not d._requests
+
+
 def test_a_silent_node_makes_the_status_stale_and_poses_are_marked(zenoh_endpoint):
     cfg = make_cfg("loop-stale", zenoh_endpoint)
     sub = Subscriber(zenoh_endpoint)
