@@ -624,6 +624,8 @@ class Daemon:
             return
         self.cfg = hot_reload.apply(self.cfg, safe)
         self._configure_runtime(self.cfg)
+        # a shorter interval counts from now, not after the old one has run out (up to an hour)
+        self._next_save = min(self._next_save, time.monotonic() + self.cfg.state_save_interval_s)
         log.info("SIGHUP: applied %s", ", ".join(f"{k}={v!r}" for k, v in safe.items()))
 
     def _resume(self) -> None:

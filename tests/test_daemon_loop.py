@@ -141,6 +141,16 @@ def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint,
         sub.close()
 
 
+def test_a_shorter_save_interval_reloaded_counts_from_the_reload(zenoh_endpoint, tmp_path):
+    """state_save_interval_s 3600 -> 1 by SIGHUP: the next save came an hour later, at the old time."""
+    old = make_cfg("loop-reload-save", zenoh_endpoint, state_file=str(tmp_path / "p.json"), state_save_interval_s=3600)
+    new = make_cfg("loop-reload-save", zenoh_endpoint, state_file=str(tmp_path / "p.json"), state_save_interval_s=1)
+    d = Daemon(old, reload=lambda: new)
+    d._next_save = time.monotonic() + 3600
+    d._reload()
+    assert d.cfg.state_save_interval_s == 1 and d._next_save <= time.monotonic() + 1.0
+
+
 def test_bus_missing_at_start_is_waiting_then_works_when_it_appears(zenoh_endpoint):
     # the opener fails like a missing socketcan interface until `present` is set: this kernel has no CAN
     present = threading.Event()
