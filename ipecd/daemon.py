@@ -588,18 +588,26 @@ class Daemon:
     def _open_link(self) -> None:
         try:
             link = self._link_factory(self.cfg)
+        except IpecdError as exc:
+            self._link_failed(exc)
+            return
+        try:
             link.serve_state(lambda: self.latest_json)
             link.serve_set_pose(self.set_pose)
-        except IpecdError as exc:
-            if self._link_error != str(exc):
-                log.warning("%s; retrying every %.0f s, estimating meanwhile", exc, ZENOH_RETRY_S)
-            self._link_error = str(exc)
+        except IpecdError as exc:  # the session is open: closed here, or every retry would leave one more
+            link.close()
+            self._link_failed(exc)
             return
         self._link_error = None
         if self._stop.is_set():
             link.close()
             return
         self._link = link
+
+    def _link_failed(self, exc: IpecdError) -> None:
+        if self._link_error != str(exc):
+            log.warning("%s; retrying every %.0f s, estimating meanwhile", exc, ZENOH_RETRY_S)
+        self._link_error = str(exc)
 
     # --- configuration, state, signals -------------------------------------------------------------
 

@@ -151,6 +151,26 @@ def test_a_shorter_save_interval_reloaded_counts_from_the_reload(zenoh_endpoint,
     assert d.cfg.state_save_interval_s == 1 and d._next_save <= time.monotonic() + 1.0
 
 
+def test_a_link_whose_queryables_cannot_be_declared_is_closed_before_the_retry(zenoh_endpoint):
+    """The session opened but declaring `state` failed: that session was left open, one more per retry
+    (every 2 s). A stand-in link: a declaration failing on an open session cannot be produced on purpose."""
+    from ipecd.zenoh_io import ZenohUnavailable
+
+    class HalfOpenLink:
+        closed = 0
+
+        def serve_state(self, latest):
+            raise ZenohUnavailable("Zenoh: cannot declare the state queryable: session closing")
+
+        def close(self):
+            HalfOpenLink.closed += 1
+
+    d = Daemon(make_cfg("loop-half-open", zenoh_endpoint), link_factory=lambda cfg: HalfOpenLink())
+    d._open_link()
+    d._open_link()
+    assert HalfOpenLink.closed == 2 and d._link is None and "state queryable" in d._link_error
+
+
 def test_bus_missing_at_start_is_waiting_then_works_when_it_appears(zenoh_endpoint):
     # the opener fails like a missing socketcan interface until `present` is set: this kernel has no CAN
     present = threading.Event()
