@@ -186,6 +186,20 @@ def test_a_full_disk_is_the_output_fault_not_a_bad_log_record(tmp_path, to_stdou
     assert result.stderr == f"ipecd: {where}: cannot write the poses: No space left on device\n"
 
 
+def test_a_frame_stamped_nan_is_a_clear_error_not_a_traceback(tmp_path):
+    """python-can's CSV reader takes "nan" for a time stamp; a SYNC stamped so made a pose whose stamp
+    the JSON writer refuses (ValueError)."""
+    path = tmp_path / "straight.csv"
+    straight_log(path, 50)
+    lines = path.read_text().splitlines()
+    lines[1 + 4 * 20] = "nan" + lines[1 + 4 * 20][lines[1 + 4 * 20].index(","):]  # sample 20's SYNC
+    path.write_text("\n".join(lines) + "\n")
+    result = ipecd("replay", str(path), "--estimator", "dead-reckoning")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert "straight.csv: frame 81 has the time stamp nan" in result.stderr
+    assert [json.loads(line)["seq"] for line in result.stdout.splitlines()] == list(range(20))
+
+
 def test_replay_uses_the_log_sync_even_when_the_config_produces_sync(tmp_path):
     path = tmp_path / "s.log"
     straight_log(path, 50)

@@ -8,6 +8,7 @@ open the samples whatever `sync.produce` says (a recording holds the SYNCs whoev
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -72,10 +73,18 @@ class Log:
 
 
 def _records(reader: Any, path: str) -> Any:
-    """The reader's frames; what its parser raises on a bad record, as a LogReadError. (Only the
-    reader's own errors arrive here: the consumer's never enter the generator.)"""
+    """The reader's frames; what its parser raises on a bad record, as a LogReadError, and so is a
+    time stamp that is no finite number (python-can's text readers take "nan"). (Only the reader's
+    own errors arrive here: the consumer's never enter the generator.)"""
+    frames = 0
     try:
-        yield from reader
+        for msg in reader:
+            if not math.isfinite(msg.timestamp):
+                raise LogReadError(f"{path}: frame {frames + 1} has the time stamp {msg.timestamp!r}")
+            frames += 1
+            yield msg
+    except LogReadError:
+        raise
     except Exception as exc:
         raise LogReadError(f"{path}: {exc!r}") from exc
 
