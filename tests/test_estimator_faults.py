@@ -55,14 +55,44 @@ def test_counts_from_anywhere_and_through_the_2_24_wrap_give_identical_poses(squ
         assert [e.robot for e, _ in a] == [e.robot for e, _ in b]
 
 
-@pytest.mark.parametrize("method", ["dead-reckoning", "ipec"])
+def pose_gap(a, b):
+    """(position m, heading rad) between two estimates' robot poses."""
+    return math.hypot(a.robot.x - b.robot.x, a.robot.y - b.robot.y), abs(a.robot.theta - b.robot.theta)
+
+
+@pytest.mark.parametrize("method", ["dead-reckoning", "ipec-1994", "ipec"])
 def test_lost_robot_frames_lose_no_distance(square, method):
     samples, truth = split(square)
     lossy = [s._replace(robot=None) if s.seq % 7 == 3 else s for s in samples]
-    _, _, clean = drive(method, samples, truth)
-    est, _, lost = drive(method, lossy, truth)
+    _, clean_pairs, clean = drive(method, samples, truth)
+    est, pairs, lost = drive(method, lossy, truth)
     assert est.stats.deferred_samples == sum(1 for s in samples if s.seq % 7 == 3)
     assert abs(lost.distance_m - clean.distance_m) < 0.01
+    # the deferred samples' motion arrives with the next ones: the end is where the clean run ends
+    # (ipec-1994 0.07 cm / 0.017 deg; when its trailer advanced alone and was compared with a robot a
+    # sample behind, 0.9 cm / 0.20 deg)
+    dist, dth = pose_gap(pairs[-1][0], clean_pairs[-1][0])
+    assert dist < 0.003 and dth < math.radians(0.05)
+
+
+@pytest.mark.parametrize("node", ["robot", "trailer"])
+@pytest.mark.parametrize(("at", "max_m", "max_deg"), [(1000, 0.01, 0.2), (600, 0.12, 1.0)], ids=["straight", "corner"])
+def test_ipec_1994_corrects_nothing_against_a_vehicle_that_did_not_advance(square, node, at, max_m, max_deg):
+    # one node silent for a second. The other's dead reckoning must not be pulled to a psi computed from
+    # a pose that stopped: the lagging one catches up with its next delta, and only then is psi compared.
+    # Before, a silent robot on the straight ended 221 cm / 41 deg from the clean run, in the corner
+    # 113 cm / 14 deg; a silent trailer 7.1 cm / 1.0 deg and 80 cm / 7.0 deg. Now: 0.13 cm / 0.04 deg,
+    # 9.2 cm / 0.70 deg (the corner's second is then integrated as one arc), 0.11 cm, 9.0 cm / 0.65 deg.
+    samples, truth = split(square)
+    lossy = [s._replace(**{node: None}) if at <= s.seq < at + 100 else s for s in samples]
+    _, clean_pairs, _ = drive("ipec-1994", samples, truth)
+    est, pairs, _ = drive("ipec-1994", lossy, truth)
+    assert est.stats.deferred_samples == (100 if node == "robot" else 0)
+    if node == "robot":  # a deferred sample repeats the last estimate: neither vehicle moved
+        assert all(pairs[k][0].robot == pairs[at - 1][0].robot and pairs[k][0].trailer == pairs[at - 1][0].trailer
+                   for k in range(at, at + 100))
+    dist, dth = pose_gap(pairs[-1][0], clean_pairs[-1][0])
+    assert dist < max_m and dth < math.radians(max_deg)
 
 
 def test_ipec_through_lost_trailer_and_joint_frames(square):
@@ -107,11 +137,13 @@ def test_restart_rebaselines_without_a_jump(square):
                          (s.robot.right_ticks - base_r - 41) % TICKS_MODULUS, NODE_RESTARTED)
         return s._replace(robot=r)
 
-    for method in ("dead-reckoning", "ipec"):
+    # one sample of the robot's motion, ~5 mm, is lost; ipec-1994's trailer did not lose it, and the
+    # 5 mm between the two dead-reckoned positions turns psi in the corners after it: 4.2 cm at the end
+    for method, bound_m in (("dead-reckoning", 0.01), ("ipec-1994", 0.05), ("ipec", 0.01)):
         _, _, clean = drive(method, samples, truth)
         est, _, err = drive(method, [restarted(s) for s in samples], truth)
         assert est.stats.restarts == 1
-        assert abs(err.distance_m - clean.distance_m) < 0.01  # one sample of motion, ~5 mm, is lost
+        assert abs(err.distance_m - clean.distance_m) < bound_m
 
 
 def test_implausible_jump_is_rejected_and_costs_nothing_more(square):
@@ -123,7 +155,7 @@ def test_implausible_jump_is_rejected_and_costs_nothing_more(square):
             return s
         return s._replace(robot=s.robot._replace(left_ticks=(s.robot.left_ticks + 200_000) % TICKS_MODULUS))
 
-    for method in ("dead-reckoning", "ipec"):
+    for method in ("dead-reckoning", "ipec-1994", "ipec"):
         _, _, clean = drive(method, samples, truth)
         est, _, err = drive(method, [corrupt(s) for s in samples], truth)
         assert est.stats.rejected_deltas == 2  # the jump, and the jump back to the true count

@@ -13,6 +13,9 @@ b*|correction|/2 less far than dead-reckoned; `composite=True` moves it back by 
 (docs/estimator.md has the measured effect; systematic heading errors trigger it too, wrongly.)
 
 The link length is not enforced (the paper does not use it): the trailer keeps its own position.
+A sample without the robot reading advances nothing (the next deltas of both vehicles cover it); a
+sample in which either vehicle did not advance (frame lost, neither wheel trusted) corrects nothing:
+psi would compare poses of different times.
 """
 
 from __future__ import annotations
@@ -55,20 +58,20 @@ class Ipec1994(EstimatorBase):
                 self._place_trailer(phi)
                 self._placed = True
         if sample.robot is None:
+            # deferred: nothing advances, not even the trailer (its next delta covers this sample too)
             self.stats.deferred_samples += 1
-        else:
-            ds, dth = self._wheels(self._robot_odo.update(sample.robot, t), self._b_r)
-            if ds != 0.0:
-                self._dir_r = math.copysign(1.0, ds)
-            self._xr, self._yr, self._thr = integrate_arc(self._xr, self._yr, self._thr, ds, dth)
-        if sample.trailer is not None:
-            ds, dth = self._wheels(self._trailer_odo.update(sample.trailer, t), self._b_t)
-            if ds != 0.0:
-                self._dir_t = math.copysign(1.0, ds)
-            self._xt, self._yt, self._tht = integrate_arc(self._xt, self._yt, self._tht, ds, dth)
+            return self._output(sample, phi)
+        move_r = _wheels(self._robot_odo.update(sample.robot, t), self._b_r)
+        if move_r is not None:
+            self._xr, self._yr, self._thr, self._dir_r = _advance(self._xr, self._yr, self._thr, self._dir_r, move_r)
+        move_t = None if sample.trailer is None else _wheels(self._trailer_odo.update(sample.trailer, t), self._b_t)
+        if move_t is not None:
+            self._xt, self._yt, self._tht, self._dir_t = _advance(self._xt, self._yt, self._tht, self._dir_t, move_t)
 
         corr_r = corr_t = 0.0
-        if phi is not None:
+        if phi is not None and move_r is not None and move_t is not None:
+            # psi compares the two dead-reckoned positions: only when both are up to date with this sample
+            # (a vehicle whose reading is missing or whose wheels are both untrusted lags behind the other)
             psi = math.atan2(self._yr - self._d * math.sin(self._thr) - self._yt,
                              self._xr - self._d * math.cos(self._thr) - self._xt)
             lsb = self.joint_lsb_rad
@@ -80,19 +83,12 @@ class Ipec1994(EstimatorBase):
             if abs(err_t) > lsb:
                 corr_t = -err_t
                 self._correct_trailer(err_t)
+        return self._output(sample, phi, corr_r, corr_t)
+
+    def _output(self, sample: Sample, phi: float | None, corr_r: float = 0.0, corr_t: float = 0.0) -> Estimate:
         robot = Pose2D(self._xr, self._yr, wrap_angle(self._thr))
         trailer = Pose2D(self._xt, self._yt, wrap_angle(self._tht))
         return self._estimate(sample, robot, trailer, phi, corr_r, corr_t)
-
-    def _wheels(self, deltas: tuple[float | None, float | None], wheelbase_m: float) -> tuple[float, float]:
-        dl, dr = deltas
-        if dl is None:
-            dl = dr
-        elif dr is None:
-            dr = dl
-        if dl is None or dr is None:
-            return 0.0, 0.0
-        return 0.5 * (dl + dr), (dr - dl) / wheelbase_m
 
     def _correct_robot(self, err: float) -> None:
         self.stats.corrections += 1
@@ -109,3 +105,24 @@ class Ipec1994(EstimatorBase):
             back = -self._dir_t * 0.5 * self._b_t * abs(err)
             self._xt += back * math.cos(self._tht)
             self._yt += back * math.sin(self._tht)
+
+
+def _wheels(deltas: tuple[float | None, float | None], wheelbase_m: float) -> tuple[float, float] | None:
+    """(ds, dtheta) of a vehicle's centre; a wheel not trusted is assumed to have moved like the other
+    one (straight motion); None when neither is."""
+    dl, dr = deltas
+    if dl is None:
+        dl = dr
+    elif dr is None:
+        dr = dl
+    if dl is None or dr is None:
+        return None
+    return 0.5 * (dl + dr), (dr - dl) / wheelbase_m
+
+
+def _advance(x: float, y: float, theta: float, direction: float, move: tuple[float, float]
+             ) -> tuple[float, float, float, float]:
+    """A vehicle's pose after (ds, dtheta), and the sign of its latest motion."""
+    ds, dth = move
+    x, y, theta = integrate_arc(x, y, theta, ds, dth)
+    return x, y, theta, (math.copysign(1.0, ds) if ds != 0.0 else direction)
