@@ -17,7 +17,9 @@ from ipecd.core.types import (
     NODE_RESTARTED,
     TICKS_MODULUS,
     WHEEL_LEFT_FAULT,
+    WHEEL_RIGHT_FAULT,
     JointReading,
+    Pose2D,
     Sample,
     WheelReading,
 )
@@ -197,3 +199,53 @@ def test_implausible_hitch_angle_jump_is_not_used(square):
     est, pairs, err = drive("ipec", corrupt, truth)
     assert est.stats.rejected_joint == 1 and math.isnan(pairs[900][0].phi)
     assert err.distance_m < 0.02
+
+
+def both_wheels_faulted(s: Sample, start: int, stop: int, bits: int = WHEEL_LEFT_FAULT | WHEEL_RIGHT_FAULT) -> Sample:
+    return s._replace(robot=s.robot._replace(status=bits)) if start <= s.seq < stop else s
+
+
+def test_ipec_through_both_robot_wheels_faulted_in_a_corner(square):
+    # 4 s with neither robot wheel trusted, over the first corner (|phi| up to 1.04 rad): ds comes from
+    # the trailer's wheels through the link, solved with the kinematic heading. Without the d w sin(phi)
+    # term the end was 92.7 cm / 26.7 deg off; now 0.35 cm / 0.06 deg, as without the fault (0.38 cm)
+    samples, truth = split(square)
+    est, _, err = drive("ipec", [both_wheels_faulted(s, 500, 900) for s in samples], truth)
+    assert est.stats.wheel_faults == 2
+    assert err.distance_m < 0.01 and abs(err.dtheta_rad) < math.radians(0.15)
+
+
+def trailer_only_run(cfg, joint_raw: int, steps: int = 10, counts: int = 100):
+    """The robot's wheels faulted, the hitch held at `joint_raw`, the trailer's wheels each `counts` a sample."""
+    est = make_estimator(cfg, "ipec", start=Pose2D(0.0, 0.0, 0.0))
+    fault = WHEEL_LEFT_FAULT | WHEEL_RIGHT_FAULT
+    out = [est.step(Sample(k, 0.01 * k, WheelReading(0, 0, fault), WheelReading(counts * k, counts * k),
+                           JointReading(joint_raw))) for k in range(steps + 1)]
+    return est, out
+
+
+def test_ipec_distance_from_the_trailer_wheels_at_a_hitch_angle_beyond_a_right_angle():
+    # phi about 100 deg, d 0.3, L 0.5: cos(phi) -0.17. v_t = v cos(phi) + d w sin(phi) with
+    # w = v sin(phi)/(L + d cos(phi)) (phi held): ds = t (L + d c) / (L c + d), by hand, and the robot
+    # turns by ds sin(phi)/(L + d c) a sample. (The old cut at |cos(phi)| <= 0.2 gave ds = 0.)
+    cfg = config.Config()
+    raw = 4551
+    phi = raw * 2 * math.pi / 16384
+    c, s = math.cos(phi), math.sin(phi)
+    lever, t = 0.5 + 0.3 * c, 100 * 2 * math.pi * 0.075 / 8000
+    ds = t * lever / (0.5 * c + 0.3)
+    dth = ds * s / lever
+    _, out = trailer_only_run(cfg, raw)
+    end = out[-1].robot
+    assert end.theta == pytest.approx(10 * dth, rel=1e-9)
+    assert math.hypot(end.x, end.y) == pytest.approx(2 * (ds / dth) * math.sin(5 * dth), rel=1e-9)
+
+
+def test_ipec_distance_from_the_trailer_wheels_is_not_used_where_they_cannot_see_it():
+    # L cos(phi) + d = 0 (phi = acos(-d/L), 126.9 deg): the trailer's axle pivots, its wheels' distance does not
+    # depend on the robot's; the solve would divide by ~0. The robot stays put, nothing raises.
+    cfg = config.Config()
+    raw = round(math.acos(-0.3 / 0.5) / (2 * math.pi) * 16384)
+    _, out = trailer_only_run(cfg, raw)
+    assert all(math.isfinite(v) for e in out for v in (*e.robot, *e.trailer))
+    assert math.hypot(out[-1].robot.x, out[-1].robot.y) < 1e-3  # the old ds = t / cos(phi) drove it 9.8 cm

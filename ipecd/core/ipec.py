@@ -45,6 +45,7 @@ _new = tuple.__new__  # a Pose2D per sample, without the NamedTuple constructor'
 BRIDGE_M = 0.1  # a hitch-angle gap shorter than this (robot travel) is bridged by the kinematics
 ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance per metre, random walk
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
+MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
 
 
 class Ipec(EstimatorBase):
@@ -123,10 +124,11 @@ class Ipec(EstimatorBase):
             if self._gap_m == 0.0:
                 ds += self._bumps.update(dl, dr, ds * gain - link_turn + dphi)
                 self.stats.corrections = self._bumps.episodes
+        elif dl is None and dr is None:
+            ds = self._trailer_distance(tl, tr, 0.0 if self._gap_m > 0.0 else dphi, c, s, lever)
         else:
             ds = self._distance(dl, dr, tl, tr, 0.0, pm)
-            if dl is not None or dr is not None:  # one good wheel: refine with the kinematic heading
-                ds = self._distance(dl, dr, tl, tr, ds * gain - link_turn + dphi, pm)
+            ds = self._distance(dl, dr, tl, tr, ds * gain - link_turn + dphi, pm)  # refine with the kinematic heading
         if self._gap_m > 0.0:  # the end of a short gap: the kinematics over all of it, from its start
             dtht = (self._gap_ds + ds) * gain - link_turn
             self._gap_ds = self._gap_m = 0.0
@@ -155,6 +157,24 @@ class Ipec(EstimatorBase):
         if tl is not None and tr is not None and abs(c) > 0.2:
             return (0.5 * (tl + tr) - self._d * dthr * math.sin(phi)) / c
         return 0.0
+
+    def _trailer_distance(self, tl: float | None, tr: float | None, dphi: float, c: float, s: float,
+                          lever: float) -> float:
+        """The robot centre's distance from the trailer's wheels alone, with the hitch angle: the link's
+        v_t = v cos(phi) + d w sin(phi) and the kinematic heading change w = ds gain - link_turn + dphi
+        are both linear in ds; solved together (phi at mid-sample, c = cos, s = sin, lever = L + d c):
+
+            ds = ((tL + tR)/2 (L + d c) - d L s dphi) / (L c + d)
+
+        Where L c + d is small the trailer's axle barely moves with the robot (it pivots): its wheels
+        say nothing about ds, so below MIN_LEVERAGE of `lever` (error amplified more than 5-fold) the
+        sample's distance is 0."""
+        if tl is None or tr is None:
+            return 0.0
+        den = self._L * c + self._d
+        if abs(den) < MIN_LEVERAGE * lever:
+            return 0.0
+        return (0.5 * (tl + tr) * lever - self._d * self._L * s * dphi) / den
 
     def _propagate(self, ds: float, q_theta: float) -> None:
         """Covariance of (x, y, theta) through one arc step: P = F P F^T + Q (six unique elements)."""
