@@ -249,3 +249,33 @@ def test_ipec_distance_from_the_trailer_wheels_is_not_used_where_they_cannot_see
     _, out = trailer_only_run(cfg, raw)
     assert all(math.isfinite(v) for e in out for v in (*e.robot, *e.trailer))
     assert math.hypot(out[-1].robot.x, out[-1].robot.y) < 1e-3  # the old ds = t / cos(phi) drove it 9.8 cm
+
+
+@pytest.mark.parametrize(("bit", "max_m", "max_deg"), [(WHEEL_LEFT_FAULT, 0.01, 0.15), (WHEEL_RIGHT_FAULT, 0.02, 0.6)],
+                         ids=["left", "right"])
+def test_ipec_through_one_robot_wheel_faulted_in_a_corner(square, bit, max_m, max_deg):
+    # 4 s on one robot wheel over the first corner: ds and the kinematic heading solved together. One
+    # fixed-point refinement left 8.21 cm / 2.40 deg (left faulted), 6.95 cm / 1.99 deg (right); solved:
+    # 0.35 cm / 0.06 deg and 1.14 cm / 0.36 deg (the bumps are under the left wheel: with the right one
+    # out, nothing sees them)
+    samples, truth = split(square)
+    est, _, err = drive("ipec", [both_wheels_faulted(s, 500, 900, bit) for s in samples], truth)
+    assert est.stats.wheel_faults == 1
+    assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(max_deg)
+
+
+def test_ipec_one_wheel_distance_falls_back_where_that_wheel_cannot_see_it():
+    # b 1 m, d 0, L 0.5: at phi = 90 deg, phi held, the robot pivots about its inner wheel (v - b/2 w = 0,
+    # w = v / L): 1 - k gain = 0, and the trailer's axle pivots too (L cos(phi) + d = 0). Nothing raises, ds is 0.
+    # At phi = 60 deg the left wheel still sees only 13 % of ds (below 0.2): the trailer's wheels give it,
+    # ds = t (L + d c) / (L c + d) = t / cos(phi), whatever the left wheel says.
+    cfg = config.from_mapping({"robot": {"wheelbase_m": 1.0}, "hitch": {"offset_m": 0.0, "link_length_m": 0.5}})
+    t = 100 * 2 * math.pi * 0.075 / 8000
+    for raw, expect in ((4096, 0.0), (2731, t / math.cos(2731 * 2 * math.pi / 16384))):
+        est = make_estimator(cfg, "ipec", start=Pose2D(0.0, 0.0, 0.0))
+        for k in range(2):
+            e = est.step(Sample(k, 0.01 * k, WheelReading(0, 0, WHEEL_RIGHT_FAULT), WheelReading(100 * k, 100 * k),
+                                JointReading(raw)))
+        dth = expect * math.sin(raw * 2 * math.pi / 16384) / 0.5
+        chord = 2 * expect / dth * math.sin(dth / 2) if dth else 0.0
+        assert math.hypot(e.robot.x, e.robot.y) == pytest.approx(chord, abs=1e-12)

@@ -124,11 +124,8 @@ class Ipec(EstimatorBase):
             if self._gap_m == 0.0:
                 ds += self._bumps.update(dl, dr, ds * gain - link_turn + dphi)
                 self.stats.corrections = self._bumps.episodes
-        elif dl is None and dr is None:
-            ds = self._trailer_distance(tl, tr, 0.0 if self._gap_m > 0.0 else dphi, c, s, lever)
         else:
-            ds = self._distance(dl, dr, tl, tr, 0.0, pm)
-            ds = self._distance(dl, dr, tl, tr, ds * gain - link_turn + dphi, pm)  # refine with the kinematic heading
+            ds = self._solve_distance(dl, dr, tl, tr, 0.0 if self._gap_m > 0.0 else dphi, c, s, lever)
         if self._gap_m > 0.0:  # the end of a short gap: the kinematics over all of it, from its start
             dtht = (self._gap_ds + ds) * gain - link_turn
             self._gap_ds = self._gap_m = 0.0
@@ -158,17 +155,27 @@ class Ipec(EstimatorBase):
             return (0.5 * (tl + tr) - self._d * dthr * math.sin(phi)) / c
         return 0.0
 
-    def _trailer_distance(self, tl: float | None, tr: float | None, dphi: float, c: float, s: float,
-                          lever: float) -> float:
-        """The robot centre's distance from the trailer's wheels alone, with the hitch angle: the link's
-        v_t = v cos(phi) + d w sin(phi) and the kinematic heading change w = ds gain - link_turn + dphi
-        are both linear in ds; solved together (phi at mid-sample, c = cos, s = sin, lever = L + d c):
+    def _solve_distance(self, dl: float | None, dr: float | None, tl: float | None, tr: float | None,
+                        dphi: float, c: float, s: float, lever: float) -> float:
+        """The robot centre's distance with at most one good robot wheel, with the hitch angle (at
+        mid-sample; c = cos, s = sin, lever = L + d c). The kinematic heading change
+        dtheta_r = ds gain - link_turn + dphi (gain = s/lever, link_turn = d c dphi/lever) is linear in
+        ds, and so is what each wheel measures; solved together, exactly:
 
-            ds = ((tL + tR)/2 (L + d c) - d L s dphi) / (L c + d)
+            one good wheel w (dL = ds - b/2 dtheta_r, dR = ds + b/2 dtheta_r), k = +b/2 (left), -b/2:
+                ds = (w + k (dphi - link_turn)) / (1 - k gain)
+            the trailer's wheels (v_t = v c + d w s):
+                ds = ((tL + tR)/2 lever - d L s dphi) / (L c + d)
 
-        Where L c + d is small the trailer's axle barely moves with the robot (it pivots): its wheels
-        say nothing about ds, so below MIN_LEVERAGE of `lever` (error amplified more than 5-fold) the
-        sample's distance is 0."""
+        A denominator near 0 means that wheel's motion hardly depends on ds (the robot pivots about the
+        good wheel; the trailer's axle pivots): below MIN_LEVERAGE (of 1, of `lever`: the wheel's error
+        amplified more than 5-fold) the next source is used, and with none the sample's distance is 0."""
+        w = dl if dl is not None else dr
+        if w is not None:
+            k = 0.5 * self._b_r if dl is not None else -0.5 * self._b_r
+            lever_w = 1.0 - k * s / lever
+            if abs(lever_w) >= MIN_LEVERAGE:
+                return (w + k * (dphi - self._d * c * dphi / lever)) / lever_w
         if tl is None or tr is None:
             return 0.0
         den = self._L * c + self._d
