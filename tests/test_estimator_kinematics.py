@@ -135,6 +135,36 @@ def test_ipec_steady_circle_from_the_hitch_kinematics():
     assert out[-1].robot == pytest.approx((0.0, 0.0, 0.0), abs=5e-3)
 
 
+@pytest.mark.parametrize("direction", [1, -1])
+def test_ipec_hitch_angle_toggling_across_its_plus_minus_pi_code_boundary(direction):
+    # d = 0 (the paper's 3.1 linkage) lets phi reach +-pi: the joint reads +pi (code 8192) and
+    # -pi + 1 code (8193) in turn while the robot drives 1.0014 m straight. theta_t + phi - theta_r then
+    # jumps by 2 pi: unwrapped, each such sample drove a full circle (the robot ended 0.1 mm from the
+    # start) and published correction_robot = 2 pi
+    cfg = config.from_mapping({"hitch": {"offset_m": 0.0, "link_length_m": 0.5}})
+    counts = [((direction * 170 * k) % (1 << 24),) * 2 for k in range(101)]
+    _, out = run("ipec", samples(counts, joint=[(8192, 8193)[k % 2] for k in range(101)], period_s=0.01), cfg)
+    assert out[-1].robot.x == pytest.approx(direction * 100 * 170 * M_PER_COUNT, abs=1e-6)
+    assert abs(out[-1].robot.y) < 1e-3 and abs(out[-1].robot.theta) < 1e-3
+    assert max(abs(e.correction_robot) for e in out) < 1e-3
+
+
+def test_ipec_turning_in_place_with_the_hitch_on_the_axle_keeps_phi_across_pi():
+    # the simulated world: d = 0, turns in place by 270 deg each way, so phi sweeps through +-pi twice.
+    # Unwrapped, two samples published correction_robot = -2 pi and +2 pi (and lost their distance)
+    from ipecd.world import WorldSim, metrics
+    from ipecd.world.scenario import from_mapping
+
+    cfg = config.from_mapping({"hitch": {"offset_m": 0.0, "link_length_m": 0.5}})
+    sc = from_mapping({"path": [{"straight": 1.0}, {"arc": {"radius_m": 0, "angle_deg": 270}}, {"straight": 1.0},
+                                {"arc": {"radius_m": 0, "angle_deg": -270}}, {"straight": 1.0}]}, cfg)
+    data = list(WorldSim(sc, cfg))
+    assert max(t.phi for _, t in data) > 3.1 and min(t.phi for _, t in data) < -3.1
+    est, out = run("ipec", [s for s, _ in data], cfg, start=data[0][1].robot)
+    assert max(abs(e.correction_robot) for e in out) < 0.1
+    assert max(metrics.pose_error(e, t).distance_m for e, (_, t) in zip(out, data, strict=True)) < 0.002
+
+
 def test_ipec_heading_ignores_a_wrong_wheel_diameter():
     # left wheel reads 1 % long: dead reckoning turns right by 0.01 * 5 m / 0.34 m = 0.14706 rad over
     # 5 m; ipec takes its heading from the (straight) hitch, not from the wheel difference

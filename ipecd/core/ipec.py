@@ -45,6 +45,7 @@ _new = tuple.__new__  # a Pose2D per sample, without the NamedTuple constructor'
 BRIDGE_M = 0.1  # a hitch-angle gap shorter than this (robot travel) is bridged by the kinematics
 ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance per metre, random walk
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
+_PI = math.pi
 MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
 
 
@@ -133,6 +134,10 @@ class Ipec(EstimatorBase):
             dtht = ds * gain - link_turn
         self._tht += dtht
         dthr = self._tht + phi - self._thr
+        if dthr > _PI or dthr < -_PI:  # phi crossed its +-pi code boundary: theta_t + phi is 2 pi off theta_r
+            wrapped = wrap_angle(dthr)
+            self._tht += wrapped - dthr  # and stays so: shift theta_t by those 2 pi (no trigonometry changes)
+            dthr = wrapped
         self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
         self._thr += dthr
         self._phi_prev = phi
