@@ -279,3 +279,29 @@ def test_ipec_one_wheel_distance_falls_back_where_that_wheel_cannot_see_it():
         dth = expect * math.sin(raw * 2 * math.pi / 16384) / 0.5
         chord = 2 * expect / dth * math.sin(dth / 2) if dth else 0.0
         assert math.hypot(e.robot.x, e.robot.y) == pytest.approx(chord, abs=1e-12)
+
+
+@pytest.mark.parametrize("bad", [math.inf, 1e300, math.nan, 1e6])
+@pytest.mark.parametrize("at", [0, 500])
+def test_one_absurd_stamp_does_not_stop_the_clock(square, bad, at):
+    # a SYNC stamped inf (a candump line "(inf)"), 1e300 or a million seconds ahead. Taken as the clock,
+    # inf and 1e300 froze it: every later delta failed the gate (13200 rejected, the robot stopped 2 m short)
+    samples, truth = split(square)
+    _, clean_pairs, _ = drive("ipec", samples, truth)
+    est, pairs, _ = drive("ipec", [s._replace(stamp=bad) if s.seq == at else s for s in samples], truth)
+    assert est.stats.rejected_deltas == 0
+    assert pose_gap(pairs[-1][0], clean_pairs[-1][0]) == (0.0, 0.0)
+
+
+def test_a_step_of_the_stamps_clock_is_taken_once_the_next_stamp_confirms_it():
+    # from sample 50 on every stamp is an hour later (the clock that stamps the SYNCs stepped). The first
+    # is refused (nominal dt), the second goes on from it and is taken: a real stall after that, 2 s with
+    # the wheels moving 1 m, passes the gate on the stamps again (3 m/s x 2 s), as it does without the step
+    est = make_estimator(CFG, "dead-reckoning")
+    per_m = round(1 / (2 * math.pi * 0.075 / 8000))
+    stamps = [0.01 * k + (3600.0 if k >= 50 else 0.0) for k in range(60)] + [3602.6]
+    counts = [100 * k for k in range(60)] + [100 * 59 + per_m]
+    for k, (stamp, c) in enumerate(zip(stamps, counts, strict=True)):
+        e = est.step(Sample(k, stamp, WheelReading(c, c), None, None))
+    assert est.stats.rejected_deltas == 0
+    assert e.robot.x == pytest.approx((100 * 59 + per_m) * 2 * math.pi * 0.075 / 8000, abs=1e-9)

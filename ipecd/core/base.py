@@ -5,6 +5,9 @@ is replaced by the last good time plus the seq difference times the nominal SYNC
 plausibility gate always has a positive dt and a replayed log with bad stamps still runs; and the
 clock never advances by less than that nominal period per SYNC, so that SYNC jitter (a late SYNC,
 then one on time) never makes a normal delta look implausible. The clock feeds only the gates.
+A stamp that is not finite, or jumps more than MAX_AHEAD_S beyond that expected time, is refused the
+same way (taken, it would hold the clock where no later stamp advances it, and every later delta
+would fail the gate); a jump is taken once the next stamp confirms it (the stamps' clock stepped).
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ from ipecd.core.odometry import EstimatorStats, WheelOdometry
 from ipecd.core.types import JOINT_SENSOR_FAULT, Estimate, JointReading, Pose2D, Sample
 
 _new = tuple.__new__  # an Estimate per sample: without the NamedTuple constructor's Python frame
+
+MAX_AHEAD_S = 10.0  # a stamp further than this ahead of the last time + seq gap x period is not taken at once
+MAX_STAMP_S = 1e11  # ... nor ever one beyond this (year 5138 on the Unix epoch; 1e-5 s resolution left)
 
 
 class EstimatorBase:
@@ -45,7 +51,8 @@ class EstimatorBase:
         self._max_phi_rate = w_max + (est.max_speed_mps + self._d * w_max) / self._L
         self._t: float | None = None
         self._seq = 0
-        self._last_stamp = -math.inf
+        self._last_stamp = -math.inf  # the last stamp the clock took
+        self._ahead: tuple[float, int] | None = None  # (stamp, seq) of a stamp refused as too far ahead
         self._phi_t = 0.0
         self._phi_last: float | None = None  # last accepted hitch angle
 
@@ -59,18 +66,30 @@ class EstimatorBase:
 
     # -- the clock ---------------------------------------------------------------------------------
     def _clock(self, sample: Sample) -> float:
-        stamp = sample.stamp
+        stamp, seq = sample.stamp, sample.seq
         if self._t is None:
-            t = stamp if stamp > 0.0 else sample.seq * self._period_s
-        elif stamp > self._last_stamp and stamp > 0.0:
-            # never less than the nominal period per SYNC: a SYNC sent late and the next on time must
-            # not make a normal wheel delta look implausible (the clock only feeds the gates)
-            t = max(stamp, self._t + (sample.seq - self._seq) * self._period_s)
+            ok = 0.0 < stamp < MAX_STAMP_S  # not nan, not inf
+            t = stamp if ok else seq * self._period_s
         else:
-            t = self._t + max(sample.seq - self._seq, 1) * self._period_s
-        if stamp > self._last_stamp:
+            nominal = self._t + (seq - self._seq) * self._period_s
+            ok = self._last_stamp < stamp <= nominal + MAX_AHEAD_S and stamp > 0.0
+            if not ok and nominal + MAX_AHEAD_S < stamp < MAX_STAMP_S:
+                # far ahead: one corrupt stamp, or the stamps' clock stepped; a step is believed when the
+                # next stamp goes on from it
+                ahead = self._ahead
+                ok = ahead is not None and ahead[0] < stamp <= ahead[0] + (seq - ahead[1]) * self._period_s \
+                    + MAX_AHEAD_S
+                self._ahead = (stamp, seq)
+            if ok:
+                # never less than the nominal period per SYNC: a SYNC sent late and the next on time must
+                # not make a normal wheel delta look implausible (the clock only feeds the gates)
+                t = max(stamp, nominal)
+            else:
+                t = self._t + max(seq - self._seq, 1) * self._period_s
+        if ok:
             self._last_stamp = stamp
-        self._t, self._seq = t, sample.seq
+            self._ahead = None
+        self._t, self._seq = t, seq
         return t
 
     # -- the hitch encoder -------------------------------------------------------------------------
