@@ -15,9 +15,12 @@ The format, one frame per line (candump -L, and python-can's writer):
     (...) can0 20000004#0004000000000000                  error frame: CAN_ERR_FLAG in the identifier
 with an optional trailing direction `T` or `R` (python-can's writer adds it).
 
-One choice differs from python-can, on purpose: an identifier with CAN_ERR_FLAG is an error frame
-whatever its class bits, with its class as `arbitration_id` and its data, as SocketCAN delivers it
-live (ipecd.rx) and as candump writes it. python-can reads only the bus-error class as an error
+Two choices differ from python-can, on purpose. A time stamp that is not a finite number ("(inf)",
+"(nan)": Python's float() reads them, and python-can's reader takes them as they are) makes a line
+that is not a frame: candump writes digits only, and such a stamp, passed on, would be a sample's and
+a pose's stamp. And an identifier with CAN_ERR_FLAG is an error frame whatever its class bits, with
+its class as `arbitration_id` and its data, as SocketCAN delivers it live (ipecd.rx) and as candump
+writes it. python-can reads only the bus-error class as an error
 frame (and drops class and data) and every other class as an extended data frame, so a controller
 or bus-off report recorded by candump would replay as a stranger frame rather than as what it was.
 """
@@ -52,10 +55,13 @@ def frames(path: str | Path) -> Iterator[Frame]:
                 if stamp[0] != _OPEN or stamp[-1] != _CLOSE or len(parts) > 4 or \
                         (len(parts) == 4 and parts[3] not in _DIRECTIONS):
                     raise ValueError("expected '(seconds) interface id#data [T|R]'")
+                seconds = float(stamp[1:-1])
+                if seconds - seconds != 0.0:  # inf or nan: candump writes digits only
+                    raise ValueError("the time stamp is not a finite number")
                 if len(ident) == 3 and payload[:1] not in _SPECIAL:  # the common case: classic, 11-bit, data
-                    yield _new(Frame, (float(stamp[1:-1]), int(ident, 16), _unhex(payload), False, False, False, False))
+                    yield _new(Frame, (seconds, int(ident, 16), _unhex(payload), False, False, False, False))
                 else:
-                    yield _other(float(stamp[1:-1]), ident, payload)
+                    yield _other(seconds, ident, payload)
         except (ValueError, IndexError) as exc:  # binascii.Error is a ValueError
             text = line.decode("ascii", "replace").strip()[:80]
             raise CandumpFormatError(f"{path}:{number}: not a candump -L frame: {text!r} ({exc})") from None

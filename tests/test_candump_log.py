@@ -83,6 +83,7 @@ def test_an_error_frame_keeps_its_class_and_data_as_socketcan_delivers_it(tmp_pa
 @pytest.mark.parametrize("bad", [
     "1.000000 can0 181#00", "(1.0) can0 18100", "(x) can0 181#00", "(1.0) can0 181#0G", "(1.0) can0 XYZ#00",
     "(1.0) can0 181#00 T extra", "(1.0)", "(1.0) can0 182##", "(1.0) can0 181#00 X", "(1.0) can0 183#R4x",
+    "(inf) can0 181#00", "(-inf) can0 181#00", "(nan) can0 181#00", "(Infinity) can0 181#00", "(1e999) can0 181#00",
 ])
 def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: str, bad: str) -> None:
     log = tmp_path / "bad.log"
@@ -107,3 +108,12 @@ def test_replay_writes_the_poses_before_a_bad_line_and_then_stops_with_its_numbe
     with out.open("w") as sink, pytest.raises(LogReadError, match="cut.log:6"):
         replay(candump_log.frames(log), Pipeline.from_config(cfg, make_estimator(cfg)), sink)
     assert len(out.read_text().splitlines()) == 1  # the complete sample before the bad line
+
+
+def test_a_stamp_that_is_not_a_finite_number_is_refused_where_python_can_takes_it(tmp_path: Path) -> None:
+    # the second deliberate difference (module docstring): python-can 4.x reads "(inf)" as a stamp of inf
+    log = tmp_path / "inf.log"
+    log.write_text("(inf) can0 080#00\n")
+    assert [m.timestamp for m in can.LogReader(str(log))] == [float("inf")]
+    with pytest.raises(candump_log.CandumpFormatError, match=r"inf\.log:1: .*not a finite number"):
+        list(candump_log.frames(log))
