@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from ipecd import config
@@ -207,11 +208,22 @@ def test_make_estimator_uses_the_configured_method_and_rejects_unknown_ones():
         make_estimator(cfg, "kalman")
 
 
-def test_ipec_publishes_a_symmetric_growing_covariance():
+def test_ipec_publishes_a_positive_semidefinite_growing_covariance():
     counts = [(800 * k, 800 * k) for k in range(21)]
     _, out = run("ipec", samples(counts))
     cov = [o.covariance for o in out]
     assert all(c is not None and len(c) == 9 for c in cov)
     c = cov[-1]
-    assert c[1] == c[3] and c[2] == c[6] and c[5] == c[7]
     assert c[0] > cov[1][0] > 0 and c[8] > 0  # along-track variance grows with distance
+    # a circle of 1 m radius with the joint lost (the heading variance grows fast, and x, y and theta
+    # become strongly correlated): every published P is a covariance, no eigenvalue below zero beyond
+    # rounding; a wrong sign in most terms of the expanded F P F^T breaks this (a consistently wrong F
+    # would not: it still gives a covariance)
+    n = 1000
+    left, right = 0.83 * 2 * math.pi / M_PER_COUNT, 1.17 * 2 * math.pi / M_PER_COUNT
+    turn = [Sample(k, 0.01 * k, WheelReading(round(left * k / n), round(right * k / n)), None, None)
+            for k in range(n + 1)]
+    _, out = run("ipec", turn)
+    for o in out[1:]:
+        eig = np.linalg.eigvalsh(np.array(o.covariance).reshape(3, 3))
+        assert eig.min() >= -1e-12 * eig.max() and eig.max() > 0

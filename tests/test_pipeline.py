@@ -242,7 +242,9 @@ def test_reserved_bits_are_rejected_and_counted():
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from([0x080, 0x181, 0x182, 0x183, 0x000, 0x7FF]), st.binary(max_size=8),
                           st.booleans(), st.booleans()), max_size=200))
-def test_fuzz_random_frames_never_raise_and_never_give_a_nan_pose(records):
+def test_fuzz_random_frames_never_raise(records):
+    # random bytes are almost all refused by the decoder (reserved bits, DLC, counters): they test the
+    # decoder and the sampler, and hardly ever reach the estimator; the next test feeds it
     p = pipeline("ipec")
     ests = []
     for i, (arb, data, error, remote) in enumerate(records):
@@ -250,9 +252,40 @@ def test_fuzz_random_frames_never_raise_and_never_give_a_nan_pose(records):
                           is_remote_frame=remote and not error, dlc=len(data))
         ests += p.on_frame(msg, 1000.0 + 0.01 * i)
     ests += p.flush()
-    assert all(math.isfinite(v) for e in ests for v in (*e.robot, *e.trailer))
+    # the pipeline drops a non-finite estimate and counts it: the count is what shows the estimator made one
+    assert p.nonfinite_estimates == 0
     c = p.counters()
     assert c["estimates"] == len(ests)
+
+
+_WHEELS = st.tuples(st.integers(0, 2**24 - 1), st.integers(0, 2**24 - 1), st.sampled_from([0, 1, 2, 3, 0x80, 0x81]))
+_PERIOD = st.tuples(st.one_of(st.floats(0.0, 0.05), st.sampled_from([math.inf, math.nan, 1e300, -1.0, 0.0])),
+                    st.one_of(st.none(), _WHEELS), st.one_of(st.none(), _WHEELS),
+                    st.one_of(st.none(), st.tuples(st.integers(0, 2**16 - 1), st.sampled_from([0, 1]))))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(["dead-reckoning", "ipec-1994", "ipec"]), st.lists(_PERIOD, min_size=2, max_size=60))
+def test_fuzz_well_formed_frames_with_any_contents_never_give_a_nan_pose(method, periods):
+    # random bytes (above) almost never decode into a sample; these do: SYNCs with any stamp step (or
+    # inf, nan, 1e300, negative, zero), wheel counts anywhere in 2^24 with any status, any joint code,
+    # any node silent. The estimator must never produce a non-finite pose (the pipeline would drop it and
+    # count it; an estimator that makes one NaN pose fails this test, and passes the one above)
+    p = pipeline(method)
+    codec = p.codec
+    t, ests = 1000.0, []
+    for k, (step, robot, trailer, joint) in enumerate(periods):
+        t = t + step if math.isfinite(step) and step >= 0.0 else t
+        sync_t = t if math.isfinite(step) and step >= 0.0 else step
+        ests += p.on_frame(codec.encode_sync(k % 256), sync_t)
+        for node, reading in (("robot", robot), ("trailer", trailer)):
+            if reading is not None:
+                ests += p.on_frame(codec.encode_wheels(node, WheelReading(*reading), k % 256), t)
+        if joint is not None:
+            ests += p.on_frame(codec.encode_joint(JointReading(*joint), k % 256), t)
+    ests += p.flush()
+    assert p.nonfinite_estimates == 0
+    assert p.estimates == len(ests) == sum(1 for _, r, tr, j in periods if (r, tr, j) != (None, None, None))
 
 
 def test_a_29_bit_frame_is_counted_apart_from_the_11_bit_id_it_resembles() -> None:
