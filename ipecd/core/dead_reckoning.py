@@ -43,7 +43,3 @@ class DeadReckoning(EstimatorBase):
                                                               (dr - dl) / self._b_r)
         robot = Pose2D(self._x, self._y, wrap_angle(self._theta))
         return self._estimate(sample, robot, self._trailer_pose(robot, self._phi), phi)
-
-    @property
-    def pose(self) -> Pose2D:
-        return Pose2D(self._x, self._y, wrap_angle(self._theta))
