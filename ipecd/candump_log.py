@@ -32,7 +32,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ipecd.errors import IpecdError
-from ipecd.rx import CAN_EFF_MASK, CAN_ERR_FLAG, Frame
+from ipecd.rx import CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK, Frame
 
 _new = tuple.__new__
 
@@ -58,8 +58,11 @@ def frames(path: str | Path) -> Iterator[Frame]:
                 seconds = float(stamp[1:-1])
                 if seconds - seconds != 0.0:  # inf or nan: candump writes digits only
                     raise ValueError("the time stamp is not a finite number")
-                if len(ident) == 3 and payload[:1] not in _SPECIAL:  # the common case: classic, 11-bit, data
-                    yield _new(Frame, (seconds, int(ident, 16), _unhex(payload), False, False, False, False))
+                if len(ident) == 3 and len(payload) <= 16 and payload[:1] not in _SPECIAL:  # classic, 11-bit, data
+                    can_id = int(ident, 16)
+                    if not 0 <= can_id <= CAN_SFF_MASK:
+                        raise ValueError("not an 11-bit identifier")
+                    yield _new(Frame, (seconds, can_id, _unhex(payload), False, False, False, False))
                 else:
                     yield _other(seconds, ident, payload)
         except (ValueError, IndexError) as exc:  # binascii.Error is a ValueError
@@ -71,20 +74,52 @@ _OPEN, _CLOSE = ord("("), ord(")")
 _SPECIAL = (b"#", b"R", b"r")
 _DIRECTIONS = (b"T", b"R", b"t", b"r")
 _unhex = binascii.a2b_hex
+_FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
+_RAW_DLC = frozenset(b"9ABCDEFabcdef")
+
+
+def _hex(digits: bytes) -> bool:
+    """Hex digits only (int(x, 16) also takes a sign, '0x' and '_')."""
+    return digits.strip(b"0123456789abcdefABCDEF") == b""
+
+
+def _raw_dlc(payload: bytes, before: int = 1) -> bytes:
+    """`payload` without a raw-DLC suffix `_X` (X in 9..F), which can-utils writes after exactly `before`
+    characters: the 16 digits of 8 bytes of data, or a remote frame's DLC 8."""
+    if len(payload) == before + 2 and payload[before] == _UNDERSCORE and payload[-1] in _RAW_DLC:
+        if before == 1 and payload[:1] != b"8":
+            raise ValueError("a raw DLC follows only DLC 8")
+        return payload[:before]
+    return payload
+
+
+_UNDERSCORE = ord("_")
 
 
 def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
-    """A frame of another kind than a classic 11-bit data frame."""
+    """A frame of another kind than a classic 11-bit data frame, checked as candump writes it: 3 or 8
+    hex digits of identifier, at most 8 bytes classic, an FD length, a remote frame's DLC 0..8; an
+    8-byte classic frame may end in `_` and its raw DLC 9..F (can-utils' CC_DLC_DELIM, `cc-len8-dlc`)."""
+    if len(ident) not in (3, 8) or not _hex(ident):
+        raise ValueError("the identifier is not 3 or 8 hex digits")
     can_id = int(ident, 16)
-    extended = len(ident) > 3
+    extended = len(ident) == 8
+    if not extended and can_id > CAN_SFF_MASK:
+        raise ValueError("not an 11-bit identifier")
     if payload[:1] == b"#":  # CAN FD: a flags digit, then the data
         int(payload[1:2], 16)
-        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, _unhex(payload[2:]), extended, False, False, True))
+        data = _unhex(payload[2:])
+        if len(data) not in _FD_LENGTHS:
+            raise ValueError(f"{len(data)} bytes is no CAN FD length")
+        return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, extended, False, False, True))
     if payload[:1] in (b"R", b"r"):
-        if len(payload) > 1:
-            int(payload[1:])  # the requested DLC: only checked, a remote frame carries no data
+        dlc = _raw_dlc(payload[1:])
+        if dlc and not (len(dlc) == 1 and dlc in b"012345678"):
+            raise ValueError("a remote frame's DLC is one digit 0..8")
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, b"", extended, True, False, False))
-    data = _unhex(payload)
+    data = _unhex(_raw_dlc(payload, 16))
+    if len(data) > 8:
+        raise ValueError(f"{len(data)} bytes in a classic frame")
     if extended and can_id & CAN_ERR_FLAG:
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, False, False, True, False))
     return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, extended, False, False, False))

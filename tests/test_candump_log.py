@@ -84,6 +84,10 @@ def test_an_error_frame_keeps_its_class_and_data_as_socketcan_delivers_it(tmp_pa
     "1.000000 can0 181#00", "(1.0) can0 18100", "(x) can0 181#00", "(1.0) can0 181#0G", "(1.0) can0 XYZ#00",
     "(1.0) can0 181#00 T extra", "(1.0)", "(1.0) can0 182##", "(1.0) can0 181#00 X", "(1.0) can0 183#R4x",
     "(inf) can0 181#00", "(-inf) can0 181#00", "(nan) can0 181#00", "(Infinity) can0 181#00", "(1e999) can0 181#00",
+    # identifiers, lengths and DLCs candump never writes (python-can takes them all)
+    "(1.0) can0 -81#00", "(1.0) can0 FFF#00", "(1.0) can0 18#00", "(1.0) can0 18100#00", "(1.0) can0 -1000181#00",
+    "(1.0) can0 181#00112233445566778899AABB", "(1.0) can0 182##100112233445566778899", "(1.0) can0 183#R-1",
+    "(1.0) can0 183#R99", "(1.0) can0 183#R4_9", "(1.0) can0 181#0011_9", "(1.0) can0 181#0011223344556677_8",
 ])
 def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: str, bad: str) -> None:
     log = tmp_path / "bad.log"
@@ -92,6 +96,16 @@ def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: 
     assert next(frames).arbitration_id == 0x181
     with pytest.raises(candump_log.CandumpFormatError, match=r"bad\.log:2: not a candump -L frame"):
         next(frames)
+
+
+def test_a_raw_dlc_after_8_bytes_is_a_frame_as_can_utils_writes_it(tmp_path: Path) -> None:
+    """can-utils writes an 8-byte classic frame whose DLC field is 9..15 with `_` and that DLC
+    (CC_DLC_DELIM, candump's cc-len8-dlc option); such a log used to stop replay at its first one."""
+    log = tmp_path / "raw-dlc.log"
+    log.write_text("(1.0) can0 181#0011223344556677_9\n(2.0) can0 183#R8_F\n(3.0) can0 1ABCDE00#0011223344556677_a\n")
+    got = [(f.arbitration_id, f.data, f.is_remote_frame, f.is_extended_id) for f in candump_log.frames(log)]
+    assert got == [(0x181, bytes.fromhex("0011223344556677"), False, False), (0x183, b"", True, False),
+                   (0x1ABCDE00, bytes.fromhex("0011223344556677"), False, True)]
 
 
 def test_replay_writes_the_poses_before_a_bad_line_and_then_stops_with_its_number(tmp_path: Path) -> None:
