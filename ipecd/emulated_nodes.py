@@ -211,7 +211,6 @@ class NodeFirmware:
                 angle_raw = self._fault_values.randrange(self.joint_modulus)  # what a sensor without magnet says
                 if sent:
                     self._count("joint_fault_frames")
-            angle_raw = (angle_raw + jump) % self.joint_modulus
             return self.codec.encode_joint(JointReading(angle_raw, status), counter)
         status = 0
         ticks = []

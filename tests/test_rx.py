@@ -1,7 +1,8 @@
 """The fast receive path (ipecd.rx) gives the frames python-can's recv() gives, on real sockets.
 
 udp_multicast here (two real python-can buses on one group); socketcan's `struct can_frame` parsing
-against python-can's own dissector, and on real vcan in tests/test_vcan_socketcan.py.
+on frames packed by python-can's own builder (and an error frame packed by hand), and on real vcan
+in tests/test_vcan_socketcan.py.
 """
 
 from __future__ import annotations
