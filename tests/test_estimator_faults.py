@@ -293,10 +293,9 @@ def test_one_absurd_stamp_does_not_stop_the_clock(square, bad, at):
     assert pose_gap(pairs[-1][0], clean_pairs[-1][0]) == (0.0, 0.0)
 
 
-def test_a_step_of_the_stamps_clock_is_taken_once_the_next_stamp_confirms_it():
-    # from sample 50 on every stamp is an hour later (the clock that stamps the SYNCs stepped). The first
-    # is refused (nominal dt), the second goes on from it and is taken: a real stall after that, 2 s with
-    # the wheels moving 1 m, passes the gate on the stamps again (3 m/s x 2 s), as it does without the step
+def test_a_step_of_the_stamps_clock_is_taken():
+    # from sample 50 on every stamp is an hour later (the clock that stamps the SYNCs stepped): taken, and a
+    # real stall after that, 2 s with the wheels moving 1 m, passes the gate on the stamps (3 m/s x 2 s)
     est = make_estimator(CFG, "dead-reckoning")
     per_m = round(1 / (2 * math.pi * 0.075 / 8000))
     stamps = [0.01 * k + (3600.0 if k >= 50 else 0.0) for k in range(60)] + [3602.6]
@@ -305,3 +304,20 @@ def test_a_step_of_the_stamps_clock_is_taken_once_the_next_stamp_confirms_it():
         e = est.step(Sample(k, stamp, WheelReading(c, c), None, None))
     assert est.stats.rejected_deltas == 0
     assert e.robot.x == pytest.approx((100 * 59 + per_m) * 2 * math.pi * 0.075 / 8000, abs=1e-9)
+
+
+@pytest.mark.parametrize("method", ["dead-reckoning", "ipec-1994", "ipec"])
+def test_the_distance_driven_through_a_15_s_outage_is_kept(method):
+    """A link down or a stalled daemon for 15 s while the robot drives on at 0.5 m/s: the daemon's own
+    SYNC counter steps by one (it counts only the SYNCs sent), the stamp by 15 s. Refusing stamps more
+    than 10 s ahead, tried on the way, rejected that delta: 1.49 m at the end of 9.0 m."""
+    m_per_tick = 2 * math.pi * 0.075 / 8000
+    est = make_estimator(CFG, method, start=Pose2D(0.0, 0.0, 0.0))
+    t, x = 1.7e9, 0.0
+    for k in range(300):
+        dt = 15.0 if k == 150 else 0.01
+        t, x = t + dt, x + 0.5 * dt
+        ticks = round(x / m_per_tick)
+        e = est.step(Sample(k, t, WheelReading(ticks, ticks), WheelReading(ticks, ticks), JointReading(CFG.joint.zero)))
+    assert est.stats.rejected_deltas == 0
+    assert e.robot.x == pytest.approx(x - 0.5 * 0.01, abs=1e-3)  # from the first sample, which sets the baselines

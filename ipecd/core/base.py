@@ -5,9 +5,9 @@ is replaced by the last good time plus the seq difference times the nominal SYNC
 plausibility gate always has a positive dt and a replayed log with bad stamps still runs; and the
 clock never advances by less than that nominal period per SYNC, so that SYNC jitter (a late SYNC,
 then one on time) never makes a normal delta look implausible. The clock feeds only the gates.
-A stamp that is not finite, or jumps more than MAX_AHEAD_S beyond that expected time, is refused the
-same way (taken, it would hold the clock where no later stamp advances it, and every later delta
-would fail the gate); a jump is taken once the next stamp confirms it (the stamps' clock stepped).
+A stamp that is not finite, or beyond MAX_STAMP_S, is refused the same way: taken, it would hold the
+clock where no later stamp advances it (inf - inf, 1e300 + 0.01), and every later delta would fail
+the gate. A stamp far ahead but finite is taken: a long outage (a link down, a stalled daemon) is one.
 """
 
 from __future__ import annotations
@@ -21,8 +21,7 @@ from ipecd.core.types import JOINT_SENSOR_FAULT, Estimate, JointReading, Pose2D,
 
 _new = tuple.__new__  # an Estimate per sample: without the NamedTuple constructor's Python frame
 
-MAX_AHEAD_S = 10.0  # a stamp further than this ahead of the last time + seq gap x period is not taken at once
-MAX_STAMP_S = 1e11  # ... nor ever one beyond this (year 5138 on the Unix epoch; 1e-5 s resolution left)
+MAX_STAMP_S = 1e11  # no stamp beyond this is taken (year 5138 on the Unix epoch; 1e-5 s resolution left)
 
 
 class EstimatorBase:
@@ -52,7 +51,6 @@ class EstimatorBase:
         self._t: float | None = None
         self._seq = 0
         self._last_stamp = -math.inf  # the last stamp the clock took
-        self._ahead: tuple[float, int] | None = None  # (stamp, seq) of a stamp refused as too far ahead
         self._phi_t = 0.0
         self._phi_last: float | None = None  # last accepted hitch angle
 
@@ -67,28 +65,17 @@ class EstimatorBase:
     # -- the clock ---------------------------------------------------------------------------------
     def _clock(self, sample: Sample) -> float:
         stamp, seq = sample.stamp, sample.seq
+        usable = 0.0 < stamp < MAX_STAMP_S  # not nan, not inf
         if self._t is None:
-            ok = 0.0 < stamp < MAX_STAMP_S  # not nan, not inf
-            t = stamp if ok else seq * self._period_s
+            t = stamp if usable else seq * self._period_s
+        elif usable and stamp > self._last_stamp:
+            # never less than the nominal period per SYNC: a SYNC sent late and the next on time must
+            # not make a normal wheel delta look implausible (the clock only feeds the gates)
+            t = max(stamp, self._t + (seq - self._seq) * self._period_s)
         else:
-            nominal = self._t + (seq - self._seq) * self._period_s
-            ok = self._last_stamp < stamp <= nominal + MAX_AHEAD_S and stamp > 0.0
-            if not ok and nominal + MAX_AHEAD_S < stamp < MAX_STAMP_S:
-                # far ahead: one corrupt stamp, or the stamps' clock stepped; a step is believed when the
-                # next stamp goes on from it
-                ahead = self._ahead
-                ok = ahead is not None and ahead[0] < stamp <= ahead[0] + (seq - ahead[1]) * self._period_s \
-                    + MAX_AHEAD_S
-                self._ahead = (stamp, seq)
-            if ok:
-                # never less than the nominal period per SYNC: a SYNC sent late and the next on time must
-                # not make a normal wheel delta look implausible (the clock only feeds the gates)
-                t = max(stamp, nominal)
-            else:
-                t = self._t + max(seq - self._seq, 1) * self._period_s
-        if ok:
+            t = self._t + max(seq - self._seq, 1) * self._period_s
+        if usable and stamp > self._last_stamp:
             self._last_stamp = stamp
-            self._ahead = None
         self._t, self._seq = t, seq
         return t
 
