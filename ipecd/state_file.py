@@ -63,8 +63,9 @@ def load(path: Path) -> dict[str, Any] | None:
     except OSError as exc:
         raise StateFileError(f"{path}: cannot read the saved pose: {exc.strerror}") from exc
     try:
-        # bytes: json finds the encoding, and bytes that are no text are a ValueError; so is a NaN
-        payload = json.loads(raw, parse_constant=_no_constant)
+        # bytes: json finds the encoding, and bytes that are no text are a ValueError; so is a number
+        # that is not finite (NaN, Infinity, 1e999), which ipecd never writes
+        payload = json.loads(raw, parse_constant=_no_constant, parse_float=_finite)
         message = payload["pose"]
         robot_pose(message)
     except (ValueError, KeyError, TypeError) as exc:
@@ -74,6 +75,13 @@ def load(path: Path) -> dict[str, Any] | None:
 
 def _no_constant(name: str) -> float:
     raise ValueError(f"{name} in the saved pose (ipecd writes none)")
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text} in the saved pose is not a finite number")
+    return value
 
 
 def robot_pose(message: dict[str, Any]) -> Pose2D:
