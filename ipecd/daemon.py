@@ -48,6 +48,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 from ipecd import config, health, hot_reload, pose, signals, state_file
@@ -665,28 +666,30 @@ class Daemon:
         if self._save_future is not None and not self._save_future.done():
             if not wait:
                 return
-            concurrent.futures.wait([self._save_future])  # its failure is _saved's to report, not the shutdown's
+            concurrent.futures.wait([self._save_future])
         self._saved_msg = msg
-        self._save_future = self._saver.submit(state_file.save, self.state_path, msg)
-        self._save_future.add_done_callback(self._saved)
+        self._save_future = self._saver.submit(self._save, self.state_path, msg)
         if wait:
             concurrent.futures.wait([self._save_future])
 
-    def _saved(self, future: concurrent.futures.Future[None]) -> None:
-        """A save finished (on the saver's thread): counted for the status, a failure logged when it changes."""
-        exc = future.exception()
-        if exc is None:
-            self.saves += 1
-            if self.save_error is not None:
-                log.info("state file %s: saved again", self.state_path)
-            self.save_error = None
+    def _save(self, path: Path, msg: dict[str, Any]) -> None:
+        """One save, on the saver's thread; counted there, before the job ends, so that whoever waited
+        for it sees the count. A failure is logged when its reason changes, and never raised (the
+        shutdown waits for saves)."""
+        try:
+            state_file.save(path, msg)
+        except Exception as exc:  # OSError mostly (a full disk, a read-only directory); ValueError: a NaN
+            error = exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc)
+            self.save_failures += 1
+            if error != self.save_error:
+                log.error("cannot save the pose to %s: %s (a restart with resume: true would start from the "
+                          "last pose saved)", path, error)
+            self.save_error = error
             return
-        self.save_failures += 1
-        error = f"{exc.strerror}" if isinstance(exc, OSError) and exc.strerror else repr(exc)
-        if error != self.save_error:
-            log.error("cannot save the pose to %s: %s (a restart with resume: true would start from the last "
-                      "pose saved)", self.state_path, error)
-        self.save_error = error
+        self.saves += 1
+        if self.save_error is not None:
+            self.save_error = None
+            log.info("state file %s: saved again", path)
 
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():

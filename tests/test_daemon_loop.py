@@ -239,24 +239,32 @@ def test_saves_that_fail_are_in_the_status_and_the_daemon_still_stops_cleanly(ze
     assert saving["save_failures"] >= 2 and saving["last_error"] == "File exists"  # the mkdir of its directory
 
 
-def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(zenoh_endpoint, tmp_path):
+def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(zenoh_endpoint, tmp_path, monkeypatch):
     """The shutdown waits for a save still running, then saves the last pose. A save that then failed
-    re-raised out of the shutdown: exit 1, no final status, Zenoh and the bus left open. The slow,
-    failing save (an SD card filling up) is a job of this test on the daemon's own saver: its timing
-    cannot be produced otherwise."""
+    re-raised out of the shutdown: exit 1, no final status, Zenoh and the bus left open. The first save
+    here is slow and fails (an SD card filling up), a stand-in for state_file.save: that timing cannot
+    be produced otherwise; the second is the real one."""
     path = tmp_path / "pose.json"
     d = Daemon(make_cfg("loop-save-inflight", zenoh_endpoint, state_file=str(path)))
+    real_save = state_file.save
+    calls = []
 
-    def slow_failing_save() -> None:
-        time.sleep(0.3)
-        raise OSError(errno.ENOSPC, "No space left on device")
+    def first_slow_and_failing(where, msg) -> None:
+        calls.append(msg["seq"])
+        if len(calls) == 1:
+            time.sleep(0.3)
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_save(where, msg)
 
-    d._save_future = d._saver.submit(slow_failing_save)
-    d._save_future.add_done_callback(d._saved)
+    monkeypatch.setattr(state_file, "save", first_slow_and_failing)
     d._latest_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 1.0, "y": 2.0, "theta": 0.5}}
-    d._save_state(wait=True)
-    assert (d.save_failures, d.saves, d.save_error) == (1, 1, None)  # the failure counted, the next save written
-    assert state_file.load(path) == d._latest_msg
+    d._save_state(wait=False)  # in flight
+    d._latest_msg = {**d._latest_msg, "seq": 4}
+    d._save_state(wait=True)  # what the shutdown does
+    assert calls == [3, 4]
+    # counted by the saver before its job ends, so the waiter sees the counts at once
+    assert (d.save_failures, d.saves, d.save_error) == (1, 1, None)
+    assert real_save is not state_file.save and state_file.load(path)["seq"] == 4
 
 
 class GatedEstimator:
