@@ -60,8 +60,8 @@ def frames(path: str | Path) -> Iterator[Frame]:
                     raise ValueError("the time stamp is not a finite number")
                 if len(ident) == 3 and len(payload) <= 16 and payload[:1] not in _SPECIAL:  # classic, 11-bit, data
                     can_id = int(ident, 16)
-                    if not 0 <= can_id <= CAN_SFF_MASK:
-                        raise ValueError("not an 11-bit identifier")
+                    if can_id > CAN_SFF_MASK or not _hex(ident):  # int() also takes a sign, 0x and _
+                        raise ValueError("not an 11-bit identifier of 3 hex digits")
                     yield _new(Frame, (seconds, can_id, _unhex(payload), False, False, False, False))
                 else:
                     yield _other(seconds, ident, payload)
@@ -74,7 +74,6 @@ _OPEN, _CLOSE = ord("("), ord(")")
 _SPECIAL = (b"#", b"R", b"r")
 _DIRECTIONS = (b"T", b"R", b"t", b"r")
 _unhex = binascii.a2b_hex
-_FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 _RAW_DLC = frozenset(b"9ABCDEFabcdef")
 
 
@@ -98,7 +97,7 @@ _UNDERSCORE = ord("_")
 
 def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
     """A frame of another kind than a classic 11-bit data frame, checked as candump writes it: 3 or 8
-    hex digits of identifier, at most 8 bytes classic, an FD length, a remote frame's DLC 0..8; an
+    hex digits of identifier, at most 8 bytes classic and 64 FD, a remote frame's DLC 0..8; an
     8-byte classic frame may end in `_` and its raw DLC 9..F (can-utils' CC_DLC_DELIM, `cc-len8-dlc`)."""
     if len(ident) not in (3, 8) or not _hex(ident):
         raise ValueError("the identifier is not 3 or 8 hex digits")
@@ -109,8 +108,8 @@ def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
     if payload[:1] == b"#":  # CAN FD: a flags digit, then the data
         int(payload[1:2], 16)
         data = _unhex(payload[2:])
-        if len(data) not in _FD_LENGTHS:
-            raise ValueError(f"{len(data)} bytes is no CAN FD length")
+        if len(data) > 64:  # python-can's writer writes any length up to that, as the live path takes it
+            raise ValueError(f"{len(data)} bytes in a CAN FD frame")
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, extended, False, False, True))
     if payload[:1] in (b"R", b"r"):
         dlc = _raw_dlc(payload[1:])

@@ -86,8 +86,9 @@ def test_an_error_frame_keeps_its_class_and_data_as_socketcan_delivers_it(tmp_pa
     "(inf) can0 181#00", "(-inf) can0 181#00", "(nan) can0 181#00", "(Infinity) can0 181#00", "(1e999) can0 181#00",
     # identifiers, lengths and DLCs candump never writes (python-can takes them all)
     "(1.0) can0 -81#00", "(1.0) can0 FFF#00", "(1.0) can0 18#00", "(1.0) can0 18100#00", "(1.0) can0 -1000181#00",
-    "(1.0) can0 181#00112233445566778899AABB", "(1.0) can0 182##100112233445566778899", "(1.0) can0 183#R-1",
-    "(1.0) can0 183#R99", "(1.0) can0 183#R4_9", "(1.0) can0 181#0011_9", "(1.0) can0 181#0011223344556677_8",
+    "(1.0) can0 181#00112233445566778899AABB", "(1.0) can0 182##1" + "00" * 65, "(1.0) can0 +81#00",
+    "(1.0) can0 0x1#00", "(1.0) can0 8_1#00", "(1.0) can0 183#R-1", "(1.0) can0 183#R99", "(1.0) can0 183#R4_9",
+    "(1.0) can0 181#0011_9", "(1.0) can0 181#0011223344556677_8",
 ])
 def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: str, bad: str) -> None:
     log = tmp_path / "bad.log"
@@ -96,6 +97,22 @@ def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: 
     assert next(frames).arbitration_id == 0x181
     with pytest.raises(candump_log.CandumpFormatError, match=r"bad\.log:2: not a candump -L frame"):
         next(frames)
+
+
+def test_what_python_can_s_writer_writes_reads_back(tmp_path: Path) -> None:
+    """Its CanutilsLogWriter writes a CAN FD frame of any length (13 bytes here), which the live path
+    takes too: a reader that held FD to the DLC lengths stopped replay there."""
+    log = tmp_path / "written.log"
+    msgs = [can.Message(arbitration_id=0x182, is_extended_id=False, is_fd=True, data=bytes(range(13))),
+            can.Message(arbitration_id=0x1ABCDE00, is_extended_id=True, data=bytes(8)),
+            can.Message(arbitration_id=0x183, is_extended_id=False, is_remote_frame=True, dlc=4)]
+    with can.Logger(str(log)) as logger:
+        for k, msg in enumerate(msgs):
+            msg.timestamp = 1.0 + k
+            logger.on_message_received(msg)
+    assert [as_tuple(f) for f in candump_log.frames(log)] == [as_tuple(m) for m in can.LogReader(str(log))]
+    assert [(f.arbitration_id, len(f.data), f.is_fd) for f in candump_log.frames(log)] == [
+        (0x182, 13, True), (0x1ABCDE00, 8, False), (0x183, 0, False)]
 
 
 def test_a_raw_dlc_after_8_bytes_is_a_frame_as_can_utils_writes_it(tmp_path: Path) -> None:
