@@ -229,12 +229,14 @@ def test_format_pose_by_hand():
 
 def test_seq_watch():
     watch = SeqWatch()
-    assert [watch.notice(s) for s in (5, 6, 9, 10, 2, None)] == [
-        None, None, "# gap: 2 missing (seq 7..8)", None, "# seq went back from 10 to 2 (daemon restarted?)", None]
+    assert [watch.notice(s) for s in (5, 6, 9, 10, 2, None, 2)] == [
+        None, None, "# gap: 2 missing (seq 7..8)", None, "# seq went back from 10 to 2 (daemon restarted?)", None,
+        "# seq went back from 2 to 2 (daemon restarted?)"]
     assert watch.missing == 2
-    decimated = SeqWatch()  # publish.rate_hz: one sample in 10, and sample 40 lost
-    assert [decimated.notice(s, 10) for s in (10, 20, 30, 41, 51)] == [
-        None, None, None, "# gap: 1 missing (seq 40..40)", None]
+    decimated = SeqWatch()  # publish.rate_hz: one sample in 10; sample 40 lost (the daemon published 41), pose 61
+    assert [decimated.notice(s, 10) for s in (10, 20, 30, 41, 51, 71, 70)] == [
+        None, None, None, None, None, "# gap: 1 missing (between seq 51 and 71, one sample in 10 published)",
+        "# seq went back from 71 to 70 (daemon restarted?)"]
     assert decimated.missing == 1
 
 

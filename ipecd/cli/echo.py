@@ -73,12 +73,16 @@ class SeqWatch:
         if not isinstance(step, int) or isinstance(step, bool) or step < 1:
             step = 1
         last, self.last = self.last, seq
-        if last is None or last < seq <= last + step:
+        if last is None or last < seq < last + 2 * step:  # a lost sample moves the next pose on, no pose lost
             return None
-        if seq > last + step:
-            self.missing += seq - last - step
-            return f"# gap: {seq - last - step} missing (seq {last + step}..{seq - 1})"
-        return f"# seq went back from {last} to {seq} (daemon restarted?)"
+        if seq <= last:
+            return f"# seq went back from {last} to {seq} (daemon restarted?)"
+        if step == 1:
+            self.missing += seq - last - 1
+            return f"# gap: {seq - last - 1} missing (seq {last + 1}..{seq - 1})"
+        lost = (seq - last) // step - 1  # poses: the samples between them are left out on purpose
+        self.missing += lost
+        return f"# gap: {lost} missing (between seq {last} and {seq}, one sample in {step} published)"
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
