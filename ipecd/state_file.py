@@ -68,7 +68,7 @@ def load(path: Path) -> dict[str, Any] | None:
         payload = json.loads(raw, parse_constant=_no_constant, parse_float=_finite)
         message = payload["pose"]
         robot_pose(message)
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, OverflowError) as exc:  # OverflowError: an integer no float holds
         raise StateFileError(f"{path}: not a saved ipecd pose ({exc!r})") from exc
     return message
 

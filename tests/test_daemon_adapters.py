@@ -111,6 +111,9 @@ def test_state_file_missing_is_none_and_corrupt_is_a_clear_error(tmp_path):
     bad.write_text(json.dumps({"version": 1, "pose": MSG}).replace('"phi": 0.1', '"phi": 1e999'))
     with pytest.raises(state_file.StateFileError, match="1e999 in the saved pose is not a finite number"):
         state_file.load(bad)  # read as inf, it crashed the resume (the pose JSON refuses it)
+    bad.write_text(json.dumps({"version": 1, "pose": MSG}).replace('"x": 1.0', '"x": 1' + "0" * 400))
+    with pytest.raises(state_file.StateFileError, match="not a saved ipecd pose"):
+        state_file.load(bad)  # an integer no float holds: an OverflowError, which crashed the resume too
 
 
 def test_state_file_refuses_nan(tmp_path):
