@@ -17,6 +17,7 @@ import pytest
 from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, zenoh_keys
 
 from ipecd import config, state_file
+from ipecd import daemon as daemon_module
 from ipecd.bus import BusIOError, ManagedBus, open_bus
 from ipecd.core import make_estimator
 from ipecd.daemon import Daemon
@@ -257,6 +258,14 @@ def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(ze
         real_save(where, msg)
 
     monkeypatch.setattr(state_file, "save", first_slow_and_failing)
+    info = daemon_module.log.info
+
+    def slow_saved_again(text, *args):  # widens the window a done-callback's counting left open
+        if "saved again" in text:
+            time.sleep(0.2)
+        info(text, *args)
+
+    monkeypatch.setattr(daemon_module.log, "info", slow_saved_again)
     d._latest_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 1.0, "y": 2.0, "theta": 0.5}}
     d._save_state(wait=False)  # in flight
     d._latest_msg = {**d._latest_msg, "seq": 4}
