@@ -60,7 +60,7 @@ def frames(path: str | Path) -> Iterator[Frame]:
                     raise ValueError("the time stamp is not a finite number")
                 if len(ident) == 3 and len(payload) <= 16 and payload[:1] not in _SPECIAL:  # classic, 11-bit, data
                     can_id = int(ident, 16)
-                    if can_id > CAN_SFF_MASK or not _hex(ident):  # int() also takes a sign, 0x and _
+                    if can_id > CAN_SFF_MASK or ident.strip(_HEX_DIGITS):  # int() also takes a sign, 0x and _
                         raise ValueError("not an 11-bit identifier of 3 hex digits")
                     yield _new(Frame, (seconds, can_id, _unhex(payload), False, False, False, False))
                 else:
@@ -77,9 +77,12 @@ _unhex = binascii.a2b_hex
 _RAW_DLC = frozenset(b"9ABCDEFabcdef")
 
 
+_HEX_DIGITS = b"0123456789abcdefABCDEF"
+
+
 def _hex(digits: bytes) -> bool:
     """Hex digits only (int(x, 16) also takes a sign, '0x' and '_')."""
-    return digits.strip(b"0123456789abcdefABCDEF") == b""
+    return digits.strip(_HEX_DIGITS) == b""
 
 
 def _raw_dlc(payload: bytes, before: int = 1) -> bytes:
