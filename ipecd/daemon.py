@@ -392,7 +392,7 @@ class Daemon:
         msg = pose.estimate_message(est)
         if self.stale_nodes:
             msg["stale"] = list(self.stale_nodes)
-        if self._decimate_every > 1:  # publish.rate_hz: seq then steps by this, and a bigger step is a loss
+        if self._decimate_every > 1:  # publish.rate_hz: seq steps by this, and by twice this or more for a lost pose
             msg["decimation"] = self._decimate_every
         text = pose.dumps(msg)
         self.latest_json = text
