@@ -80,11 +80,6 @@ _RAW_DLC = frozenset(b"9ABCDEFabcdef")
 _HEX_DIGITS = b"0123456789abcdefABCDEF"
 
 
-def _hex(digits: bytes) -> bool:
-    """Hex digits only (int(x, 16) also takes a sign, '0x' and '_')."""
-    return digits.strip(_HEX_DIGITS) == b""
-
-
 def _raw_dlc(payload: bytes, before: int = 1) -> bytes:
     """`payload` without a raw-DLC suffix `_X` (X in 9..F), which can-utils writes after exactly `before`
     characters: the 16 digits of 8 bytes of data, or a remote frame's DLC 8."""
@@ -102,7 +97,7 @@ def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
     """A frame of another kind than a classic 11-bit data frame, checked as candump writes it: 3 or 8
     hex digits of identifier, at most 8 bytes classic and 64 FD, a remote frame's DLC 0..8; an
     8-byte classic frame may end in `_` and its raw DLC 9..F (can-utils' CC_DLC_DELIM, `cc-len8-dlc`)."""
-    if len(ident) not in (3, 8) or not _hex(ident):
+    if len(ident) not in (3, 8) or ident.strip(_HEX_DIGITS):  # int() also takes a sign, 0x and _
         raise ValueError("the identifier is not 3 or 8 hex digits")
     can_id = int(ident, 16)
     extended = len(ident) == 8

@@ -76,12 +76,10 @@ def _records(reader: Any, path: str) -> Any:
     """The reader's frames; what its parser raises on a bad record, as a LogReadError, and so is a
     time stamp that is no finite number (python-can's text readers take "nan"). (Only the reader's
     own errors arrive here: the consumer's never enter the generator.)"""
-    frames = 0
     try:
-        for msg in reader:
+        for number, msg in enumerate(reader, 1):
             if not math.isfinite(msg.timestamp):
-                raise LogReadError(f"{path}: frame {frames + 1} has the time stamp {msg.timestamp!r}")
-            frames += 1
+                raise LogReadError(f"{path}: frame {number} has the time stamp {msg.timestamp!r}")
             yield msg
     except LogReadError:
         raise
@@ -117,7 +115,7 @@ def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None 
     from ipecd.pose import dumps, estimate_message
 
     def write(estimates: list[Any]) -> int:
-        try:
+        try:  # not a context manager: this runs once a sample, and one costs ~2.7 µs
             for est in estimates:
                 out.write(dumps(estimate_message(est)) + "\n")
         except BrokenPipeError:  # the output's reader went away (`| head`): cli.main ends quietly
