@@ -44,6 +44,7 @@ import concurrent.futures
 import logging
 import queue
 import signal
+import statistics
 import threading
 import time
 from collections import deque
@@ -75,7 +76,8 @@ DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already 
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
-KERNEL_TUNE_STEP = 0.05  # and at most this share of the period at once: a stall moves the rate little
+KERNEL_TUNE_STEP = 0.05  # and at most this share of the period at once
+KERNEL_TUNE_WINDOWS = 3  # the latency is the median of the last this many windows': a stall in one moves nothing
 # behind: the poses of a status interval left a median of more than BEHIND_PERIODS SYNC periods, and
 # BEHIND_MIN_S, after their frames (below ~10 ms an age is the scheduler's time slice, not a queue)
 BEHIND_PERIODS = 2.0
@@ -150,6 +152,7 @@ class Daemon:
         self._next_cycle_attempt = 0.0
         self._kernel_interval_s = 1.0 / cfg.sync.rate_hz  # what the kernel's timer is set to (tuned)
         self._tune_from: tuple[tuple[int, float], int, int] | None = None  # (last SYNC, gaps, opens)
+        self._timer_latencies: deque[float] = deque(maxlen=KERNEL_TUNE_WINDOWS)  # seconds, one per window
         self._period_s = 1.0 / cfg.sync.rate_hz
         self._coalescer = AnswerCoalescer(self._period_s)
         self._hold_until = 0.0  # after an own SYNC: the bus is not watched before this (ipecd.coalesce)
@@ -340,10 +343,12 @@ class Daemon:
     def _tune_kernel_cycle(self) -> None:
         """sync.timer kernel: the broadcast manager re-arms its timer from each expiry, so SYNCs come
         every interval plus the timer's latency (docs/sync-timer.md). At each status (once a second)
-        the interval is corrected by KERNEL_TUNE_GAIN of the excess measured on the loop-back stamps
-        over the SYNCs since the last correction, at most KERNEL_TUNE_STEP of a period at once, so that
-        the rate is sync.rate_hz on average and a stall moves it little. A window with a counter gap
-        or jump, a reopen or the link down (an outage) says nothing about the timer: a new one starts."""
+        the timer's latency is measured on the loop-back stamps over the SYNCs since the last correction
+        (a window), and the interval corrected by KERNEL_TUNE_GAIN of the excess period the median
+        latency of the last KERNEL_TUNE_WINDOWS windows gives, at most KERNEL_TUNE_STEP of a period at
+        once: the rate is sync.rate_hz on average, and a stall of the host within one window, which
+        the kernel does not make up, moves nothing. A window with a counter gap or jump, a reopen or
+        the link down (an outage) says nothing about the timer: a new one starts."""
         sampler = self.pipeline.sampler
         mark = sampler.last_sync
         if mark is None or self.bus.link_down:
@@ -357,7 +362,8 @@ class Daemon:
         if seq1 - seq0 < 0.5 * self.cfg.sync.rate_hz:
             return  # too few SYNCs yet (a status out of turn, on a change of state): the window goes on
         self._tune_from = marks
-        excess = (stamp1 - stamp0) / (seq1 - seq0) - self._period_s
+        self._timer_latencies.append((stamp1 - stamp0) / (seq1 - seq0) - self._kernel_interval_s)
+        excess = self._kernel_interval_s + statistics.median(self._timer_latencies) - self._period_s
         step = max(-KERNEL_TUNE_STEP, min(KERNEL_TUNE_STEP, KERNEL_TUNE_GAIN * excess / self._period_s))
         interval = min(self._period_s, max(0.5 * self._period_s, self._kernel_interval_s - step * self._period_s))
         if abs(interval - self._kernel_interval_s) >= 0.5e-6 and self.bus.retune_cycle(interval):

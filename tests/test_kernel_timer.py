@@ -94,17 +94,27 @@ def test_a_timer_a_third_slow_is_tuned_too_a_step_at_a_time(rig) -> None:
     assert timer.rate_hz(latency) == pytest.approx(RATE_HZ, rel=1e-3)
 
 
-def test_a_stall_moves_the_rate_little_and_it_comes_back(rig) -> None:
+def test_a_stall_within_one_window_moves_nothing(rig) -> None:
+    """The kernel does not make up a stall (it re-arms from the late expiry): taken as latency, one
+    would speed the SYNC up for seconds after it (a CI run in the VM saw 0.6 % fast)."""
     daemon, bus, timer = rig
     latency = 0.01 * PERIOD_S
     timer.seconds(15, latency)
     tuned = daemon._kernel_interval_s
+    assert abs(tuned - (PERIOD_S - latency)) <= 1e-6  # on the rate, within the 1 µs the kernel resolves
     timer.run(1, latency, stall_s=0.3)  # the host stopped the VM for 0.3 s within one second
     timer.seconds(1, latency)
-    assert tuned - daemon._kernel_interval_s <= 0.05 * PERIOD_S + 1e-12
-    timer.seconds(15, latency)  # back on the rate, within the 1 µs the kernel resolves
-    assert abs(daemon._kernel_interval_s - (PERIOD_S - latency)) <= 1e-6
-    assert abs(tuned - (PERIOD_S - latency)) <= 1e-6
+    assert daemon._kernel_interval_s == tuned
+    timer.seconds(1, latency)
+    assert daemon._kernel_interval_s == tuned
+
+
+def test_a_timer_that_slows_for_good_is_followed(rig) -> None:
+    """Not a stall: every window from some time on says the same, and the median follows it."""
+    daemon, bus, timer = rig
+    timer.seconds(15, 0.01 * PERIOD_S)
+    timer.seconds(15, 0.03 * PERIOD_S)
+    assert abs(daemon._kernel_interval_s - 0.97 * PERIOD_S) <= 1e-6
 
 
 @pytest.mark.parametrize("what", ["a counter gap", "the link down", "a reopen"])

@@ -405,12 +405,19 @@ def sync_frames(channel: str, seconds: float) -> list[tuple[float, int]]:
 
 
 def assert_kernel_schedule(frames: list[tuple[float, int]], seconds: float, rel: float) -> None:
-    """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing."""
+    """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing.
+    An interval a tenth of a period late or more is a stall of the VM, which the kernel does not make
+    up (it re-arms from the late expiry) and the tuner does not take as latency: left out of the mean."""
     assert len(frames) >= 0.8 * RATE_HZ * seconds, len(frames)
     steps = [(b[1] - a[1]) % 256 for a, b in itertools.pairwise(frames)]
     assert set(steps) == {1}, steps
-    period = (frames[-1][0] - frames[0][0]) / (len(frames) - 1)
-    assert period == pytest.approx(1.0 / RATE_HZ, rel=rel), period
+    intervals = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
+    kept = [i for i in intervals if i < 1.1 / RATE_HZ]
+    assert len(kept) >= 0.9 * len(intervals), intervals
+    period, with_stalls = sum(kept) / len(kept), sum(intervals) / len(intervals)
+    print(f"kernel SYNC: {1e3 * period:.3f} ms on average over {len(kept)} intervals, "
+          f"{len(intervals) - len(kept)} stalls left out (mean with them {1e3 * with_stalls:.3f} ms)")
+    assert period == pytest.approx(1.0 / RATE_HZ, rel=rel), (period, intervals)
 
 
 def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creation_and_ends_it_with_the_process(
@@ -459,6 +466,8 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
     # Where the timer's latency is small (bare metal) there was little to tune; in the VM there was
     if untuned_excess > 0.002:
         assert status["sync"]["kernel_interval_us"] < 1e6 / RATE_HZ, (untuned_excess, status["sync"])
+    print(f"kernel SYNC: untuned {100 * untuned_excess:.2f} % slow; "
+          f"interval tuned to {status['sync']['kernel_interval_us']} µs")
     assert_kernel_schedule(sync_frames(scratch_vcan.name, 4.0), 4.0, rel=0.005)
 
     # a daemon killed outright: its sockets close with the process, and the kernel's cycle with them
