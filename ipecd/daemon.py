@@ -161,6 +161,7 @@ class Daemon:
         self._stale_watch = health.StaleWatch(NODES)
         self.stale_nodes: list[str] = []
         self._ready_sent = False
+        self._ready_refused = False  # READY=1 was not taken once (logged once)
         self._last_watchdog = 0.0
         self._next_status = 0.0
         self._next_save = 0.0
@@ -565,11 +566,20 @@ class Daemon:
         return self.pipeline.frames_by_id.get(self.cfg.can.ids.sync, 0)
 
     def _maybe_ready(self) -> None:
-        if not self._ready_sent and self.bus.is_open and self._link is not None:
-            self._ready_sent = True
-            self.notifier.ready(f"running on {self.cfg.can.interface} {self.cfg.can.channel}")
-            log.info("ready: CAN %s %s, poses on %s/pose", self.cfg.can.interface, self.cfg.can.channel,
-                     self.cfg.key_prefix)
+        """READY=1 once the bus is open and Zenoh is up. A notify socket that is full (the manager busy,
+        at boot or a daemon-reload) drops the datagram: it is sent again at the next pass until it
+        goes, since a READY=1 lost would leave the unit "activating" for good (TimeoutStartSec=infinity)."""
+        if self._ready_sent or not self.bus.is_open or self._link is None:
+            return
+        if self.notifier.enabled and not self.notifier.ready(
+                f"running on {self.cfg.can.interface} {self.cfg.can.channel}"):
+            if not self._ready_refused:
+                self._ready_refused = True
+                log.warning("systemd's notify socket did not take READY=1: trying again until it does")
+            return
+        self._ready_sent = True
+        log.info("ready: CAN %s %s, poses on %s/pose", self.cfg.can.interface, self.cfg.can.channel,
+                 self.cfg.key_prefix)
 
     def _watchdog(self, good_iteration: bool) -> None:
         interval = self.notifier.watchdog_interval_s

@@ -341,6 +341,43 @@ def test_a_hung_loop_stops_watchdog_pings_and_they_resume_after(zenoh_endpoint, 
         sock.close()
 
 
+def test_a_ready_the_notify_socket_did_not_take_is_sent_again(zenoh_endpoint, tmp_path):
+    """The manager's notify queue full (PID 1 busy at boot): the datagram is dropped, and a READY=1
+    sent only once would leave the unit activating for good. The queue is kept full here by sending
+    into it, as other services' notifications would, until the daemon is up, then read."""
+    path = tmp_path / "notify"
+    manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    manager.bind(str(path))
+    others = Notifier({"NOTIFY_SOCKET": str(path)})
+    cfg = make_cfg("loop-ready-again", zenoh_endpoint)
+    daemon = Daemon(cfg, notifier=Notifier({"NOTIFY_SOCKET": str(path)}))
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-ready-again"}), running(daemon):
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not (daemon.bus.is_open and daemon._link is not None):
+                while others.status("another service"):
+                    pass
+                time.sleep(0.01)
+            full_until = time.monotonic() + 0.5  # the daemon tries while the queue stays full
+            while time.monotonic() < full_until:
+                while others.status("another service"):
+                    pass
+                time.sleep(0.01)
+            assert not daemon.ready
+            manager.settimeout(0.2)
+            got, deadline = [], time.monotonic() + 5
+            while time.monotonic() < deadline and not any(m.startswith("READY=1") for m in got):
+                try:
+                    got.append(manager.recv(4096).decode())
+                except TimeoutError:
+                    pass
+            assert any(m.startswith("READY=1") for m in got), got[-5:]
+            assert daemon.ready
+    finally:
+        others.close()
+        manager.close()
+
+
 class FullQueueBus(can.BusABC):
     """A bus whose transmit queue is always full (ENOBUFS), as a saturated SocketCAN queue would be;
     not producible here without a real CAN controller."""
