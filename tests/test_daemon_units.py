@@ -49,8 +49,10 @@ def test_units_are_notify_with_watchdog_restart_and_hardening(name):
 
 
 def test_the_template_takes_the_interface_from_the_instance():
+    """%I, unescaped, is the interface (can-left for ipecd@can\\x2dleft); %i, escaped, names its device unit."""
     u = unit("ipecd@.service")
-    assert "--iface %i" in u["Service"]["ExecStart"]
+    assert u["Service"]["ExecStart"].endswith("--iface %I") and u["Service"]["StateDirectory"] == "ipecd/%I"
+    assert "%i" not in u["Service"]["ExecStart"]
     assert u["Unit"]["BindsTo"] == "sys-subsystem-net-devices-%i.device"
     assert u["Install"]["WantedBy"] == "sys-subsystem-net-devices-%i.device"  # started when it appears
 
