@@ -15,8 +15,8 @@ sync:
   rate_hz: 100                    # Hz, (0, 5000]: SYNC (sampling) rate
   timer: daemon                   # daemon | kernel: who keeps the SYNC schedule; kernel (socketcan only) misses
                                   # no slot when the daemon is late: docs/sync-timer.md
-  stale_after_s: 0.5              # s, (0, 60]: a node silent this long makes the status `stale`
-  answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete
+  stale_after_s: 0.5              # s, (0, 60]: a node none of whose answers is used this long makes the status `stale`
+  answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete (3..100 SYNC periods)
 
 # Differential drives. wheelbase_m: m, (0, 10]; wheel_radius_m: m, (0, 2]; ticks_per_rev: counts, >0
 robot:   {wheelbase_m: 0.340, wheel_radius_m: 0.075, ticks_per_rev: 8000}

@@ -56,9 +56,11 @@ class Sync:
     timer: str = key("daemon", "who keeps the SYNC schedule when produce is true: the daemon's loop, or the kernel "
                                "(SocketCAN's broadcast manager sends the 256 counters in turn; socketcan only)",
                      choices=("daemon", "kernel"))
-    stale_after_s: float = key(0.5, "a node silent this long makes the status `stale`", unit="s", gt=0, le=60)
+    stale_after_s: float = key(0.5, "a node none of whose answers is used this long makes the status `stale`",
+                               unit="s", gt=0, le=60)
     answer_window_s: float = key(0.05, "how long a sample waits for late answers before it is used incomplete "
-                                 "(a longer wait costs latency only for samples with a missing answer)",
+                                 "(a longer wait costs latency only for samples with a missing answer); "
+                                 "3..100 SYNC periods whatever the value",
                                  unit="s", gt=0, le=2)
 
 

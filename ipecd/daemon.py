@@ -25,7 +25,8 @@ Behaviour the operator sees (README reliability section):
 - Zenoh that cannot be opened (client mode without its router): estimation goes on, the status says
   why, the session is retried every ZENOH_RETRY_S in a helper thread; poses estimated meanwhile are
   counted as `unpublished`.
-- A node silent for sync.stale_after_s: status `stale`, `stale_nodes` names it. Poses keep flowing
+- A node none of whose answers was used for sync.stale_after_s (silent, or every frame an orphan, late
+  or a duplicate): status `stale`, `stale_nodes` names it. Poses keep flowing
   (IPEC without a joint reading is dead reckoning; lost wheel frames cost no distance because the
   counts are cumulative) and are *marked*: each pose published meanwhile carries
   `"stale": [nodes]`. A sample that no node answered gives no pose at all (its seq is missing).
@@ -158,7 +159,8 @@ class Daemon:
         self._hold_until = 0.0  # after an own SYNC: the bus is not watched before this (ipecd.coalesce)
 
         self._started = time.monotonic()
-        self._stale_watch = health.StaleWatch(NODES)
+        self._stale_watch = health.StaleWatch(NODES)  # on the answers used
+        self._silent_watch = health.StaleWatch(NODES)  # on the frames heard: tells silent from unusable
         self.stale_nodes: list[str] = []
         self._ready_sent = False
         self._ready_refused = False  # READY=1 was not taken once (logged once)
@@ -445,11 +447,16 @@ class Daemon:
     # --- health ----------------------------------------------------------------------------------
 
     def _check_stale(self, now: float) -> None:
-        stale = self._stale_watch.update(self.pipeline.node_frames, self.bus.working, now,
-                                         self.cfg.sync.stale_after_s)
+        """A node is stale when none of its answers went into a sample for sync.stale_after_s: silent,
+        or heard but never usable (orphans, late, duplicates), which the log tells apart."""
+        after_s, working = self.cfg.sync.stale_after_s, self.bus.working
+        stale = self._stale_watch.update(self.pipeline.node_answers_used, working, now, after_s)
+        silent = self._silent_watch.update(self.pipeline.node_frames, working, now, after_s)
         if stale != self.stale_nodes:
             if stale:
-                log.warning("no frames from %s for %.2f s: stale", ", ".join(stale), self.cfg.sync.stale_after_s)
+                log.warning("no usable answer from %s for %.2f s: stale", ", ".join(
+                    n if n in silent else f"{n} (heard, but its frames are orphans, late or duplicates: "
+                    f"nodes.{n} in the status)" for n in stale), after_s)
             else:
                 log.info("all nodes answering again")
             self.stale_nodes = stale

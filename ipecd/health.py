@@ -5,7 +5,7 @@ The states, as `<p>/status` reports them:
 - `waiting`: the bus has never been open, or no node has answered yet;
 - `degraded`: the bus was lost or its link is down, the controller is bus-off or error-passive, or
   Zenoh is not up (poses are estimated but not published);
-- `stale`: the bus works but a node has been silent for sync.stale_after_s;
+- `stale`: the bus works but no answer of a node has been used for sync.stale_after_s;
 - `ok`: otherwise.
 """
 

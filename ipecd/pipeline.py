@@ -197,8 +197,14 @@ class Pipeline:
 
     @property
     def node_frames(self) -> dict[str, int]:
-        """Decoded frames per node (the sampler counts them), for the stale check."""
+        """Decoded frames per node (the sampler counts them): whether a node was heard at all."""
         return self.sampler.stats.frames_by_node
+
+    @property
+    def node_answers_used(self) -> dict[str, int]:
+        """Each node's answers that went into a sample, for the stale check: a node whose frames are all
+        orphans, late or duplicates (a wrong counter, a clock far behind) adds nothing to the estimate."""
+        return self.sampler.stats.used_by_node
 
     def on_own_sync(self, counter: int, stamp: float) -> list[Estimate]:
         """The daemon sent this SYNC: it opens a sample exactly as a received one would."""
@@ -228,9 +234,10 @@ class Pipeline:
         """Everything counted so far, as plain data for the status message and replay's summary."""
         st = self.sampler.stats
         return {
-            "nodes": {node: {"frames": st.frames_by_node[node], "late": st.late_by_node[node],
-                             "duplicates": st.duplicates_by_node[node], "orphans": st.orphans_by_node[node],
-                             "incomplete": st.incomplete[node]} for node in NODES},
+            "nodes": {node: {"frames": st.frames_by_node[node], "used": st.used_by_node[node],
+                             "late": st.late_by_node[node], "duplicates": st.duplicates_by_node[node],
+                             "orphans": st.orphans_by_node[node], "incomplete": st.incomplete[node]}
+                      for node in NODES},
             "sampler": st.as_dict(),
             "frames_by_id": {frame_id_name(k): v for k, v in sorted(self.frames_by_id.items())},
             "frames_of_other_ids": self.frames_of_other_ids,

@@ -49,11 +49,11 @@ class SamplerStats:
     sync_duplicates: int = 0
     sync_jumps: int = 0
     counter_gaps: int = 0  # SYNCs lost between two received ones
-    used: int = 0
     samples: int = 0
     complete: int = 0
     incomplete: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
     frames_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
+    used_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))  # went into a sample
     # the frames of each node that were not used, and why (counted on the rare paths only)
     late_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
     duplicates_by_node: dict[str, int] = field(default_factory=lambda: dict.fromkeys(NODES, 0))
@@ -62,6 +62,10 @@ class SamplerStats:
     @property
     def node_frames(self) -> int:
         return sum(self.frames_by_node.values())
+
+    @property
+    def used(self) -> int:
+        return sum(self.used_by_node.values())
 
     @property
     def duplicates(self) -> int:
@@ -181,7 +185,7 @@ class Sampler:
         if frame.node in pending.readings:
             self.stats.duplicates_by_node[frame.node] += 1
             return []
-        self.stats.used += 1
+        self.stats.used_by_node[frame.node] += 1
         pending.readings[frame.node] = frame.reading
         if len(pending.readings) != len(NODES):
             return []

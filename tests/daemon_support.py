@@ -33,13 +33,15 @@ bumps:
 class Nodes:
     """The three encoder nodes, driving straight: at the SYNC of sample n both robot and trailer wheels
     read n * TICKS_PER_SAMPLE, the hitch reads 0. So dead reckoning puts the robot at
-    x = (seq - first seq) * TICKS_PER_SAMPLE * M_PER_TICK. `silent` names nodes that stop answering."""
+    x = (seq - first seq) * TICKS_PER_SAMPLE * M_PER_TICK. `silent` names nodes that stop answering,
+    `off_counter` nodes that answer with a counter no SYNC had (a firmware bug: every frame an orphan)."""
 
     def __init__(self, bus_kwargs: dict[str, Any], cfg: config.Config | None = None) -> None:
         cfg = cfg or config.Config()
         self.codec = Codec(cfg.can.ids, cfg.joint.bits)
         self.bus = can.Bus(**bus_kwargs)
         self.silent: set[str] = set()
+        self.off_counter: set[str] = set()
         self.answered = 0
         self._seq = -1
         self._last: int | None = None
@@ -65,11 +67,13 @@ class Nodes:
             self._seq = frame.counter if self._last is None else self._seq + (frame.counter - self._last) % 256
             self._last = frame.counter
             ticks = (self._seq * TICKS_PER_SAMPLE) % 2**24
+            answer = {node: (frame.counter + 128) % 256 if node in self.off_counter else frame.counter
+                      for node in ("robot", "trailer", "joint")}
             for node in ("robot", "trailer"):
                 if node not in self.silent:
-                    self.bus.send(self.codec.encode_wheels(node, WheelReading(ticks, ticks), frame.counter))
+                    self.bus.send(self.codec.encode_wheels(node, WheelReading(ticks, ticks), answer[node]))
             if "joint" not in self.silent:
-                self.bus.send(self.codec.encode_joint(JointReading(0), frame.counter))
+                self.bus.send(self.codec.encode_joint(JointReading(0), answer["joint"]))
             self.answered += 1
 
 

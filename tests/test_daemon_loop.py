@@ -122,6 +122,28 @@ def test_a_silent_node_makes_the_status_stale_and_poses_are_marked(zenoh_endpoin
         sub.close()
 
 
+def test_a_node_heard_but_never_usable_is_stale_too(zenoh_endpoint, caplog):
+    """Its frames all orphans (a counter no SYNC had): IPEC runs without the hitch angle as surely as
+    when the node is silent, and the status must not say ok."""
+    cfg = make_cfg("loop-unusable", zenoh_endpoint)
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-unusable"}) as nodes, running(Daemon(cfg)):
+            assert sub.wait_for(lambda: any(s["state"] == "ok" for s in sub.statuses))
+            nodes.off_counter.add("joint")
+            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "stale")
+            status = sub.statuses[-1]
+            assert status["stale_nodes"] == ["joint"] and status["nodes"]["joint"]["orphans"] > 0
+            assert status["nodes"]["joint"]["used"] < status["nodes"]["joint"]["frames"]
+            assert sub.wait_for(lambda: sub.poses[-1].get("stale") == ["joint"])
+            nodes.off_counter.clear()
+            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "ok")
+    finally:
+        sub.close()
+    stale = [r.getMessage() for r in caplog.records if "no usable answer" in r.getMessage()]
+    assert stale and "joint (heard, but its frames are orphans" in stale[0], stale
+
+
 def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint, caplog):
     cfg = make_cfg("loop-reload", zenoh_endpoint)
     new = make_cfg("loop-reload", zenoh_endpoint, publish={"rate_hz": 10.0}, hitch={"offset_m": 0.4})
