@@ -104,44 +104,32 @@ def test_a_set_pose_that_timed_out_is_not_applied_later(zenoh_endpoint):
     assert d.latest_json is None and not d._requests
 
 
-def test_a_silent_node_makes_the_status_stale_and_poses_are_marked(zenoh_endpoint):
-    cfg = make_cfg("loop-stale", zenoh_endpoint)
+@pytest.mark.parametrize("fault", ["silent", "off_counter"])
+def test_a_node_silent_or_never_usable_makes_the_status_stale_and_poses_are_marked(zenoh_endpoint, caplog, fault):
+    """off_counter: its frames all orphans (a counter no SYNC had). IPEC runs without the hitch angle
+    as surely as when the node is silent, and the status must not say ok; the log tells the two apart."""
+    cfg = make_cfg(f"loop-stale-{fault}", zenoh_endpoint)
     sub = Subscriber(zenoh_endpoint)
     try:
-        with Nodes({"interface": "virtual", "channel": "loop-stale"}) as nodes, running(Daemon(cfg)):
+        with Nodes({"interface": "virtual", "channel": f"loop-stale-{fault}"}) as nodes, running(Daemon(cfg)):
             assert sub.wait_for(lambda: any(s["state"] == "ok" for s in sub.statuses))
-            nodes.silent.add("joint")
+            faulty = getattr(nodes, fault)
+            faulty.add("joint")
             assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "stale")
+            joint = sub.statuses[-1]["nodes"]["joint"]
             assert sub.statuses[-1]["stale_nodes"] == ["joint"]
+            assert (joint["orphans"] > 0 and joint["used"] < joint["frames"]) if fault == "off_counter" else \
+                joint["used"] == joint["frames"]
             assert sub.wait_for(lambda: sub.poses[-1].get("stale") == ["joint"])
             assert sub.poses[-1]["phi"] is None
-            nodes.silent.clear()
+            faulty.clear()
             assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "ok")
             assert sub.wait_for(lambda: "stale" not in sub.poses[-1])
     finally:
         sub.close()
-
-
-def test_a_node_heard_but_never_usable_is_stale_too(zenoh_endpoint, caplog):
-    """Its frames all orphans (a counter no SYNC had): IPEC runs without the hitch angle as surely as
-    when the node is silent, and the status must not say ok."""
-    cfg = make_cfg("loop-unusable", zenoh_endpoint)
-    sub = Subscriber(zenoh_endpoint)
-    try:
-        with Nodes({"interface": "virtual", "channel": "loop-unusable"}) as nodes, running(Daemon(cfg)):
-            assert sub.wait_for(lambda: any(s["state"] == "ok" for s in sub.statuses))
-            nodes.off_counter.add("joint")
-            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "stale")
-            status = sub.statuses[-1]
-            assert status["stale_nodes"] == ["joint"] and status["nodes"]["joint"]["orphans"] > 0
-            assert status["nodes"]["joint"]["used"] < status["nodes"]["joint"]["frames"]
-            assert sub.wait_for(lambda: sub.poses[-1].get("stale") == ["joint"])
-            nodes.off_counter.clear()
-            assert sub.wait_for(lambda: sub.statuses[-1]["state"] == "ok")
-    finally:
-        sub.close()
     stale = [r.getMessage() for r in caplog.records if "no usable answer" in r.getMessage()]
-    assert stale and "joint (heard, but its frames are orphans" in stale[0], stale
+    heard = "joint (heard, but its frames are orphans, late or duplicates"
+    assert stale and (heard in stale[0]) == (fault == "off_counter"), stale
 
 
 def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint, caplog):
