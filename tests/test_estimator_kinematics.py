@@ -181,6 +181,19 @@ def test_ipec_heading_ignores_a_wrong_wheel_diameter():
     assert ipec[-1].robot.x == pytest.approx(5.025, abs=5e-3)
 
 
+@pytest.mark.parametrize("off_deg", [0.0, 0.05, -0.05])
+def test_ipec_with_a_hitch_offset_longer_than_the_link_survives_the_jackknife_where_its_lever_is_zero(off_deg):
+    """d = 0.6 m > L = 0.5 m: at cos(phi) = -L/d (146.4 deg) the lever L + d cos(phi) of the link's
+    kinematics is 0, and the trailer's heading rate ds sin(phi) / lever unbounded. The robot's own
+    wheels carry the heading there: driving straight, it stays on its line (before: 0.6 m off)."""
+    cfg = config.from_mapping({"hitch": {"offset_m": 0.6, "link_length_m": 0.5}})
+    phi = math.acos(-0.5 / 0.6) + math.radians(off_deg)
+    raw = round(phi / LSB14) % 16384
+    _, out = run("ipec", samples([(10 * k, 10 * k) for k in range(200)], joint=raw), cfg)
+    assert out[-1].robot == pytest.approx(Pose2D(199 * 10 * M_PER_COUNT, 0.0, 0.0), abs=1e-9)
+    assert all(math.isfinite(v) for e in out for v in e.trailer)
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_first_sample_sets_the_baseline_at_the_start_pose(method):
     start = Pose2D(1.0, 2.0, 0.5)

@@ -90,10 +90,18 @@ class Ipec(EstimatorBase):
             tl, tr = self._trailer_odo.update(sample.trailer, t)
         alpha, beta = self._bumps.alpha, self._bumps.beta
         phi_prev = self._phi_prev
+        lever = 0.0
+        if phi is not None and phi_prev is not None and self._gap_m <= BRIDGE_M:
+            dphi = wrap_angle(phi - phi_prev)
+            pm = phi_prev + 0.5 * dphi
+            c, s = math.cos(pm), math.sin(pm)
+            lever = self._L + self._d * c
 
-        if phi is None or phi_prev is None or self._gap_m > BRIDGE_M:
+        if abs(lever) < MIN_LEVERAGE * self._L:
             # no hitch angle to hold the headings together: the robot's own (calibrated) wheels carry
-            # the heading; a short gap is bridged afterwards by the kinematics over the whole gap
+            # the heading; a short gap is bridged afterwards by the kinematics over the whole gap. Also
+            # a link whose kinematics are singular (a hitch offset d > L, jackknifed to cos phi near -L/d:
+            # the lever L + d cos phi near 0): the trailer is then placed behind the robot
             if dl is not None and dr is not None:
                 ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
                 dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
@@ -114,10 +122,6 @@ class Ipec(EstimatorBase):
                 self._gap_ds = self._gap_m = 0.0
             return self._output(sample, phi)
 
-        dphi = wrap_angle(phi - phi_prev)
-        pm = phi_prev + 0.5 * dphi
-        c, s = math.cos(pm), math.sin(pm)
-        lever = self._L + self._d * c
         gain = s / lever
         link_turn = self._d * c * dphi / lever
         if dl is not None and dr is not None:
@@ -133,6 +137,7 @@ class Ipec(EstimatorBase):
         else:
             dtht = ds * gain - link_turn
         self._tht += dtht
+        assert phi is not None  # the kinematics run only with a hitch angle (for mypy: it cannot see that)
         dthr = self._tht + phi - self._thr
         if dthr > _PI or dthr < -_PI:  # phi crossed its +-pi code boundary: theta_t + phi is 2 pi off theta_r
             wrapped = wrap_angle(dthr)
