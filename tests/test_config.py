@@ -152,6 +152,18 @@ def test_check_config_cli(tmp_path):
     assert res.returncode == 2 and "trailer.wheel_radius: unknown key" in res.stderr
 
 
+def test_check_config_applies_the_top_level_flags_as_the_daemon_would(tmp_path):
+    ok = _ipecd("--iface", "can7", "--name", "robot9", "--estimator", "ipec-1994", "check-config", str(SHIPPED))
+    assert ok.returncode == 0, ok.stderr
+    shown = yaml.safe_load(ok.stdout)
+    assert (shown["can"]["channel"], shown["name"], shown["estimator"]["method"]) == ("can7", "robot9", "ipec-1994")
+    kernel = tmp_path / "kernel.yaml"
+    kernel.write_text("sync: {timer: kernel}\n")  # socketcan only: fine as written, refused with the flag
+    assert _ipecd("check-config", str(kernel)).returncode == 0
+    res = _ipecd("--interface", "udp_multicast", "check-config", str(kernel))
+    assert res.returncode == 2 and "socketcan" in res.stderr, res.stderr
+
+
 def test_a_zenoh_configuration_zenoh_refuses_stops_the_start_and_check_config(tmp_path):
     """A missing zenoh.config_file or an endpoint Zenoh cannot parse never gets better by retrying:
     exit 2 naming the key, from the daemon and from check-config (the daemon retried for ever)."""

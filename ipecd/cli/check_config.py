@@ -7,20 +7,23 @@ import argparse
 import yaml
 
 from ipecd import config
+from ipecd.cli.common import load_config
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "check-config", help="validate a configuration file and print the effective configuration",
         description="Validate FILE against the configuration schema, as the daemon reads it. Prints the "
-        "effective configuration (every key, defaults filled in) and exits 0, or names the offending key and exits 2.")
+        "effective configuration (every key, defaults filled in, the top-level flags such as --iface applied: "
+        "`ipecd --iface can0 check-config FILE` shows what `ipecd --iface can0 --config FILE` would run) and "
+        "exits 0, or names the offending key and exits 2.")
     parser.add_argument("file", metavar="FILE", help="configuration file (YAML)")
     parser.add_argument("--keys", action="store_true", help="also list every key with its unit and meaning")
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = config.load(args.file, daemon=True)
+    cfg = load_config(args, daemon=True, path=args.file)
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
     if args.keys:
         for path, default, unit, limits, doc in config.describe():

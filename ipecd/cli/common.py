@@ -39,13 +39,13 @@ def add_daemon_options(parser: argparse.ArgumentParser) -> None:
                         help="logging threshold (default: info)")
 
 
-def load_config(args: argparse.Namespace, *, daemon: bool = False) -> config.Config:
-    """The configuration file named by --config, with the command-line flags applied on top;
-    `daemon`: checked for the daemon too (config.check_for_daemon)."""
+def load_config(args: argparse.Namespace, *, daemon: bool = False, path: str | None = None) -> config.Config:
+    """The configuration file named by --config (or `path`), with the command-line flags applied on
+    top; `daemon`: checked for the daemon too (config.check_for_daemon)."""
     overrides = {
         "can.channel": getattr(args, "iface", None),
         "can.interface": getattr(args, "interface", None),
         "estimator.method": getattr(args, "estimator", None),
         "name": getattr(args, "name", None),
     }
-    return config.load(getattr(args, "config", None), overrides, daemon=daemon)
+    return config.load(path or getattr(args, "config", None), overrides, daemon=daemon)
