@@ -235,7 +235,7 @@ def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):
         config.load(f, {"can.interface": "virtual"}, daemon=True)
     with pytest.raises(ConfigError, match="needs can.interface 'socketcan'"):
         Daemon(config.load(f, {"can.interface": "virtual"}))
-    demo = _demo_config(argparse.Namespace(config=str(f)))
+    demo, _ = _demo_config(argparse.Namespace(config=str(f), scenario="paper-square"))
     assert (demo.can.interface, demo.sync.produce, demo.sync.timer) == ("virtual", False, "daemon")
     res = _ipecd("check-config", str(f))
     assert res.returncode == 0, res.stderr

@@ -30,3 +30,20 @@ def test_demo_prints_poses_beside_the_truth_and_the_accuracy_and_exits_0(tmp_pat
 def test_demo_refuses_a_speed_that_is_not_positive():
     result = demo("--speed", "0")
     assert result.returncode == 2 and "--speed" in result.stderr
+
+
+def _final_errors(stdout: str) -> dict[str, float]:
+    found = re.findall(r"^\s+(ipec|dead-reckoning): final position error\s+([\d.]+) mm", stdout, re.M)
+    return {method: float(mm) for method, mm in found}
+
+
+def test_the_demo_samples_at_the_scenarios_own_rate(tmp_path):
+    # the emulator steps the world by 1 / the scenario's rate_hz: frames stamped at sync.rate_hz (100)
+    # made the daemon see five times the true speed and its speed gate refuse every sample (4434 mm)
+    scenario = tmp_path / "rate20.yaml"
+    scenario.write_text("rate_hz: 20\n" + SCENARIO)
+    result = demo("--scenario", str(scenario), "--speed", "4")
+    assert result.returncode == 0, result.stderr
+    assert _final_errors(result.stdout)["ipec"] < 20.0
+    seconds = float(re.search(r"accuracy after ([\d.]+) s", result.stdout).group(1))
+    assert 5.0 < seconds < 7.0  # world time, at 20 Hz

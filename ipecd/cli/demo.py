@@ -72,26 +72,32 @@ def _error(pose: dict[str, Any], truth: Any) -> tuple[float, float]:
     return math.hypot(r["x"] - truth.robot.x, r["y"] - truth.robot.y), abs(d_theta)
 
 
-def _line(p: dict[str, Any], truth: Any, rate_hz: float) -> str:
+def _line(p: dict[str, Any], truth: Any, period_s: float) -> str:
     r = p["robot"]
     pos_err, head_err = _error(p, truth)
-    return (f"t {p['seq'] / rate_hz:6.2f} s  {p['method']:>14} x {r['x']:7.3f} y {r['y']:7.3f} "
+    return (f"t {p['seq'] * period_s:6.2f} s  {p['method']:>14} x {r['x']:7.3f} y {r['y']:7.3f} "
             f"th {math.degrees(r['theta']):7.1f}°  | truth x {truth.robot.x:7.3f} y {truth.robot.y:7.3f} "
             f"th {math.degrees(truth.robot.theta):7.1f}°  | error {pos_err * 1000:6.1f} mm "
             f"{math.degrees(head_err):5.2f}°")
 
 
-def _demo_config(args: argparse.Namespace) -> Any:
+def _demo_config(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The daemon's configuration and the scenario: the daemon samples at the scenario's rate, if it
+    sets one, since the emulator steps the world by that period and the frames are stamped by it."""
     from ipecd import config
+    from ipecd.world import load_scenario
 
     base = common.load_config(args)
+    scenario = load_scenario(args.scenario, base)
     data = config.to_mapping(base)
     data["can"].update(interface="virtual", channel=DEMO_CHANNEL)
     data["sync"].update(produce=False, timer="daemon")  # the emulator is the SYNC master: faster than real time
+    if scenario.rate_hz is not None:
+        data["sync"]["rate_hz"] = scenario.rate_hz
     data["zenoh"].update(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"], multicast_scouting=False,
                          config_file=None)
     data["state_file"], data["resume"] = None, False
-    return config.from_mapping(data)
+    return config.from_mapping(data), scenario
 
 
 class _WorldClock:
@@ -153,29 +159,27 @@ def run(args: argparse.Namespace) -> int:
     from ipecd.errors import ConfigError
     from ipecd.pipeline import Pipeline
     from ipecd.protocol import Codec
-    from ipecd.world import load_scenario
 
     if not args.speed > 0:
         raise ConfigError(f"--speed: {args.speed} is not > 0")
-    cfg = _demo_config(args)
-    scenario = load_scenario(args.scenario, cfg)
+    cfg, scenario = _demo_config(args)
     truths: dict[int, Any] = {}
     poses: queue.Queue[dict[str, Any]] = queue.Queue()
     session = zenoh_io.open_session(cfg.zenoh)
     subscription = zenoh_io.subscribe_poses(session, cfg.key_prefix, poses.put)
     codec = Codec(cfg.can.ids, cfg.joint.bits)
-    period_s = 1.0 / cfg.sync.rate_hz
-    bus = ManagedBus(cfg.can, cfg.can.ids,
-                     opener=lambda c, ids: _WorldTimeBus(open_bus(c, ids), _WorldClock(codec, period_s)))
-    daemon = Daemon(cfg, bus=bus, link_factory=lambda c: _SharedSessionLink(session, c.key_prefix))
-    daemon_thread = threading.Thread(target=daemon.run, name="ipecd-daemon")
     emulator_bus = can.Bus(interface="virtual", channel=DEMO_CHANNEL)
     frames = _Frames()
     emulator = Emulator(cfg, scenario, emulator_bus, produce_sync=True, speed=args.speed, recorder=frames,
                         truth_sink=lambda t: truths.__setitem__(t.seq, t))
+    period_s = emulator.period_s
+    bus = ManagedBus(cfg.can, cfg.can.ids,
+                     opener=lambda c, ids: _WorldTimeBus(open_bus(c, ids), _WorldClock(codec, period_s)))
+    daemon = Daemon(cfg, bus=bus, link_factory=lambda c: _SharedSessionLink(session, c.key_prefix))
+    daemon_thread = threading.Thread(target=daemon.run, name="ipecd-daemon")
     stop = threading.Event()
     emulator_thread = threading.Thread(target=emulator.run, args=(stop,), name="ipecd-emulator")
-    every = max(1, round(cfg.sync.rate_hz / LINES_PER_WORLD_S))
+    every = max(1, round(1.0 / (period_s * LINES_PER_WORLD_S)))
     last: dict[str, Any] | None = None
     print(f"ipecd demo: scenario {args.scenario!r} at {args.speed:g}x, estimator {cfg.estimator.method}, "
           f"poses on Zenoh {cfg.key_prefix}/pose (in-process)")
@@ -194,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             last = p
             if p["seq"] % every == 0 and p["seq"] in truths:
-                print(_line(p, truths[p["seq"]], cfg.sync.rate_hz), flush=True)
+                print(_line(p, truths[p["seq"]], period_s), flush=True)
     except KeyboardInterrupt:
         stop.set()
     finally:
@@ -221,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
         if est.seq <= last["seq"]:
             dr_last = est
     ipec_err = _error(last, truth)
-    print(f"\naccuracy after {last['seq'] / cfg.sync.rate_hz:.1f} s of driving "
+    print(f"\naccuracy after {last['seq'] * period_s:.1f} s of driving "
           f"({daemon.pipeline.sampler.stats.samples} samples, {daemon.poses} poses, "
           f"{daemon.pipeline.sampler.stats.counter_gaps} counter gaps):")
     print(f"  {cfg.estimator.method:>14}: final position error {ipec_err[0] * 1000:7.1f} mm, "
