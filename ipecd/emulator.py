@@ -23,6 +23,7 @@ from typing import Any
 
 from ipecd.core.types import TICKS_MODULUS, Pose2D, Sample, Truth
 from ipecd.emulated_nodes import WHEEL_NODES, NodeFirmware
+from ipecd.errors import ConfigError
 
 COUNTER_MODULUS = 256
 # python-can interfaces that carry a frame with is_error_frame=True to the other readers (docs/emulator.md)
@@ -145,6 +146,12 @@ class Emulator:
 
         if speed < 0:
             raise ValueError(f"speed: {speed} is not >= 0")
+        if not produce_sync and scenario.rate_hz not in (None, cfg.sync.rate_hz):
+            # each SYNC moves the world one scenario period, and they come at sync.rate_hz: the robot
+            # would drive at the wrong real speed
+            raise ConfigError(f"scenario {scenario.name}: rate_hz {scenario.rate_hz:g} Hz is not sync.rate_hz "
+                              f"{cfg.sync.rate_hz:g} Hz, the rate of the SYNC the emulator follows; set one "
+                              "rate in both, or make the emulator the SYNC master")
         self.cfg = cfg
         self.bus = bus
         self.produce_sync = produce_sync

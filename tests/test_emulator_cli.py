@@ -112,6 +112,18 @@ def test_a_run_that_the_scenario_does_not_have_is_refused(tmp_path: Path) -> Non
     assert "--run: 5" in done.stderr
 
 
+def test_a_follower_whose_scenario_rate_is_not_the_sync_rate_is_refused(tmp_path: Path) -> None:
+    # following the daemon's SYNC at sync.rate_hz (100) while stepping the world by 1/20 s would drive
+    # the robot five times too fast; as SYNC master the emulator's own rate is the SYNC's
+    scenario = tmp_path / "rate20.yaml"
+    scenario.write_text("rate_hz: 20\npath: [{straight: 0.2}]\n")
+    done = emulate("--interface", "virtual", "--scenario", str(scenario), "--no-zenoh", timeout=30)
+    assert done.returncode == 2, done.stderr
+    assert "rate_hz 20 Hz" in done.stderr and "sync.rate_hz 100 Hz" in done.stderr
+    done = emulate("--interface", "virtual", "--sync", "--speed", "0", "--scenario", str(scenario), "--no-zenoh")
+    assert done.returncode == 0, done.stderr
+
+
 
 def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_file(tmp_path: Path,
                                                                                  zenoh_endpoint: str) -> None:

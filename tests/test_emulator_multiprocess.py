@@ -93,7 +93,9 @@ def sync_master(bus: can.BusABC, rate_hz: int, n: int) -> list[NodeFrame]:
 @pytest.mark.parametrize("rate_hz, n", [(100, 300), (1000, 2000)])
 def test_every_sync_of_another_process_is_answered_by_all_three_nodes(tmp_path: Path, udp_multicast_channel: Any,
                                                                      rate_hz: int, n: int) -> None:
-    proc, scenario_path = start_emulator(tmp_path, udp_multicast_channel, rate_hz)
+    rate_cfg = tmp_path / "rate.yaml"  # a follower's scenario rate must be the SYNC's (sync.rate_hz)
+    rate_cfg.write_text(f"sync: {{rate_hz: {rate_hz}}}\n")
+    proc, scenario_path = start_emulator(tmp_path, udp_multicast_channel, rate_hz, "--config", str(rate_cfg))
     try:
         with can.Bus(**udp_multicast_channel.bus_kwargs) as bus:
             answers = sync_master(bus, rate_hz, n)
