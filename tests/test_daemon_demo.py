@@ -47,3 +47,15 @@ def test_the_demo_samples_at_the_scenarios_own_rate(tmp_path):
     assert _final_errors(result.stdout)["ipec"] < 20.0
     seconds = float(re.search(r"accuracy after ([\d.]+) s", result.stdout).group(1))
     assert 5.0 < seconds < 7.0  # world time, at 20 Hz
+
+
+def test_the_demo_starts_both_estimators_at_the_scenarios_start_pose(tmp_path):
+    # both began at the origin: a run without a single bump was reported metres off (review: 3088 mm)
+    scenario = tmp_path / "start.yaml"
+    scenario.write_text("start: {x_m: 1.0, y_m: 2.0, theta_deg: 30}\n"
+                        "speed: {cruise_mps: 0.8, accel_mps2: 0.8, hold_start_s: 0.3, hold_end_s: 0.3}\n"
+                        "path: [{straight: 1.5}, {arc: {radius_m: 1.0, angle_deg: 90}}]\n")
+    result = demo("--scenario", str(scenario), "--speed", "4")
+    assert result.returncode == 0, result.stderr
+    errors = _final_errors(result.stdout)
+    assert errors["ipec"] < 5.0 and errors["dead-reckoning"] < 5.0

@@ -159,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     from ipecd.errors import ConfigError
     from ipecd.pipeline import Pipeline
     from ipecd.protocol import Codec
+    from ipecd.world import WorldSim
 
     if not args.speed > 0:
         raise ConfigError(f"--speed: {args.speed} is not > 0")
@@ -175,7 +176,9 @@ def run(args: argparse.Namespace) -> int:
     period_s = emulator.period_s
     bus = ManagedBus(cfg.can, cfg.can.ids,
                      opener=lambda c, ids: _WorldTimeBus(open_bus(c, ids), _WorldClock(codec, period_s)))
-    daemon = Daemon(cfg, bus=bus, link_factory=lambda c: _SharedSessionLink(session, c.key_prefix))
+    start = next(iter(WorldSim(scenario, cfg)))[1].robot  # the first truth pose, as `ipecd simulate` starts
+    daemon = Daemon(cfg, bus=bus, link_factory=lambda c: _SharedSessionLink(session, c.key_prefix),
+                    estimator_factory=lambda c: make_estimator(c, start=start))
     daemon_thread = threading.Thread(target=daemon.run, name="ipecd-daemon")
     stop = threading.Event()
     emulator_thread = threading.Thread(target=emulator.run, args=(stop,), name="ipecd-emulator")
@@ -214,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         print("ipecd demo: no pose arrived", file=sys.stderr)
         return 1
     truth = truths[last["seq"]]
-    dr = Pipeline.from_config(cfg, make_estimator(cfg, method="dead-reckoning"))
+    dr = Pipeline.from_config(cfg, make_estimator(cfg, method="dead-reckoning", start=start))
     dr_last = None
     clock = _WorldClock(codec, period_s)
     for msg in frames.messages:
