@@ -71,6 +71,10 @@ def test_a_name_or_a_file(tmp_path):
     ({"path": [{"straight": 1.0}, {"arc": {"radius_m": -1}}]}, r"^path\[1\].arc.radius_m: -1.0 is not >= 0"),
     ({"path": [{"arc": {"radius_m": 0, "angle_deg": 90, "reverse": True}}]}, r"^path\[0\].arc.reverse"),
     ({"path": []}, r"^path: the scenario has no segment"),
+    # a segment of length 0 was an IndexError in the world's stepping
+    ({"path": [{"straight": 0.0}]}, r"^path\[0\].straight: 0 moves nothing"),
+    ({"path": [{"straight": 1.0}, {"arc": {"radius_m": 1.0, "angle_deg": 0}}]}, r"^path\[1\].arc.angle_deg: 0 moves"),
+    ({"path": [{"arc": {"radius_m": 0, "angle_deg": 0}}]}, r"^path\[0\].arc.angle_deg: 0 moves nothing"),
     ({"path": PATH, "bumps": {"robot_left": [{"every_m": 1, "hieght_m": 0.01}]}},
      r"^bumps.robot_left\[0\].hieght_m: unknown key"),
     ({"path": PATH, "bumps": {"robot_left": [{"height_m": 0.01}]}}, r"^bumps.robot_left\[0\]: give exactly one"),

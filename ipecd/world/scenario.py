@@ -285,6 +285,9 @@ def _motions(segments: list[PathSegment], repeat: int) -> tuple[Motion, ...]:
         where = f"path[{i}]"
         if (seg.straight is None) == (seg.arc is None):
             raise ConfigError(f"{where}: give exactly one of `straight` or `arc`")
+        if seg.straight == 0.0 or (seg.arc is not None and seg.arc.angle_deg == 0.0):
+            key_path = f"{where}.straight" if seg.straight is not None else f"{where}.arc.angle_deg"
+            raise ConfigError(f"{key_path}: 0 moves nothing")
         if seg.straight is not None:
             motions.append(Motion("straight", abs(seg.straight), 0.0, reverse=seg.straight < 0))
         elif seg.arc is not None:
