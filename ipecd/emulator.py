@@ -21,8 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from ipecd.core.types import TICKS_MODULUS, Pose2D, Sample, Truth
-from ipecd.emulated_nodes import WHEEL_NODES, NodeFirmware
+from ipecd.core.types import Pose2D, Sample, Truth
+from ipecd.emulated_nodes import NodeFirmware
 from ipecd.errors import ConfigError
 
 COUNTER_MODULUS = 256
@@ -51,53 +51,35 @@ def _relative(origin: Pose2D, pose: Pose2D) -> Pose2D:
 
 class LoopedWorld:
     """The scenario's world, started again at its end when `loop` is set, as a robot driving the path
-    again from where it stopped: counts continue, truth poses continue from the last pose, and the
-    trailer starts the new lap at the hitch angle it ended the last one with.
+    again from where it stopped: the counters go on from what the wheels rolled (as in one long run),
+    truth poses continue from the last pose, the trailer starts the new lap at the hitch angle it
+    ended the last one with, and each lap has bumps and joint noise of its own.
 
-    `make_sim(hitch_rad)` makes one lap's world (a `WorldSim`) whose trailer starts at that hitch
-    angle; None: the scenario's own start."""
+    `make_sim(hitch_rad, follows)` makes one lap's world (a `WorldSim`) whose trailer starts at that
+    hitch angle and which continues the lap `follows`; (None, None): the scenario's own start."""
 
-    def __init__(self, make_sim: Callable[[float | None], Any], loop: bool) -> None:
+    def __init__(self, make_sim: Callable[[float | None, Any], Any], loop: bool) -> None:
         self._make_sim = make_sim
         self.loop = loop
         self.loops = 0
-        self._sim = make_sim(None)
+        self._sim = make_sim(None, None)
         self.dt: float = self._sim.dt
-        self._tick_shift = {key: 0 for key in self._wheels()}
         self._base: tuple[Pose2D, Pose2D] | None = None  # (end pose of the last loop, start pose of this one)
         self._last: tuple[Sample, Truth] | None = None
-
-    @staticmethod
-    def _wheels() -> list[tuple[str, str]]:
-        return [(node, wheel) for node in WHEEL_NODES for wheel in ("left_ticks", "right_ticks")]
 
     def step(self) -> tuple[Sample, Truth] | None:
         item = self._sim.step()
         if item is None:
             if not self.loop or self._last is None:
                 return None
-            self._sim = self._make_sim(self._last[1].phi)
+            self._sim = self._make_sim(self._last[1].phi, self._sim)
             item = self._sim.step()
             if item is None:
                 return None
             self.loops += 1
-            last_sample, last_truth = self._last
-            for node, wheel in self._wheels():
-                old, new = getattr(last_sample, node), getattr(item[0], node)
-                if old is not None and new is not None:
-                    self._tick_shift[(node, wheel)] = getattr(old, wheel) - getattr(new, wheel)
-            self._base = (last_truth.robot, item[1].robot)
+            self._base = (self._last[1].robot, item[1].robot)
         sample, truth = item
-        if self.loops:
-            readings = {}
-            for node in WHEEL_NODES:
-                r = getattr(sample, node)
-                if r is not None:
-                    readings[node] = r._replace(
-                        left_ticks=(r.left_ticks + self._tick_shift[(node, "left_ticks")]) % TICKS_MODULUS,
-                        right_ticks=(r.right_ticks + self._tick_shift[(node, "right_ticks")]) % TICKS_MODULUS)
-            sample = sample._replace(**readings)
-            assert self._base is not None
+        if self._base is not None:
             end, start = self._base
             truth = truth._replace(robot=_compose(end, _relative(start, truth.robot)),
                                    trailer=_compose(end, _relative(start, truth.trailer)))
@@ -159,7 +141,8 @@ class Emulator:
         self.recorder = recorder
         self.truth_sink = truth_sink
         self.codec = codec or Codec(cfg.can.ids, joint_bits=cfg.joint.bits)
-        self.world = LoopedWorld(lambda hitch_rad: WorldSim(scenario, cfg, run=run, hitch_rad=hitch_rad), loop)
+        self.world = LoopedWorld(
+            lambda hitch_rad, follows: WorldSim(scenario, cfg, run=run, hitch_rad=hitch_rad, follows=follows), loop)
         self.period_s = self.world.dt
         interface = interface or cfg.can.interface
         self.firmware = NodeFirmware(self.codec, scenario.faults, joint_bits=cfg.joint.bits,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import threading
-from itertools import pairwise
+from itertools import combinations, pairwise
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,20 @@ rate_hz: 100
 hitch: {{offset_m: {D_M}, link_length_m: {L_M}}}
 start: {{hitch_deg: 20}}
 path: [{{straight: 2.0}}]
+"""
+
+
+# a closed lap, no bumps: the robot's wheels roll the same every lap, and end it between two counts
+# (robot left 0.707 of a count past one, right 0.374)
+CLOSED_LAP = """\
+seed: 5
+rate_hz: 100
+path:
+  - straight: 1.05
+  - arc: {radius_m: 0.5, angle_deg: 180}
+  - straight: 1.05
+  - arc: {radius_m: 0.5, angle_deg: 180}
+speed: {cruise_mps: 1.0, accel_mps2: 2.0}
 """
 
 
@@ -107,8 +121,11 @@ def test_a_lap_that_ends_mid_turn_starts_the_next_with_the_trailer_where_it_was(
         expected = trailer_from_robot(t.robot, t.phi, D_M, L_M)
         assert (t.trailer.x, t.trailer.y) == (pytest.approx(expected.x, abs=1e-9), pytest.approx(expected.y, abs=1e-9))
 
-    # the second lap is the world started at the first lap's final hitch angle, moved to where it stopped
-    lap2 = list(WorldSim(sc, CFG, hitch_rad=end.phi))
+    # the second lap is the world started at the first lap's final hitch angle, moved to where it
+    # stopped, its wheels going on from what the first lap's rolled
+    lap1 = WorldSim(sc, CFG)
+    list(lap1)
+    lap2 = list(WorldSim(sc, CFG, hitch_rad=end.phi, follows=lap1))
     assert [t.phi for t in truths[n:]] == [t.phi for _, t in lap2]
 
     # the joint reading continues, and is phi
@@ -120,14 +137,11 @@ def test_a_lap_that_ends_mid_turn_starts_the_next_with_the_trailer_where_it_was(
         assert phi_from_raw(r.angle_raw, CFG.joint.bits, CFG.joint.zero, CFG.joint.direction) == \
             pytest.approx(t.phi, abs=lsb / 2 + 1e-12)
 
-    # the counts continue: unchanged across the boundary (at rest), then lap 2's own increments
+    # the counts continue: unchanged across the boundary (at rest), then lap 2's
     for node in ("robot", "trailer"):
         got = readings(rec, node)
         assert got[n] == got[n - 1], node
-        own = [getattr(s, node) for s, _ in lap2]
-        for wheel in ("left_ticks", "right_ticks"):
-            lap_increments = [getattr(b, wheel) - getattr(a, wheel) for a, b in pairwise(own)]
-            assert [getattr(b, wheel) - getattr(a, wheel) for a, b in pairwise(got[n:])] == lap_increments
+        assert got[n:] == [getattr(s, node) for s, _ in lap2], node
 
 
 def test_start_hitch_deg_sets_the_hitch_angle_in_truth_and_in_the_joint_frame(tmp_path: Path) -> None:
@@ -174,3 +188,32 @@ def test_no_start_hitch_angle_is_exactly_the_straight_trailer_of_before(tmp_path
 def test_a_bad_start_hitch_angle_is_a_clear_config_error(tmp_path: Path, value: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         scenario(tmp_path, f"path: [{{straight: 1.0}}]\nstart: {{hitch_deg: {value}}}\n", "bad")
+
+
+def test_the_counters_go_on_across_laps_as_in_one_long_run(tmp_path: Path) -> None:
+    # a fresh counter every lap dropped the fraction of a count the last lap ended with: the same
+    # bias every lap (the review: 0.0037 deg of robot heading a lap on the soak loop)
+    sc = scenario(tmp_path, CLOSED_LAP)
+    one = WorldSim(sc, CFG)
+    list(one)
+    n = one.n_samples
+    counts_per_m = CFG.robot.ticks_per_rev / (2 * math.pi * CFG.robot.wheel_radius_m)
+    _, rec, _ = run_laps(sc, 4)
+    robot = readings(rec, "robot")
+    for lap in range(1, 5):
+        for side in ("left", "right"):
+            continuous = lap * one.wheels[f"robot_{side}"].rolled_m * counts_per_m  # k laps' rolling
+            assert getattr(robot[lap * n - 1], f"{side}_ticks") == math.floor(continuous), (lap, side)
+
+
+def test_every_lap_has_bumps_of_its_own_the_same_from_run_to_run(tmp_path: Path) -> None:
+    # every lap reseeded with the run's seed put the same random bumps under it: a disturbance that
+    # repeats exactly lap after lap is a systematic error, not a random one
+    sc = scenario(tmp_path, CLOSED_LAP + "bumps: {robot_left: [{per_m: 2.0}]}\n")
+    n = WorldSim(sc, CFG).n_samples
+    first = [r.left_ticks for r in readings(run_laps(sc, 4)[1], "robot")]
+    again = [r.left_ticks for r in readings(run_laps(sc, 4)[1], "robot")]
+    assert first == again
+    assert first[:n] == [s.robot.left_ticks for s, _ in WorldSim(sc, CFG)]  # lap 1: the scenario's own
+    per_lap = [first[(k + 1) * n - 1] - first[k * n] for k in range(4)]
+    assert min(abs(a - b) for a, b in combinations(per_lap, 2)) > 5  # tens of counts of bumps apart

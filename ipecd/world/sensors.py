@@ -24,13 +24,16 @@ def wheel_diameters_m(wheel_radius_m: float, e_d: float) -> tuple[float, float]:
 class WheelEncoder:
     """One wheel: its ground travel, the bumps under it and the counter its encoder node latches."""
 
-    def __init__(self, diameter_m: float, ticks_per_rev: int, initial_count: int, bumps: BumpTrack) -> None:
+    def __init__(self, diameter_m: float, ticks_per_rev: int, initial_count: int, bumps: BumpTrack,
+                 rolled_m: float = 0.0) -> None:
+        """`rolled_m`: what the wheel had rolled before (a lap that continues another), so the counter
+        goes on from that lap's continuous count, its fraction of a count not lost."""
         self._counts_per_m = ticks_per_rev / (math.pi * diameter_m)
         self._initial = initial_count
         self.bumps = bumps
-        self.travel_m = 0.0  # cumulative distance over the floor, whatever the direction
+        self.travel_m = 0.0  # cumulative distance over the floor (and these bumps), whatever the direction
         self.signed_m = 0.0  # forward minus reverse ground distance
-        self.rolled_m = 0.0  # signed distance the tread has rolled: ground plus the extra over bumps
+        self.rolled_m = rolled_m  # signed distance the tread has rolled: ground plus the extra over bumps
 
     def move(self, ground_m: float) -> None:
         """The wheel covers `ground_m` of floor (negative: backwards) in one stretch of one direction."""

@@ -25,16 +25,20 @@ class WorldSim:
 
     `hitch_rad`: the hitch angle phi at the start, taken as it is (a robot driving the path again
     from where it stopped, `ipecd emulate --loop`); None: the scenario's `start.hitch_deg`, mirrored
-    with the path in a mirrored run. `rk4_step_m` is the trailer's integration step (smaller only to
-    check convergence)."""
+    with the path in a mirrored run. `follows`: the lap this one drives on from (`--loop`): the
+    counters go on from what its wheels rolled, as in one long run, and this lap's bumps and joint
+    noise draw from their own seed (the run's and the lap number's), not the same as every lap.
+    `rk4_step_m` is the trailer's integration step (smaller only to check convergence)."""
 
     def __init__(self, scenario: Scenario, cfg: Config, run: int = 0, *, hitch_rad: float | None = None,
-                 rk4_step_m: float = RK4_STEP_M) -> None:
+                 follows: WorldSim | None = None, rk4_step_m: float = RK4_STEP_M) -> None:
         if not 0 <= run < len(scenario.runs):
             raise ConfigError(f"scenario {scenario.name}: run {run} does not exist "
                               f"(it has runs 0..{len(scenario.runs) - 1})")
         self.scenario = scenario
         self.run: Run = scenario.runs[run]
+        self.lap: int = 0 if follows is None else follows.lap + 1
+        seed = f"{self.run.seed}:lap{self.lap}" if self.lap else f"{self.run.seed}"
         self.rate_hz = scenario.rate_hz or cfg.sync.rate_hz
         self.dt = 1.0 / self.rate_hz
         sys_r, sys_t = scenario.systematic.robot, scenario.systematic.trailer
@@ -62,14 +66,15 @@ class WorldSim:
         for wheel in WHEELS:
             vehicle, systematic = ((scenario.robot, sys_r) if wheel.startswith("robot") else (scenario.trailer, sys_t))
             left_d, right_d = wheel_diameters_m(vehicle.wheel_radius_m, systematic.E_d)
-            rng = random.Random(f"{self.run.seed}:bumps:{wheel}")
+            rng = random.Random(f"{seed}:bumps:{wheel}")
             track = bump_model.BumpTrack(self._bumps_for(wheel, travel_bound, rng),
                                          vehicle.wheel_radius_m)
+            rolled_m = 0.0 if follows is None else follows.wheels[wheel].rolled_m
             encoders[wheel] = WheelEncoder(left_d if wheel.endswith("left") else right_d, vehicle.ticks_per_rev,
-                                           getattr(counts, wheel), track)
-        self.wheels = encoders
+                                           getattr(counts, wheel), track, rolled_m)
+        self.wheels: dict[str, WheelEncoder] = encoders
         self._joint = JointEncoder(cfg.joint.bits, cfg.joint.zero, cfg.joint.direction, scenario.joint.noise_rad,
-                                   random.Random(f"{self.run.seed}:joint"))
+                                   random.Random(f"{seed}:joint"))
         self._seq = 0
         self._u = 0.0
         self._seg_i = 0
