@@ -42,6 +42,24 @@ def test_shipped_campaigns_and_reports():
     assert t1.report == "table1" and t1.table1_inputs() == (0.075, 0.340, 0.010)
 
 
+def test_table1_reports_the_bumped_vehicle_with_its_true_wheelbase():
+    # the robot's radius and nominal wheelbase were reported whichever wheel was bumped, and E_b ignored
+    periodic = [{"every_m": 1.0, "count": 1, "height_m": 0.008}]
+    on_trailer = from_mapping({"path": PATH, "report": "table1", "trailer": {"wheelbase_m": 0.5, "wheel_radius_m": 0.1},
+                               "systematic": {"trailer": {"E_b": 1.02}}, "bumps": {"trailer_left": periodic}}, CFG)
+    assert on_trailer.table1_inputs() == (0.1, pytest.approx(0.5 * 1.02, abs=1e-15), 0.008)
+    on_robot = from_mapping({"path": PATH, "report": "table1", "systematic": {"robot": {"E_b": 1.03}},
+                             "bumps": {"robot_right": periodic}}, CFG)
+    assert on_robot.table1_inputs() == (0.075, pytest.approx(0.340 * 1.03, abs=1e-15), 0.008)
+
+
+def test_table1_refuses_random_bumps_when_the_scenario_is_loaded():
+    # a per_m spec has no single height: its unused height_m (10 mm) was reported as Table I's bump
+    with pytest.raises(ConfigError, match=r"^bumps\.trailer_left\[0\]: report table1 needs a periodic bump"):
+        from_mapping({"path": PATH, "report": "table1", "bumps": {"trailer_left": [{"per_m": 0.5}]}}, CFG)
+    from_mapping({"path": PATH, "bumps": {"trailer_left": [{"per_m": 0.5}]}}, CFG)  # fine in other reports
+
+
 def test_faults_section_is_parsed_and_defaults_to_none():
     assert not load_scenario("paper-square", CFG).faults.any
     mixed = load_scenario("fault-mixed", CFG).faults

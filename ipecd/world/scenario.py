@@ -271,11 +271,19 @@ class Scenario:
         return "ccw" if turning > 1e-9 else "cw" if turning < -1e-9 else "none"
 
     def table1_inputs(self) -> tuple[float, float, float]:
-        """(wheel radius, wheelbase, bump height) of the true robot and its first declared bump, m."""
+        """(wheel radius, true wheelbase, bump height) of the first declared bump and the vehicle it is
+        under, m: Table I's dtheta = dD / b is that vehicle's turn, so b carries its E_b. Table I is
+        one bump of one height: a random (per_m) spec has none to report."""
         for wheel in WHEELS:
             specs = getattr(self.bumps, wheel)
             if specs:
-                return self.robot.wheel_radius_m, self.robot.wheelbase_m, specs[0].height_m
+                if specs[0].every_m is None:
+                    raise ConfigError(f"bumps.{wheel}[0]: report table1 needs a periodic bump (every_m, one "
+                                      "height_m), not random ones (per_m)")
+                on_robot = wheel.startswith("robot")
+                vehicle = self.robot if on_robot else self.trailer
+                e_b = (self.systematic.robot if on_robot else self.systematic.trailer).E_b
+                return vehicle.wheel_radius_m, vehicle.wheelbase_m * e_b, specs[0].height_m
         raise ConfigError(f"scenario {self.name}: report table1 needs at least one bump")
 
 
@@ -354,11 +362,14 @@ def from_mapping(data: Any, cfg: Config, name: str = "scenario", source: Path | 
     hitch = _override(cfg.hitch, raw.hitch)
     _check_bumps(raw.bumps, robot, trailer)
     _check_faults(raw.faults)
-    return Scenario(name=name, source=source, description=raw.description, seed=raw.seed, rate_hz=raw.rate_hz,
-                    start=raw.start, robot=robot, trailer=trailer, hitch=hitch, systematic=raw.systematic,
-                    motions=motions, speed=raw.speed, bumps=raw.bumps, joint=raw.joint,
-                    initial_counts=raw.initial_counts, runs=_runs(raw.runs, raw.seed), report=raw.report,
-                    faults=raw.faults)
+    scenario = Scenario(name=name, source=source, description=raw.description, seed=raw.seed, rate_hz=raw.rate_hz,
+                        start=raw.start, robot=robot, trailer=trailer, hitch=hitch, systematic=raw.systematic,
+                        motions=motions, speed=raw.speed, bumps=raw.bumps, joint=raw.joint,
+                        initial_counts=raw.initial_counts, runs=_runs(raw.runs, raw.seed), report=raw.report,
+                        faults=raw.faults)
+    if scenario.report == "table1":
+        scenario.table1_inputs()  # its bump is checked at load, not after the runs
+    return scenario
 
 
 def describe(cls: Any = ScenarioFile, prefix: str = "") -> list[tuple[str, Any, str, str]]:
