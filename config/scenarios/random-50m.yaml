@@ -2,7 +2,7 @@
 # bumps under all four wheels (about one per metre per wheel, 2 to 15 mm high), and systematic errors
 # on both vehicles (the robot at the limits the estimator is specified for: E_d 1.01, E_b 1.03; the
 # trailer, built as a precision instrument, smaller ones).
-description: "~52 m mixed path with one reverse, random bumps on all four wheels, E_d 1.01, E_b 1.03"
+description: "54 m mixed path with one reverse, random bumps on all four wheels, E_d 1.01, E_b 1.03"
 seed: 50
 systematic:
   robot: {E_d: 1.01, E_b: 1.03}
