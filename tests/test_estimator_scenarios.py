@@ -10,11 +10,13 @@ import math
 import re
 
 import pytest
+import yaml
 
 from ipecd import config
 from ipecd.cli import main
 from ipecd.cli.simulate import simulate
-from ipecd.world import load_scenario, metrics
+from ipecd.world import WorldSim, load_scenario, metrics
+from ipecd.world.scenario import from_mapping, resolve
 
 CFG = config.Config()
 METHODS = ["dead-reckoning", "ipec-1994", "ipec"]
@@ -49,6 +51,23 @@ def test_paper_square(results):
     assert r["dead-reckoning"].distance_m > 0.3  # the bumps really do hurt
     assert r["ipec"].distance_m < r["ipec-1994"].distance_m < r["dead-reckoning"].distance_m
     assert abs(r["ipec"].dtheta_rad) < abs(r["ipec-1994"].dtheta_rad)
+
+
+def test_repeat_drives_the_square_again_dead_reckoning_drifts_with_every_lap_ipec_does_not():
+    data = yaml.safe_load(resolve("paper-square").read_text())
+    for laps in (1, 2, 3):
+        sc = from_mapping({**data, "repeat": laps}, CFG, name=f"paper-square-x{laps}")
+        sim = WorldSim(sc, CFG)
+        truth = [t for _, t in sim]
+        start, end = truth[0].robot, truth[-1].robot
+        assert sim.path_length_m == pytest.approx(18.0 * laps, abs=1e-6)
+        assert math.hypot(end.x - start.x, end.y - start.y) < 1e-6  # the path closes, lap after lap
+        assert abs(math.remainder(end.theta - start.theta, math.tau)) < 1e-9
+        r = {m: runs[0] for m, runs in simulate(sc, CFG, ["dead-reckoning", "ipec"])[0].items()}
+        # seen: dead reckoning 14.6, 29.7, 44.7 deg (33 bumps a lap); ipec 0.08, 0.18, 0.27 deg, 0.4-1.2 cm
+        assert 13.5 * laps < abs(math.degrees(r["dead-reckoning"].dtheta_rad)) < 16.0 * laps
+        assert r["dead-reckoning"].distance_m > 0.5 * laps
+        assert abs(math.degrees(r["ipec"].dtheta_rad)) < 0.5 and r["ipec"].distance_m < 0.02
 
 
 def test_rectangle_return_errors(results):
