@@ -14,7 +14,8 @@ import yaml
 
 from ipecd import config
 from ipecd.cli import main
-from ipecd.cli.simulate import simulate
+from ipecd.cli.simulate import imperfect, simulate
+from ipecd.errors import ConfigError
 from ipecd.world import WorldSim, load_scenario, metrics
 from ipecd.world.scenario import from_mapping, resolve
 
@@ -68,6 +69,24 @@ def test_repeat_drives_the_square_again_dead_reckoning_drifts_with_every_lap_ipe
         assert 13.5 * laps < abs(math.degrees(r["dead-reckoning"].dtheta_rad)) < 16.0 * laps
         assert r["dead-reckoning"].distance_m > 0.5 * laps
         assert abs(math.degrees(r["ipec"].dtheta_rad)) < 0.5 and r["ipec"].distance_m < 0.02
+
+
+def test_simulate_can_make_the_true_link_longer_and_the_joint_noisy(capsys):
+    # the shipped scenarios take the true geometry as the nominal and the joint as noiseless; these
+    # flags measure what that costs (docs/estimator.md, Sensitivity: 1.62 cm / 0.387 deg for 1 mm)
+    assert main(["simulate", "--scenario", "paper-square", "--estimator", "ipec", "--link-error-m", "0.001"]) == 0
+    out = capsys.readouterr().out
+    assert "true link 0.501 m (the estimator's 0.5 m), joint noise 0 rad" in out
+    heading = float(re.search(r"^ipec .* ([-\d.]+) deg", out, re.M).group(1))
+    assert 0.3 < heading < 0.5
+    sc = load_scenario("paper-square", CFG)
+    noisy = imperfect(sc, None, 0.002)
+    assert (noisy.joint.noise_rad, noisy.hitch) == (0.002, sc.hitch)
+    assert imperfect(sc, None, None) is sc
+    with pytest.raises(ConfigError, match=r"^--link-error-m: the true link would be -0.1 m"):
+        imperfect(sc, -0.6, None)
+    with pytest.raises(ConfigError, match=r"^--joint-noise-rad: -1 is not in"):
+        imperfect(sc, None, -1.0)
 
 
 def test_rectangle_return_errors(results):

@@ -7,12 +7,13 @@ table printed depends on the scenario's `report` kind (table1, final, return, um
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from ipecd.cli import common
-from ipecd.errors import IpecdError
+from ipecd.errors import ConfigError, IpecdError
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -29,6 +30,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--estimator", dest="methods", action="append", choices=common.METHODS, metavar="M",
                         help=f"estimation method, repeatable ({', '.join(common.METHODS)}; default: all three)")
     parser.add_argument("--plot", metavar="OUT.png", help="also draw the first run's paths (needs matplotlib)")
+    parser.add_argument("--link-error-m", type=float, metavar="M",
+                        help="make the TRUE hitch link M longer (negative: shorter) than the scenario's, the "
+                        "estimator keeping the nominal one: what an error in the measured link costs")
+    parser.add_argument("--joint-noise-rad", type=float, metavar="S",
+                        help="Gaussian noise of S rad on the hitch encoder, instead of the scenario's joint.noise_rad")
     common.add_config_option(parser)
     return parser
 
@@ -70,6 +76,21 @@ def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = Fal
             results[method].append(RunResult(run.name, err.dx_m, err.dy_m, err.dtheta_rad,
                                              metrics.rms_position_error(pairs), scenario.rotation_sense(index), path))
     return results, truths
+
+
+def imperfect(scenario: Any, link_error_m: float | None, joint_noise_rad: float | None) -> Any:
+    """`scenario` with its true link `link_error_m` longer and its joint noise `joint_noise_rad`
+    (None: as declared): the shipped scenarios take both as exact (docs/estimator.md, Sensitivity)."""
+    if link_error_m is not None:
+        link_m = scenario.hitch.link_length_m + link_error_m
+        if not 0 < link_m <= 10:
+            raise ConfigError(f"--link-error-m: the true link would be {link_m:g} m, not in (0, 10]")
+        scenario = dataclasses.replace(scenario, hitch=dataclasses.replace(scenario.hitch, link_length_m=link_m))
+    if joint_noise_rad is not None:
+        if not 0 <= joint_noise_rad <= 1:
+            raise ConfigError(f"--joint-noise-rad: {joint_noise_rad:g} is not in [0, 1]")
+        scenario = dataclasses.replace(scenario, joint=dataclasses.replace(scenario.joint, noise_rad=joint_noise_rad))
+    return scenario
 
 
 def _cm(v_m: float) -> str:
@@ -187,10 +208,13 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             raise IpecdError("--plot needs matplotlib, which is not installed (pip install matplotlib)") from None
     cfg = common.load_config(args)
-    scenario = load_scenario(args.scenario, cfg)
+    scenario = imperfect(load_scenario(args.scenario, cfg), args.link_error_m, args.joint_noise_rad)
     methods = list(dict.fromkeys(args.methods)) if args.methods else list(common.METHODS[::-1])
     results, truths = simulate(scenario, cfg, methods, keep_paths=bool(args.plot))
     print(f"scenario {scenario.name}: {scenario.description} ({len(scenario.runs)} run(s))")
+    if args.link_error_m is not None or args.joint_noise_rad is not None:
+        print(f"imperfect: true link {scenario.hitch.link_length_m:g} m (the estimator's "
+              f"{cfg.hitch.link_length_m:g} m), joint noise {scenario.joint.noise_rad:g} rad")
     for line in REPORTS.get(scenario.report, report_final)(scenario, results):
         print(line)
     if args.plot:
