@@ -26,8 +26,8 @@ Both are CLOCK_REALTIME on one host: no offset to estimate. Also shown: arrival 
 
 Lost samples: seqs missing from the subscriber's stream (no node answered in time, or Zenoh dropped
 the pose), plus poses estimated without one of the three nodes (its frame missed the sampler's
-window), plus SYNC slots the daemon missed (was too late for), all counted over the measurement
-window (the daemon's status gives the last two).
+window), plus SYNC slots the daemon missed (was too late for), plus SYNCs whose send failed, all counted over
+the measurement window (the daemon's statuses that bracket it give the last three).
 
 Capacity (3): the rate is raised until two windows in a row lose samples. The physical limit it is compared with,
 a saturated classic CAN bus at 1 Mbit/s with 8-byte standard frames:
@@ -254,6 +254,7 @@ class RunResult:
     missing: int = 0
     incomplete: int = 0
     missed_slots: int = 0
+    send_failed: int = 0  # SYNCs the daemon's send gave up on: their samples never were
     never_estimated: int = 0  # of the missing: samples the daemon had no pose for (its status says)
     cpu: dict[str, float] = field(default_factory=dict)  # % of one core, user + system
     daemon_sys: float = 0.0  # the system part of cpu["daemon"]
@@ -270,12 +271,12 @@ class RunResult:
 
     @property
     def lost(self) -> int:
-        return self.missing + self.incomplete + self.missed_slots
+        return self.missing + self.incomplete + self.missed_slots + self.send_failed
 
     @property
     def split(self) -> str:
-        """The lost samples by kind, as every table prints them: (missing/incomplete/missed slots)."""
-        return f"({self.missing}/{self.incomplete}/{self.missed_slots}){self.missing_why}"
+        """The lost samples by kind, as every table prints them: (missing/incomplete/missed slots/failed sends)."""
+        return f"({self.missing}/{self.incomplete}/{self.missed_slots}/{self.send_failed}){self.missing_why}"
 
     @property
     def missing_why(self) -> str:
@@ -318,14 +319,14 @@ def _wait_line(proc: subprocess.Popen[str], want: str, timeout_s: float,
     return seen.is_set()
 
 
-def _counters(status: dict[str, Any]) -> tuple[int, int, int]:
-    """(samples estimated without one of their nodes, SYNC slots missed, samples the daemon had no
-    pose for) so far. The last are SYNCs it never received (following) and samples no node answered:
-    the subscriber counts them as missing seqs, and the rest of the missing ones Zenoh or the
-    subscriber dropped."""
-    sampler = status["sampler"]
-    return (sampler["samples"] - sampler["complete"] - status["empty_samples"], status["sync"]["missed_slots"],
-            status["counter_gaps"] + status["empty_samples"])
+def _counters(status: dict[str, Any]) -> tuple[int, int, int, int]:
+    """(samples estimated without one of their nodes, SYNC slots missed, SYNC sends that failed,
+    samples the daemon had no pose for) so far. The last are SYNCs it never received (following) and
+    samples no node answered: the subscriber counts them as missing seqs, and the rest of the missing
+    ones Zenoh or the subscriber dropped."""
+    sampler, sync = status["sampler"], status["sync"]
+    return (sampler["samples"] - sampler["complete"] - status["empty_samples"], sync["missed_slots"],
+            sync["send_failed"], status["counter_gaps"] + status["empty_samples"])
 
 
 def _percentile(ordered: list[float], q: float) -> float:
@@ -471,19 +472,19 @@ def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, floa
     result.from_sync_ms = sorted(1e3 * (arrival - stamp) for arrival, _, stamp in poses)
     result.answer_ms = sorted(1e3 * (bus_stamps[seq] - sync_stamps[seq]) for seq in seqs
                               if seq in bus_stamps and seq in sync_stamps)
-    # the daemon's counters over the statuses (one a second) that bracket the window most tightly from
-    # inside; from outside (up to a second more) only if the window holds fewer than two
-    inside = [s for t, s in sub["statuses"] if t0 <= t <= t1]
-    if len(inside) < 2:
-        inside = [s for t, s in sub["statuses"] if t <= t0][-1:] + [s for t, s in sub["statuses"] if t >= t1][:1]
-    if len(inside) >= 2:
-        (i0, m0, n0), (i1, m1, n1) = _counters(inside[0]), _counters(inside[-1])
-        result.incomplete, result.missed_slots = i1 - i0, m1 - m0
-        result.never_estimated = min(n1 - n0, result.missing)  # the bracket may reach past the window
-        result.daemon_latency_ms = inside[-1].get("latency_ms", {})
-        result.daemon_age_ms = inside[-1].get("age_ms", {})
-    else:
-        result.problem = "the daemon's status did not arrive around the window"
+    # the daemon's counters from its last status stamped at or before t0 to its first at or after t1
+    # (its final one, sent on SIGTERM): no second of the window unobserved, up to one a status period
+    # (1 s) past each end counted too, which can only make a zero-loss verdict stricter
+    before = [s for _, s in sub["statuses"] if s["stamp"] <= t0][-1:]
+    after = [s for _, s in sub["statuses"] if s["stamp"] >= t1][:1]
+    if not (before and after):
+        result.problem = f"no status of the daemon {'before' if not before else 'after'} the window"
+        return
+    (i0, m0, f0, n0), (i1, m1, f1, n1) = _counters(before[0]), _counters(after[0])
+    result.incomplete, result.missed_slots, result.send_failed = i1 - i0, m1 - m0, f1 - f0
+    result.never_estimated = min(n1 - n0, result.missing)  # the bracket reaches past the window
+    result.daemon_latency_ms = after[0].get("latency_ms", {})
+    result.daemon_age_ms = after[0].get("age_ms", {})
 
 
 # --- the report -----------------------------------------------------------------------------------
@@ -500,7 +501,7 @@ def print_latency(results: list[RunResult]) -> None:
           "udp_multicast on this host")
     print(f"{'rate Hz':>8} {'window s':>8} {'poses':>7} {'p50':>7} {'p99':>7} {'p99.9':>7} {'max':>7} "
           f"{'SYNC->sub p50':>13} {'p99':>7} {'answer p50':>10} {'p99':>7} {'lost':>5} "
-          "(missing/incomplete/missed slots)")
+          "(missing/incomplete/missed slots/failed SYNC sends)")
     for r in results:
         sync = r.from_sync_ms
         sync_txt = f"{_percentile(sync, 0.5):13.3f} {_percentile(sync, 0.99):7.3f}" if sync else f"{'-':>13} {'-':>7}"

@@ -168,7 +168,8 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
         rows += [
             [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
             [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
-            [f"lost samples 1 kHz over {seconds:g} s, {priority} (missing/incomplete/missed SYNC slots)",
+            [f"lost samples 1 kHz over {seconds:g} s, {priority} "
+             "(missing/incomplete/missed SYNC slots/failed SYNC sends)",
              f"{r1k.lost} of {r1k.expected:,} {r1k.split}; a bare timer alongside missed {r1k.probe_missed} of "
              f"{r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile", "0",
              yes(r1k.lost == 0 and not r1k.problem), cmd],

@@ -99,11 +99,7 @@ def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
 
 def test_a_process_that_does_not_stop_shows_where_it_is_stuck(tmp_path: Path) -> None:
     """bench_live's shutdown: a process that ignores SIGTERM is named, with the Python stack it wrote."""
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_live
-    finally:
-        sys.path.remove(str(BENCH))
+    bench_live = _bench_live()
     err = tmp_path / "stuck.err"
     script = ("import signal, sys, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('up', flush=True)\n"
               "def stuck_here():\n    time.sleep(60)\nstuck_here()\n")
@@ -119,3 +115,29 @@ def test_a_process_that_does_not_stop_shows_where_it_is_stuck(tmp_path: Path) ->
             proc.kill()
             proc.wait()
     assert "in stuck_here" in str(caught.value)
+
+
+def _bench_live():
+    sys.path.insert(0, str(BENCH))
+    try:
+        import bench_live
+    finally:
+        sys.path.remove(str(BENCH))
+    return bench_live
+
+
+def _status(stamp: float, missed: int = 0, send_failed: int = 0) -> tuple[float, dict]:
+    return stamp + 0.01, {"stamp": stamp, "sampler": {"samples": 0, "complete": 0}, "empty_samples": 0,
+                          "counter_gaps": 0, "sync": {"missed_slots": missed, "send_failed": send_failed}}
+
+
+def test_live_bench_counts_the_daemons_losses_over_all_of_its_window() -> None:
+    """A slot missed in the window's first or last second, between a status and the window's end, is lost."""
+    bench_live = _bench_live()
+    t0, t1 = 100.0, 104.0
+    sub = {"poses": [(t0 + k / 100 + 0.001, k, t0 + k / 100) for k in range(400)],
+           "statuses": [_status(99.6), _status(100.6, missed=1), _status(103.6, missed=1),
+                        _status(104.2, missed=2, send_failed=1)]}
+    result = bench_live.RunResult(100.0, 4.0)
+    bench_live._analyse(result, sub, {}, {}, t0, t1)
+    assert (result.missed_slots, result.send_failed, result.lost, result.problem) == (2, 1, 3, None)
