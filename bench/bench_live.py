@@ -101,6 +101,7 @@ sys.exit(main(sys.argv[2:]))
 # how the three measured processes are scheduled: as any process, at a higher CFS weight, or real-time
 # (what a deployment does with systemd's Nice= or CPUSchedulingPolicy=fifo); the last two need root
 PRIORITY_PREFIX = {"default": [], "nice": ["nice", "-n", "-10"], "fifo": ["chrt", "--fifo", "10"]}
+SUSTAINED_SHARE = 0.99  # of the nominal rate a capacity window must deliver to count
 TARGETS = {"p99_ms_1k": 1.0, "cpu_1k": 35.0, "cpu_100": 5.0, "capacity_fps": 2 * 8900, "rss_mb": 120.0,
            "rss_drift": 0.05}
 
@@ -251,6 +252,7 @@ class RunResult:
     from_sync_ms: list[float] = field(default_factory=list)
     answer_ms: list[float] = field(default_factory=list)  # SYNC on the bus -> last node frame on the bus
     expected: int = 0
+    delivered_hz: float = 0.0  # samples seen per second of the window
     missing: int = 0
     incomplete: int = 0
     missed_slots: int = 0
@@ -272,6 +274,11 @@ class RunResult:
     @property
     def lost(self) -> int:
         return self.missing + self.incomplete + self.missed_slots + self.send_failed
+
+    @property
+    def kept_up(self) -> bool:
+        """Zero loss at (nearly) the nominal rate: a SYNC master that fell behind loses no seq, only rate."""
+        return not self.problem and not self.lost and self.delivered_hz >= SUSTAINED_SHARE * self.rate_hz
 
     @property
     def split(self) -> str:
@@ -466,6 +473,7 @@ def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, floa
     seqs = sorted({seq for _, seq, _ in poses})
     result.expected = seqs[-1] - seqs[0] + 1
     result.missing = result.expected - len(seqs)
+    result.delivered_hz = len(seqs) / (t1 - t0)
     # a pose that left before its sample's last frame was estimated without it (incomplete): no latency
     result.latency_ms = sorted(v for arrival, seq, _ in poses if seq in bus_stamps
                                and (v := 1e3 * (arrival - bus_stamps[seq])) >= 0.0)
@@ -541,14 +549,25 @@ def capacity(rates: list[float], window_s: float, tmp: Path, priority: str, daem
     return runs
 
 
+def sustained(runs: list[RunResult]) -> RunResult | None:
+    """The highest rate of the sweep that kept up, every lower one having kept up too: the highest
+    zero-loss rate is not one that happened to be clean above a lossy one."""
+    best = None
+    for r in sorted(runs, key=lambda r: r.rate_hz):
+        if not r.kept_up:
+            break
+        best = r
+    return best
+
+
 def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
-    ok = [r for r in runs if not r.problem and not r.lost]
     master = ("the daemon produces SYNC" if daemon_syncs else
               "bench/support/responder.py produces SYNC, the daemon follows (sync.produce: false)")
-    print(f"capacity: highest rate with zero lost samples (4 frames per sample); nodes: "
-          f"bench/support/responder.py; {master}")
+    print(f"capacity: highest rate with zero lost samples and >= {100 * SUSTAINED_SHARE:g} % of it delivered, every "
+          f"lower rate too (4 frames per sample); nodes: bench/support/responder.py; {master}")
     for r in runs:
-        verdict = "ok" if r in ok else f"LOST {r.lost} {r.split}" + (f" {r.problem}" if r.problem else "")
+        verdict = ("ok" if r.kept_up else f"delivered only {r.delivered_hz:,.0f} Hz" if not r.lost and not r.problem
+                   else f"LOST {r.lost} {r.split}" + (f" {r.problem}" if r.problem else ""))
         cpu = ""
         if r.cpu:
             frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s  # SYNCs actually sent
@@ -557,11 +576,14 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
                    f"{1e6 / per_frame_us:,.0f} frames/s), responder {r.cpu['nodes']:.0f}%, "
                    f"subscriber {r.cpu['subscriber']:.0f}%")
         share = f" = {100 * r.lost / max(r.expected, 1):.1f} %" if r.lost else ""
-        print(f"  {r.rate_hz:6g} Hz = {4 * r.rate_hz:7,.0f} frames/s over {r.window_s:g} s: {verdict}{share}  {cpu}")
-    best = max((r.rate_hz for r in ok), default=0.0)
+        print(f"  {r.rate_hz:6g} Hz nominal, {r.delivered_hz:7,.0f} Hz delivered over {r.window_s:g} s: "
+              f"{verdict}{share}  {cpu}")
+    best = sustained(runs)
+    nominal, fps = (best.rate_hz, 4 * best.delivered_hz) if best else (0.0, 0.0)
     target = TARGETS["capacity_fps"]
-    print(f"  highest zero-loss: {best:g} Hz = {4 * best:,.0f} frames/s = {4 * best / 8900:.2f} x a saturated "
-          f"1 Mbit/s bus (8 900 frames/s); target >= {target:,} frames/s: {'met' if 4 * best >= target else 'NOT met'}")
+    print(f"  highest sustained: {nominal:g} Hz nominal, delivered {fps / 4:,.0f} Hz = {fps:,.0f} frames/s = "
+          f"{fps / 8900:.2f} x a saturated 1 Mbit/s bus (8 900 frames/s); target >= {target:,} frames/s: "
+          f"{'met' if fps >= target else 'NOT met'}")
 
 
 def print_memory(r: RunResult, minutes: float) -> None:

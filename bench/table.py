@@ -187,16 +187,20 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
         ((False, RATES_FOLLOWER), (True, RATES_MASTER))
     for daemon_syncs, rates in sweeps:
         runs = bench_live.capacity(rates, seconds, tmp, "fifo", daemon_syncs)
-        ok = [r for r in runs if not r.problem and not r.lost]
-        best = max((r.rate_hz for r in ok), default=0.0)
-        first_lost = next((r for r in runs if r.problem or r.lost), None)
-        lost = f"; {first_lost.rate_hz:g} Hz lost {first_lost.lost} {first_lost.split}" if first_lost else ""
+        best = bench_live.sustained(runs)
+        nominal, fps = (best.rate_hz, 4 * best.delivered_hz) if best else (0.0, 0.0)
+        first_lost = next((r for r in runs if not r.kept_up), None)
+        lost = (f"; {first_lost.rate_hz:g} Hz delivered {first_lost.delivered_hz:,.0f} Hz, lost {first_lost.lost} "
+                f"{first_lost.split}" if first_lost else "")
         who = "daemon as SYNC master" if daemon_syncs else "daemon following the nodes' SYNC"
         cmd = f"`python bench/bench_live.py --parts capacity --priority fifo --capacity-master " \
               f"{'daemon' if daemon_syncs else 'nodes'}`"
-        rows.append([f"capacity, {who}, fifo: highest zero-loss rate over {seconds:g} s windows",
-                     f"{best:g} Hz = {4 * best:,.0f} frames/s = {4 * best / 8900:.2f} x a saturated 1 Mbit/s bus{lost}",
-                     f">= {target:,} frames/s", yes(4 * best >= target), cmd])
+        share = f"{100 * bench_live.SUSTAINED_SHARE:g} %"
+        rows.append([f"capacity, {who}, fifo: highest sustained rate (zero loss, >= {share} delivered, every "
+                     f"lower rate too) over {seconds:g} s windows",
+                     f"{nominal:g} Hz nominal, {fps / 4:,.0f} Hz delivered = {fps:,.0f} frames/s = "
+                     f"{fps / 8900:.2f} x a saturated 1 Mbit/s bus{lost}",
+                     f">= {target:,} frames/s", yes(fps >= target), cmd])
     return rows
 
 

@@ -141,3 +141,16 @@ def test_live_bench_counts_the_daemons_losses_over_all_of_its_window() -> None:
     result = bench_live.RunResult(100.0, 4.0)
     bench_live._analyse(result, sub, {}, {}, t0, t1)
     assert (result.missed_slots, result.send_failed, result.lost, result.problem) == (2, 1, 3, None)
+
+
+def test_capacity_is_the_highest_rate_below_which_every_rate_kept_up() -> None:
+    bench_live = _bench_live()
+
+    def run(rate_hz: float, delivered_share: float = 1.0, missing: int = 0):
+        return bench_live.RunResult(rate_hz, 10.0, delivered_hz=delivered_share * rate_hz, missing=missing)
+
+    # a clean window above a lossy one, or one whose SYNC fell behind the nominal rate, is not capacity
+    assert bench_live.sustained([run(500), run(1000, missing=3), run(1500)]).rate_hz == 500
+    assert bench_live.sustained([run(500), run(1000, delivered_share=0.95), run(1500)]).rate_hz == 500
+    assert bench_live.sustained([run(500), run(1000, delivered_share=0.995)]).rate_hz == 1000
+    assert bench_live.sustained([run(500, missing=1), run(1000)]) is None
