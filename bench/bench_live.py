@@ -29,19 +29,25 @@ the pose), plus poses estimated without one of the three nodes (its frame missed
 window), plus SYNC slots the daemon missed (was too late for), plus SYNCs whose send failed, all counted over
 the measurement window (the daemon's statuses that bracket it give the last three).
 
-Capacity (3): the rate is raised until two windows in a row lose samples. The physical limit it is compared with,
-a saturated classic CAN bus at 1 Mbit/s with 8-byte standard frames:
-  SOF 1 + identifier 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + data 64 + CRC 15 = 98 bits are stuffed
-  (a complement bit after five equal ones: at most floor((98 - 1) / 4) = 24 extra bits), then
-  CRC delimiter 1 + ACK 2 + EOF 7 + intermission (IFS) 3 = 13 fixed bits: 111 bits unstuffed.
-  No stuffing: 1e6 / 111 = 9 009 frames/s; worst case 1e6 / 135 = 7 407 frames/s. Typical data
-  stuffs about one bit in 10 of the 98 (a random bit string: ~98/32 ~= 3 bits, counters and zero
-  bytes more): ~112..115 bits, ~8 700..8 900 frames/s: the issue's "about 8 900" is the unstuffed
-  9 009 less a few stuff bits. Protocol v1 is not all 8-byte frames (SYNC 1 byte, JOINT_ANGLE 4): a
-  frame of n bytes is 47 + 8n bits, with at most floor((33 + 8n) / 4) stuff bits, so one sample
-  (SYNC + 2 x 8 bytes + 4 bytes) is 55 + 2 x 111 + 79 = 356 bits unstuffed, 65 + 2 x 135 + 95 = 430
-  worst case: a 1 Mbit/s bus saturates at ~2 300..2 800 samples/s. The target (issue 7) is twice the
-  frame rate of the saturated bus on the live path: >= 17 800 frames/s, >= 4 450 samples/s of 4 frames.
+Capacity (3): the rate is raised until two windows in a row lose samples; the capacity is the highest
+rate that delivered >= 99 % of its nominal samples with none lost, every lower rate of the sweep too.
+It is printed against two limits of a saturated classic CAN bus at 1 Mbit/s, each output line naming
+which:
+- frames/s against 8-byte frames, the issue's definition and the contract of its target. An 8-byte
+  frame with a standard identifier is SOF 1 + identifier 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + data 64
+  + CRC 15 = 98 bits that are stuffed (a complement bit after five equal ones, the stuff bit starting
+  the next run: at most 1 + floor((98 - 5) / 4) = 24), then CRC delimiter 1 + ACK 2 + EOF 7 +
+  intermission (IFS) 3 = 13 bits that are not: 111 bits unstuffed, 135 at worst, 9 009..7 407
+  frames/s. Random bits stuff about 98/32 ~= 3 of the 98 (~114 bits, ~8 750 frames/s); the issue's
+  "about 8 900" is the unstuffed 9 009 less a stuff bit or two. The target (issue 7) is twice that on
+  the live path: >= 17 800 frames/s, i.e. 4 450 samples/s of 4 frames.
+- samples/s against the protocol's own saturation. Protocol v1 is not all 8-byte frames (SYNC 1
+  byte, JOINT_ANGLE 4): an n-byte frame is 47 + 8n bits with at most floor((33 + 8n) / 4) stuff bits,
+  so a sample (SYNC + 2 x 8 bytes + 4 bytes) is 55 + 2 x 111 + 79 = 356 bits unstuffed, 65 + 2 x 135
+  + 95 = 430 at worst. `wire_bits_per_sample` counts the real stuffing, with the real CRC-15, over
+  the frames of bench_replay's cached emulator log and prints it with the capacity: 376.8 bits a
+  sample (the wheel frames 117.6 bits each: their counters stuff more than random bits do), so a
+  1 Mbit/s bus saturates at ~2 654 samples/s of this protocol.
 
 CPU (4): utime + stime of each process from /proc/PID/stat over the window, as a share of one core;
 RSS from /proc/PID/status VmRSS. `--minutes M`: the daemon at 1 kHz for M minutes, RSS after the
@@ -58,6 +64,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import platform
@@ -101,9 +108,61 @@ sys.exit(main(sys.argv[2:]))
 # how the three measured processes are scheduled: as any process, at a higher CFS weight, or real-time
 # (what a deployment does with systemd's Nice= or CPUSchedulingPolicy=fifo); the last two need root
 PRIORITY_PREFIX = {"default": [], "nice": ["nice", "-n", "-10"], "fifo": ["chrt", "--fifo", "10"]}
+BUS_BITS_PER_S = 1_000_000
+SATURATED_FPS = 8900  # 8-byte frames a second on a saturated 1 Mbit/s bus: the issue's definition
 SUSTAINED_SHARE = 0.99  # of the nominal rate a capacity window must deliver to count
-TARGETS = {"p99_ms_1k": 1.0, "cpu_1k": 35.0, "cpu_100": 5.0, "capacity_fps": 2 * 8900, "rss_mb": 120.0,
+TARGETS = {"p99_ms_1k": 1.0, "cpu_1k": 35.0, "cpu_100": 5.0, "capacity_fps": 2 * SATURATED_FPS, "rss_mb": 120.0,
            "rss_drift": 0.05}
+
+
+# --- the wire: bits of a classic CAN frame -------------------------------------------------------
+
+def crc15(bits: list[int]) -> int:
+    """CAN's CRC-15 (polynomial 0x4599) of a bit string, most significant bit first."""
+    crc = 0
+    for bit in bits:
+        top = bit ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        if top:
+            crc ^= 0x4599
+    return crc
+
+
+def stuff_bits(bits: list[int]) -> int:
+    """Stuff bits a transmitter inserts: one after each five equal bits, itself the first of the next run."""
+    count, run, last = 0, 0, -1
+    for bit in bits:
+        run, last = (run + 1, bit) if bit == last else (1, bit)
+        if run == 5:
+            count, run, last = count + 1, 1, 1 - bit
+    return count
+
+
+def can_frame_bits(can_id: int, data: bytes) -> int:
+    """Bits on the wire of a classic CAN data frame with a standard identifier: SOF to CRC stuffed,
+    then the 13 bits of CRC delimiter, ACK, EOF and intermission."""
+    def msb(value: int, width: int) -> list[int]:
+        return [(value >> i) & 1 for i in range(width - 1, -1, -1)]
+
+    bits = [0, *msb(can_id, 11), 0, 0, 0, *msb(len(data), 4), *msb(int.from_bytes(data), 8 * len(data))]
+    bits += msb(crc15(bits), 15)
+    return len(bits) + stuff_bits(bits) + 13
+
+
+@functools.cache
+def wire_bits_per_sample() -> float:
+    """Mean bits a sample takes on the wire, over the protocol's real frames: bench_replay's cached
+    emulator log (its short one), each frame with its real CRC and stuffing."""
+    import bench_replay
+
+    from ipecd import candump_log, config
+
+    sync_id = config.load().can.ids.sync
+    bits = samples = 0
+    for frame in candump_log.frames(bench_replay.make_log(*bench_replay.SHORT)):
+        bits += can_frame_bits(frame.arbitration_id, bytes(frame.data))
+        samples += frame.arbitration_id == sync_id
+    return bits / samples
 
 
 # --- the subscriber process ---------------------------------------------------------------------
@@ -581,9 +640,13 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
     best = sustained(runs)
     nominal, fps = (best.rate_hz, 4 * best.delivered_hz) if best else (0.0, 0.0)
     target = TARGETS["capacity_fps"]
+    bits = wire_bits_per_sample()
     print(f"  highest sustained: {nominal:g} Hz nominal, delivered {fps / 4:,.0f} Hz = {fps:,.0f} frames/s = "
-          f"{fps / 8900:.2f} x a saturated 1 Mbit/s bus (8 900 frames/s); target >= {target:,} frames/s: "
-          f"{'met' if fps >= target else 'NOT met'}")
+          f"{fps / SATURATED_FPS:.2f} x a saturated 1 Mbit/s bus counted in 8-byte frames ({SATURATED_FPS:,} "
+          f"frames/s, the issue's definition); target >= {target:,} frames/s: {'met' if fps >= target else 'NOT met'}")
+    print(f"  in samples: {fps / 4:,.0f} samples/s = {fps / 4 * bits / BUS_BITS_PER_S:.2f} x a 1 Mbit/s bus saturated "
+          f"with this protocol's own frames ({bits:.1f} bits a sample, stuffed, over bench_replay's emulator log: "
+          f"{BUS_BITS_PER_S / bits:,.0f} samples/s)")
 
 
 def print_memory(r: RunResult, minutes: float) -> None:

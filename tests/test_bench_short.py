@@ -154,3 +154,15 @@ def test_capacity_is_the_highest_rate_below_which_every_rate_kept_up() -> None:
     assert bench_live.sustained([run(500), run(1000, delivered_share=0.95), run(1500)]).rate_hz == 500
     assert bench_live.sustained([run(500), run(1000, delivered_share=0.995)]).rate_hz == 1000
     assert bench_live.sustained([run(500, missing=1), run(1000)]) is None
+
+
+def test_a_can_frame_is_counted_bit_for_bit_as_the_wire_carries_it() -> None:
+    bench_live = _bench_live()
+    ascii_bits = [int(b) for ch in b"123456789" for b in format(ch, "08b")]
+    assert bench_live.crc15(ascii_bits) == 0x059E  # CRC-15/CAN's check value
+    assert bench_live.stuff_bits([0] * 4) == 0 and bench_live.stuff_bits([0] * 5) == 1
+    assert bench_live.stuff_bits([0] * 9) == 1 and bench_live.stuff_bits([0] * 10) == 2
+    assert bench_live.stuff_bits([0] * 5 + [1] * 4) == 2  # the stuff bit (a 1) starts the run of ones
+    for can_id, data in ((0x181, bytes(8)), (0x181, b"\xff" * 8), (0x555, bytes(range(8)))):
+        assert 111 <= bench_live.can_frame_bits(can_id, data) <= 135
+    assert 55 <= bench_live.can_frame_bits(0x80, b"\x2a") <= 65
