@@ -20,7 +20,7 @@ UDP port of its own, so parallel runs do not hear each other):
   the daemon could first see the frame.
 
 Latency of a pose = its arrival in the subscriber - the bus timestamp of the last of the three node
-frames of its sample (matched by SYNC counter, unwrapped into `seq` as the daemon's sampler does).
+frames of its sample (its SYNC on the bus: the one with the pose's counter nearest the pose's stamp).
 Both are CLOCK_REALTIME on one host: no offset to estimate. Also shown: arrival - the pose's own
 `stamp` (the daemon's send time of the SYNC), which adds the nodes' answer time.
 
@@ -63,6 +63,7 @@ Nothing here asserts: tests/test_bench_short.py runs `--short` and checks only t
 from __future__ import annotations
 
 import argparse
+import bisect
 import dataclasses
 import functools
 import json
@@ -77,7 +78,7 @@ import tempfile
 import threading
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -88,6 +89,7 @@ import bench_timer  # noqa: E402
 
 SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not export it
 TAP_BUFFER_BYTES = 8 << 20
+TapSample = tuple[float, dict[str, float]]  # a SYNC's bus timestamp, its answers' by node
 SCENARIO = "random-50m"
 RESPONDER = Path(__file__).resolve().parent / "support" / "responder.py"
 PARTS_PROBE = Path(__file__).resolve().parent / "support" / "parts_probe.py"
@@ -239,31 +241,42 @@ class BusTap:
         self._thread.join(2)
         self.sock.close()
 
-    def stamps(self) -> tuple[dict[int, float], dict[int, float]]:
-        """(seq -> bus timestamp of its SYNC, seq -> that of the last of its three node frames), the
-        latter for samples all three nodes answered."""
+    def frames(self) -> Iterator[tuple[float, Any]]:
+        """(bus timestamp, decoded frame) of every protocol frame tapped."""
         from can.interfaces.udp_multicast.utils import unpack_message
 
-        from ipecd.protocol import Codec, SyncFrame
+        from ipecd.protocol import Codec
 
         codec = Codec()
-        seq_of: dict[int, int] = {}
-        seq, last = -1, None
-        syncs: dict[int, float] = {}
-        nodes: dict[int, list[float]] = {}
         for data, stamp in self.records:
             try:
-                frame = codec.decode(unpack_message(data))
+                yield stamp, codec.decode(unpack_message(data))
             except Exception:  # noqa: BLE001 - a stranger on the group is not ours to measure
                 continue
-            if isinstance(frame, SyncFrame):
-                seq = frame.counter if last is None else seq + (frame.counter - last) % 256
-                last = frame.counter
-                seq_of[frame.counter] = seq
-                syncs[seq] = stamp
-            elif frame.counter in seq_of:
-                nodes.setdefault(seq_of[frame.counter], []).append(stamp)
-        return syncs, {s: max(v) for s, v in nodes.items() if len(v) == 3}
+
+
+def bus_samples(frames: Iterable[tuple[float, Any]]) -> dict[int, list[TapSample]]:
+    """SYNC counter -> every sample with that counter on the bus, in bus order: its SYNC's bus
+    timestamp and those of the node frames that answered it."""
+    from ipecd.protocol import SyncFrame
+
+    by_counter: dict[int, list[TapSample]] = {}
+    for stamp, frame in frames:
+        if isinstance(frame, SyncFrame):
+            by_counter.setdefault(frame.counter, []).append((stamp, {}))
+        elif frame.counter in by_counter:
+            by_counter[frame.counter][-1][1][frame.node] = stamp
+    return by_counter
+
+
+def nearest_sync(samples: dict[int, list[TapSample]], seq: int, stamp: float, period_s: float) -> TapSample | None:
+    """The sample on the bus of a pose: the SYNC with its counter (seq mod 256) nearest its stamp, within
+    half a period. Not by seq alone: the daemon unwraps counters from the first SYNC it heard, which
+    may be a multiple of 256 SYNCs after the bus's first (a daemon following a SYNC already running)."""
+    candidates = samples.get(seq % 256, [])
+    i = bisect.bisect_left(candidates, stamp, key=lambda c: c[0])
+    near = min(candidates[max(0, i - 1):i + 1], key=lambda c: abs(c[0] - stamp), default=None)
+    return near if near is not None and abs(near[0] - stamp) < 0.5 * period_s else None
 
 
 # --- one live run ---------------------------------------------------------------------------------
@@ -316,6 +329,7 @@ class RunResult:
     incomplete: int = 0
     missed_slots: int = 0
     send_failed: int = 0  # SYNCs the daemon's send gave up on: their samples never were
+    unmatched: int = 0  # poses with no SYNC of their counter on the tap within half a period of their stamp
     never_estimated: int = 0  # of the missing: samples the daemon had no pose for (its status says)
     cpu: dict[str, float] = field(default_factory=dict)  # % of one core, user + system
     daemon_sys: float = 0.0  # the system part of cpu["daemon"]
@@ -500,8 +514,8 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                 p.wait()
         if tap is not None:
             tap.close()
-    stamps: tuple[dict[int, float], dict[int, float]] = tap.stamps() if tap is not None else ({}, {})
-    _analyse(result, json.loads(out.read_text()), *stamps, t0_wall, t1_wall)
+    on_bus = bus_samples(tap.frames()) if tap is not None else {}
+    _analyse(result, json.loads(out.read_text()), on_bus, t0_wall, t1_wall)
     return result
 
 
@@ -522,8 +536,7 @@ def wait_exit(proc: subprocess.Popen[str], name: str, timeout_s: float, err: Pat
                            f"its stderr ends:\n{said}") from None
 
 
-def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, float], bus_stamps: dict[int, float],
-             t0: float, t1: float) -> None:
+def _analyse(result: RunResult, sub: dict[str, Any], tap: dict[int, list[TapSample]], t0: float, t1: float) -> None:
     """Latencies and losses of the samples whose SYNC was sent inside the window [t0, t1]."""
     poses = [(arrival, seq, stamp) for arrival, seq, stamp in sub["poses"] if t0 <= stamp < t1]
     if not poses:
@@ -533,12 +546,14 @@ def _analyse(result: RunResult, sub: dict[str, Any], sync_stamps: dict[int, floa
     result.expected = seqs[-1] - seqs[0] + 1
     result.missing = result.expected - len(seqs)
     result.delivered_hz = len(seqs) / (t1 - t0)
+    on_bus = [(arrival, near) for arrival, seq, stamp in poses
+              if (near := nearest_sync(tap, seq, stamp, 1.0 / result.rate_hz)) is not None]
+    result.unmatched = len(poses) - len(on_bus) if tap else 0
+    complete = [(arrival, sync, max(answers.values())) for arrival, (sync, answers) in on_bus if len(answers) == 3]
     # a pose that left before its sample's last frame was estimated without it (incomplete): no latency
-    result.latency_ms = sorted(v for arrival, seq, _ in poses if seq in bus_stamps
-                               and (v := 1e3 * (arrival - bus_stamps[seq])) >= 0.0)
+    result.latency_ms = sorted(v for arrival, _, last in complete if (v := 1e3 * (arrival - last)) >= 0.0)
     result.from_sync_ms = sorted(1e3 * (arrival - stamp) for arrival, _, stamp in poses)
-    result.answer_ms = sorted(1e3 * (bus_stamps[seq] - sync_stamps[seq]) for seq in seqs
-                              if seq in bus_stamps and seq in sync_stamps)
+    result.answer_ms = sorted(1e3 * (last - sync) for _, sync, last in complete)
     # the daemon's counters from its last status stamped at or before t0 to its first at or after t1
     # (its final one, sent on SIGTERM): no second of the window unobserved, up to one a status period
     # (1 s) past each end counted too, which can only make a zero-loss verdict stricter
@@ -576,6 +591,9 @@ def print_latency(results: list[RunResult]) -> None:
         sync_txt += f" {_percentile(ans, 0.5):10.3f} {_percentile(ans, 0.99):7.3f}" if ans else f" {'-':>10} {'-':>7}"
         print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
               f"{r.lost:5d} {r.split}" + (f"  ! {r.problem}" if r.problem else ""))
+        if r.unmatched:
+            print(f"{'':8} {r.unmatched} poses had no SYNC of their counter on the tap within half a period of "
+                  "their stamp: no latency")
         if r.probe_slots:
             print(f"{'':8} a bare timer alongside (bench_timer.py, same rate and scheduling) missed "
                   f"{r.probe_missed} of {r.probe_slots} slots over the window")

@@ -139,7 +139,7 @@ def test_live_bench_counts_the_daemons_losses_over_all_of_its_window() -> None:
            "statuses": [_status(99.6), _status(100.6, missed=1), _status(103.6, missed=1),
                         _status(104.2, missed=2, send_failed=1)]}
     result = bench_live.RunResult(100.0, 4.0)
-    bench_live._analyse(result, sub, {}, {}, t0, t1)
+    bench_live._analyse(result, sub, {}, t0, t1)
     assert (result.missed_slots, result.send_failed, result.lost, result.problem) == (2, 1, 3, None)
 
 
@@ -166,3 +166,18 @@ def test_a_can_frame_is_counted_bit_for_bit_as_the_wire_carries_it() -> None:
     for can_id, data in ((0x181, bytes(8)), (0x181, b"\xff" * 8), (0x555, bytes(range(8)))):
         assert 111 <= bench_live.can_frame_bits(can_id, data) <= 135
     assert 55 <= bench_live.can_frame_bits(0x80, b"\x2a") <= 65
+
+
+def test_live_bench_matches_a_pose_to_its_sync_on_the_bus_whatever_the_daemon_heard_first() -> None:
+    """The daemon, following, heard its first SYNC 300 after the tap's: its seq is the tap's count - 256."""
+    bench_live = _bench_live()
+    answers = {"robot": 0.0005, "trailer": 0.0008, "joint": 0.001}
+    tap: dict[int, list] = {}
+    for k in range(600):
+        tap.setdefault(k % 256, []).append((0.01 * k, {node: 0.01 * k + dt for node, dt in answers.items()}))
+    sub = {"poses": [(0.01 * k + 0.003, k - 256, 0.01 * k + 0.0001) for k in range(300, 600)],
+           "statuses": [_status(2.9), _status(6.1)]}
+    result = bench_live.RunResult(100.0, 3.0)
+    bench_live._analyse(result, sub, tap, 3.0, 6.0)
+    assert result.unmatched == 0 and len(result.latency_ms) == 300, result
+    assert all(abs(v - 2.0) < 1e-6 for v in result.latency_ms), result.latency_ms[:3]

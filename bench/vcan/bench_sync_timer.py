@@ -106,24 +106,13 @@ def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[floa
     run.syncs = len(syncs)
     run.intervals_us = sorted(1e6 * (b - a) for a, b in itertools.pairwise(syncs))
     run.missed_slots = sum(max(0, round(dt / (1e6 * period_s)) - 1) for dt in run.intervals_us)
-    samples: list[tuple[float, dict[str, float]]] = []  # per SYNC on the bus: its stamp, its answers' stamps
-    by_counter: dict[int, list[int]] = {}
-    for stamp, f in frames:
-        if isinstance(f, SyncFrame):
-            by_counter.setdefault(f.counter, []).append(len(samples))
-            samples.append((stamp, {}))
-        elif getattr(f, "counter", None) in by_counter:
-            samples[by_counter[f.counter][-1]][1][f.node] = stamp  # type: ignore[attr-defined]
-    run.complete = sum(len(answers) == 3 for _, answers in samples)
+    samples = bench_live.bus_samples(frames)
+    run.complete = sum(len(answers) == 3 for group in samples.values() for _, answers in group)
     for arrival, seq, stamp in poses:
-        candidates = [samples[i] for i in by_counter.get(seq % 256, [])]
-        if not candidates:
-            continue
-        sync_stamp, answers = min(candidates, key=lambda c: abs(c[0] - stamp))
+        near = bench_live.nearest_sync(samples, seq, stamp, period_s)
         # a pose that left before its sample's last frame was estimated without it (the frame came
         # after the answer window: the responder fell behind): no latency, as in bench_live
-        if abs(sync_stamp - stamp) < 0.5 * period_s and len(answers) == 3 \
-                and (last := max(answers.values())) <= arrival:
+        if near is not None and len(near[1]) == 3 and (last := max(near[1].values())) <= arrival:
             run.latency_ms.append(1e3 * (arrival - last))
     run.latency_ms.sort()
 
