@@ -754,7 +754,7 @@ def print_targets(t100: RunResult, t1k: RunResult) -> None:
         return
     p99 = _percentile(t1k.latency_ms, 0.99)
     print(f"targets: 1 kHz p99 {p99:.3f} ms <= 1 ms: {'met' if p99 <= 1 else 'NOT met'}; "
-          f"1 kHz zero loss: {'met' if not t1k.lost else 'NOT met'}; "
+          f"1 kHz zero loss: {f'not judged ({t1k.problem})' if t1k.problem else 'met' if not t1k.lost else 'NOT met'}; "
           f"1 kHz CPU {t1k.cpu['daemon']:.1f} % <= 35 %: {'met' if t1k.cpu['daemon'] <= 35 else 'NOT met'}; "
           f"100 Hz CPU {t100.cpu['daemon']:.1f} % <= 5 %: {'met' if t100.cpu['daemon'] <= 5 else 'NOT met'}")
 

@@ -181,3 +181,11 @@ def test_live_bench_matches_a_pose_to_its_sync_on_the_bus_whatever_the_daemon_he
     bench_live._analyse(result, sub, tap, 3.0, 6.0)
     assert result.unmatched == 0 and len(result.latency_ms) == 300, result
     assert all(abs(v - 2.0) < 1e-6 for v in result.latency_ms), result.latency_ms[:3]
+
+
+def test_live_bench_does_not_call_a_run_with_a_problem_lossless(capsys: pytest.CaptureFixture[str]) -> None:
+    bench_live = _bench_live()
+    runs = [bench_live.RunResult(rate, 2.0, latency_ms=[0.5], cpu={"daemon": 1.0}) for rate in (100.0, 1000.0)]
+    runs[1].problem = "no status of the daemon after the window"
+    bench_live.print_targets(*runs)
+    assert "1 kHz zero loss: not judged (no status of the daemon after the window)" in capsys.readouterr().out
