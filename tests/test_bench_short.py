@@ -189,3 +189,16 @@ def test_live_bench_does_not_call_a_run_with_a_problem_lossless(capsys: pytest.C
     runs[1].problem = "no status of the daemon after the window"
     bench_live.print_targets(*runs)
     assert "1 kHz zero loss: not judged (no status of the daemon after the window)" in capsys.readouterr().out
+
+
+def test_sync_timer_bench_tells_a_late_sync_from_a_missed_slot() -> None:
+    """bench/vcan/bench_sync_timer.py needs a SocketCAN bus to run; its count of the schedule does not."""
+    sys.path.insert(0, str(BENCH / "vcan"))
+    try:
+        import bench_sync_timer
+    finally:
+        sys.path.remove(str(BENCH / "vcan"))
+    period = 0.010
+    assert bench_sync_timer.schedule_gaps([0.0, 0.010, 0.026, 0.030, 0.040], period) == (0, 1)  # one sent late
+    assert bench_sync_timer.schedule_gaps([0.0, 0.010, 0.030, 0.040], period) == (1, 0)  # one slot with no SYNC
+    assert bench_sync_timer.schedule_gaps([0.0, 0.0101, 0.0199, 0.0302], period) == (0, 0)

@@ -20,7 +20,7 @@ def test_sync_timer_bench_short_form_measures_both_timers_on_the_bus(scratch_vca
     done = subprocess.run([sys.executable, "-P", str(BENCH), "--short", "--iface", scratch_vcan.name],
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, f"{done.stdout}\n{done.stderr}"
-    rows = re.findall(r"^\s+50\s+(daemon|kernel)\s+[\d.]+\s+(\d+)\s+([\d.]+)\s+\d+\s+[\d.]+\s+[\d.]+\s+[\d.]+\s+"
+    rows = re.findall(r"^\s+50\s+(daemon|kernel)\s+[\d.]+\s+(\d+)\s+([\d.]+)\s+\d+\s+\d+\s+[\d.]+\s+[\d.]+\s+[\d.]+\s+"
                       r"(\d+) of\s+(\d+)\s+(\d+)\s+([\d.]+)", done.stdout, re.M)
     assert [r[0] for r in rows] == ["daemon", "kernel"], done.stdout
     for timer, syncs, hz, complete, expected, poses, p50_ms in rows:

@@ -12,8 +12,11 @@ answers every SYNC at once, the daemon (`ipecd --config`, the SYNC master) runs,
 process (bench_live's) stamps each pose on arrival, and this process reads the bus as the daemon
 does, with the kernel's receive stamp of every frame. Over the window:
 - the SYNC interval, one SYNC to the next: p50, p99, max;
-- missed slots: an interval of n periods (rounded) is n - 1 slots nobody sent. The daemon's loop
-  skips a slot it woke too late for; the kernel's timer sends every one, late at worst;
+- missed slots: slots of the nominal schedule, over the span from the first SYNC to the last, that
+  have no SYNC (slots - SYNCs). The daemon's loop skips a slot it woke too late for; the kernel's
+  timer sends every one, late at worst. `late`: SYNCs half a period or more after the slot before
+  them, i.e. intervals of 1.5 periods or more beyond those the missed slots explain (a SYNC late
+  and the next on time is one late SYNC, no missed slot);
 - complete samples: SYNCs followed by all three answers on the bus, against rate x window;
 - latency: the pose's arrival at the subscriber - the bus stamp of the last node frame of its
   sample (both CLOCK_REALTIME of one machine), p50, p99, p99.9, max, as bench_live measures it on
@@ -64,6 +67,7 @@ class Run:
     latency_ms: list[float] = field(default_factory=list)
     syncs: int = 0
     missed_slots: int = 0
+    late: int = 0
     complete: int = 0
     daemon_cpu: float = 0.0
     wakeups: int = 0
@@ -97,6 +101,15 @@ def read_bus(channel: str, seconds: float) -> list[tuple[float, object]]:
     return frames
 
 
+def schedule_gaps(syncs: list[float], period_s: float) -> tuple[int, int]:
+    """(missed slots, late SYNCs) of SYNC stamps against a schedule of `period_s`, as the docstring says."""
+    if len(syncs) < 2:
+        return 0, 0
+    missed = max(0, round((syncs[-1] - syncs[0]) / period_s) + 1 - len(syncs))
+    long_intervals = sum(b - a >= 1.5 * period_s for a, b in itertools.pairwise(syncs))
+    return missed, max(0, long_intervals - missed)
+
+
 def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[float, int, float]]) -> None:
     """The schedule, the complete samples and the latency, from what the bus carried and what the
     subscriber got: (arrival, seq, stamp) per pose. A pose is the sample of the SYNC with its counter
@@ -105,7 +118,7 @@ def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[floa
     syncs = [stamp for stamp, f in frames if isinstance(f, SyncFrame)]
     run.syncs = len(syncs)
     run.intervals_us = sorted(1e6 * (b - a) for a, b in itertools.pairwise(syncs))
-    run.missed_slots = sum(max(0, round(dt / (1e6 * period_s)) - 1) for dt in run.intervals_us)
+    run.missed_slots, run.late = schedule_gaps(syncs, period_s)
     samples = bench_live.bus_samples(frames)
     run.complete = sum(len(answers) == 3 for group in samples.values() for _, answers in group)
     for arrival, seq, stamp in poses:
@@ -187,13 +200,15 @@ def print_table(runs: list[Run], channel: str) -> None:
     print(f"SYNC schedule on {channel} (socketcan), the daemon as SYNC master: CPython "
           f"{platform.python_version()}, {os.cpu_count()} cores, kernel {platform.release()}, load average "
           f"{os.getloadavg()[0]:.2f}; bus read by a raw socket with kernel stamps")
-    print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'interval p50':>13} "
+    print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'late':>5} "
+          f"{'interval p50':>13} "
           f"{'p99':>7} {'max us':>8} {'complete':>15} {'poses':>6} {'latency p50':>12} {'p99':>6} {'p99.9':>6} "
           f"{'max ms':>7} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9} {'behind':>7}")
     for r in runs:
         iv, lat = r.intervals_us or [float("nan")], r.latency_ms or [float("nan")]
-        print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} {r.missed_slots:7d} "
-              f"{bench_live._percentile(iv, 0.5):13.0f} {bench_live._percentile(iv, 0.99):7.0f} {iv[-1]:8.0f} "
+        print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} "
+              f"{r.missed_slots:7d} {r.late:5d} {bench_live._percentile(iv, 0.5):13.0f} "
+              f"{bench_live._percentile(iv, 0.99):7.0f} {iv[-1]:8.0f} "
               f"{r.complete:7d} of {r.expected:5d} {len(r.latency_ms):6d} {bench_live._percentile(lat, 0.5):12.2f} "
               f"{bench_live._percentile(lat, 0.99):6.2f} {bench_live._percentile(lat, 0.999):6.2f} {lat[-1]:7.2f} "
               f"{r.daemon_cpu:10.1f}% "
