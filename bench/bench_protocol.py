@@ -4,11 +4,14 @@
 
 Each figure is the best of 5 runs of N calls (the least disturbed by the other processes on the
 machine). The receive loop's budget at 100 Hz is 4 frames per 10 ms; the target is decode < 2 µs.
+The last rows are the other end of a sample, its pose JSON line: ipecd's `pose.dumps` (orjson)
+against `json.dumps` of the same message (README's dependency table cites them).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import timeit
 
@@ -21,8 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     import can
     import cantools
 
-    from ipecd import resources
-    from ipecd.core.types import JointReading, WheelReading
+    from ipecd import pose, resources
+    from ipecd.core.types import Estimate, JointReading, Pose2D, WheelReading
     from ipecd.errors import ProtocolError
     from ipecd.protocol import Codec
 
@@ -34,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     short = can.Message(arbitration_id=0x181, data=bytes(6), is_extended_id=False)
     robot_db = db.get_message_by_name("ROBOT_WHEELS")
     wheel_signals = robot_db.decode(bytes(wheels.data), decode_choices=False)
+    message = pose.estimate_message(Estimate(123456, 1765650000.123456, Pose2D(12.345678901, -4.567890123, 1.2345678),
+                                             Pose2D(11.90123456, -4.9012345, 1.10234567), 0.2154321, 1.234e-4,
+                                             -3.456e-5, "ipec"))
 
     def rejected() -> None:
         try:
@@ -55,9 +61,11 @@ def main(argv: list[str] | None = None) -> int:
         ("encode ROBOT_WHEELS", "cantools Message.encode (bytes only)", lambda: robot_db.encode(wheel_signals)),
         ("build can.Message", "can.Message(...) alone, for scale",
          lambda: can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False)),
+        ("pose JSON line", "ipecd pose.dumps (orjson)", lambda: pose.dumps(message)),
+        ("pose JSON line", "json.dumps, the same separators", lambda: json.dumps(message, separators=(",", ":"))),
     ]
     print(f"protocol v1 cost per frame, CPython {platform.python_version()}, best of 5 x {args.frames} calls")
-    print(f"{'operation':<22} {'implementation':<40} {'µs/frame':>9}")
+    print(f"{'operation':<22} {'implementation':<40} {'µs/call':>9}")
     for what, how, fn in cases:
         best = min(timeit.repeat(fn, number=args.frames, repeat=5)) / args.frames
         print(f"{what:<22} {how:<40} {best * 1e6:9.2f}")
