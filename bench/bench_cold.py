@@ -63,7 +63,7 @@ def sample_cost_us(pace_s: float, samples: int) -> float:
             groups.append([])
         groups[-1].append(frame)
     pipeline = Pipeline.from_config(cfg, make_estimator(cfg))
-    cpu = 0.0
+    cpu, poses = 0.0, 0
     for group in groups[:samples]:
         if pace_s:
             time.sleep(pace_s)
@@ -71,8 +71,12 @@ def sample_cost_us(pace_s: float, samples: int) -> float:
         for frame in group:
             for est in pipeline.on_frame(frame):
                 pose.dumps(pose.estimate_message(est))
+                poses += 1
         cpu += time.thread_time() - c0
-    return 1e6 * cpu / min(samples, len(groups))
+    measured = min(samples, len(groups))
+    # a pipeline that rejected frames would cost less a sample: the figure stands only for complete ones
+    assert poses == measured, f"{poses} poses out of {measured} samples"
+    return 1e6 * cpu / measured
 
 
 def _paced_us(call: Callable[[], object], pace_s: float, calls: int) -> float:

@@ -43,6 +43,7 @@ REPO = Path(__file__).resolve().parent.parent
 FULL = ("random-50m", 7)  # 310 620 frames
 SHORT = ("paper-square", 1)
 REPLAY_TARGET = 0.5
+POSE_WRITERS = ("ipecd replay (+ JSON out)", "naive (cantools, dicts)")  # must write the same poses
 
 
 def cache_dir() -> Path:
@@ -275,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
 
     path = make_log(scenario, repeat)
     best: dict[str, tuple[int, float, float]] = {}
+    poses: dict[str, list[Any]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "poses.jsonl"
         for _ in range(rounds):
@@ -282,7 +284,13 @@ def main(argv: list[str] | None = None) -> int:
                 result = measure(fn, path, out)
                 if label not in best or result[1] < best[label][1]:
                     best[label] = result
+                if label in POSE_WRITERS and label not in poses:
+                    poses[label] = [json.loads(line) for line in out.read_text(encoding="utf-8").splitlines()]
         child_cpu, child_wall = replay_subprocess(path, out)
+    # a pipeline that rejected frames would go through them all, and faster: the poses tell
+    ours, theirs = (poses[label] for label in POSE_WRITERS)
+    assert ours and ours == theirs, f"ipecd replay wrote {len(ours)} poses, the naive pipeline {len(theirs)}, " \
+        f"{'not the same' if len(ours) == len(theirs) else 'not as many'}"
 
     frames = best["LogReader loop"][0]
     base = frames / best["LogReader loop"][1]
@@ -299,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     ratio = replay_rate / base
     print(f"ratios: replay / LogReader {ratio:.3f} (target >= {REPLAY_TARGET}: "
           f"{'met' if ratio >= REPLAY_TARGET else 'NOT met'}); replay / naive {replay_rate / naive_rate:.2f} "
-          f"(target > 1: {'met' if replay_rate > naive_rate else 'NOT met'})")
+          f"(target > 1: {'met' if replay_rate > naive_rate else 'NOT met'}), both writing the same {len(ours)} poses")
     return 0
 
 
