@@ -52,14 +52,20 @@ def cache_dir() -> Path:
     return path
 
 
+def sources(repo: Path = REPO) -> bytes:
+    """Every file a change of which may change the log, with its path: all of ipecd (the world, the
+    protocol, the emulator) and config/ (the default configuration, the scenarios)."""
+    files = sorted([*(repo / "ipecd").rglob("*.py"), *(p for p in (repo / "config").rglob("*") if p.is_file())])
+    return b"".join(str(p.relative_to(repo)).encode() + b"\0" + p.read_bytes() for p in files)
+
+
 def make_log(scenario: str, repeat: int) -> Path:
     """The emulator's log of `scenario` driven `repeat` times, made once per scenario text and ipecd source."""
     from ipecd import resources
 
     text = (resources.scenarios_dir() / f"{scenario}.yaml").read_text(encoding="utf-8")
     text += f"\nrepeat: {repeat}\n"
-    source = b"".join(p.read_bytes() for p in sorted((REPO / "ipecd").glob("emulat*.py")))
-    digest = hashlib.sha256(text.encode() + source).hexdigest()[:12]
+    digest = hashlib.sha256(text.encode() + sources()).hexdigest()[:12]
     log = cache_dir() / f"replay-{scenario}-x{repeat}-{digest}.log"
     if log.exists():
         return log

@@ -8,11 +8,13 @@ through `bench/run --short NAME`, the same command CI and the docs use.
 from __future__ import annotations
 
 import functools
+import importlib
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -99,7 +101,7 @@ def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
 
 def test_a_process_that_does_not_stop_shows_where_it_is_stuck(tmp_path: Path) -> None:
     """bench_live's shutdown: a process that ignores SIGTERM is named, with the Python stack it wrote."""
-    bench_live = _bench_live()
+    bench_live = _bench("bench_live")
     err = tmp_path / "stuck.err"
     script = ("import signal, sys, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('up', flush=True)\n"
               "def stuck_here():\n    time.sleep(60)\nstuck_here()\n")
@@ -117,13 +119,13 @@ def test_a_process_that_does_not_stop_shows_where_it_is_stuck(tmp_path: Path) ->
     assert "in stuck_here" in str(caught.value)
 
 
-def _bench_live():
-    sys.path.insert(0, str(BENCH))
+def _bench(name: str, folder: Path = BENCH) -> Any:
+    """A benchmark module, imported as its pure functions are tested (its folder is no package)."""
+    sys.path.insert(0, str(folder))
     try:
-        import bench_live
+        return importlib.import_module(name)
     finally:
-        sys.path.remove(str(BENCH))
-    return bench_live
+        sys.path.remove(str(folder))
 
 
 def _status(stamp: float, missed: int = 0, send_failed: int = 0) -> tuple[float, dict]:
@@ -133,7 +135,7 @@ def _status(stamp: float, missed: int = 0, send_failed: int = 0) -> tuple[float,
 
 def test_live_bench_counts_the_daemons_losses_over_all_of_its_window() -> None:
     """A slot missed in the window's first or last second, between a status and the window's end, is lost."""
-    bench_live = _bench_live()
+    bench_live = _bench("bench_live")
     t0, t1 = 100.0, 104.0
     sub = {"poses": [(t0 + k / 100 + 0.001, k, t0 + k / 100) for k in range(400)],
            "statuses": [_status(99.6), _status(100.6, missed=1), _status(103.6, missed=1),
@@ -144,7 +146,7 @@ def test_live_bench_counts_the_daemons_losses_over_all_of_its_window() -> None:
 
 
 def test_capacity_is_the_highest_rate_below_which_every_rate_kept_up() -> None:
-    bench_live = _bench_live()
+    bench_live = _bench("bench_live")
 
     def run(rate_hz: float, delivered_share: float = 1.0, missing: int = 0):
         return bench_live.RunResult(rate_hz, 10.0, delivered_hz=delivered_share * rate_hz, missing=missing)
@@ -157,7 +159,7 @@ def test_capacity_is_the_highest_rate_below_which_every_rate_kept_up() -> None:
 
 
 def test_a_can_frame_is_counted_bit_for_bit_as_the_wire_carries_it() -> None:
-    bench_live = _bench_live()
+    bench_live = _bench("bench_live")
     ascii_bits = [int(b) for ch in b"123456789" for b in format(ch, "08b")]
     assert bench_live.crc15(ascii_bits) == 0x059E  # CRC-15/CAN's check value
     assert bench_live.stuff_bits([0] * 4) == 0 and bench_live.stuff_bits([0] * 5) == 1
@@ -170,7 +172,7 @@ def test_a_can_frame_is_counted_bit_for_bit_as_the_wire_carries_it() -> None:
 
 def test_live_bench_matches_a_pose_to_its_sync_on_the_bus_whatever_the_daemon_heard_first() -> None:
     """The daemon, following, heard its first SYNC 300 after the tap's: its seq is the tap's count - 256."""
-    bench_live = _bench_live()
+    bench_live = _bench("bench_live")
     answers = {"robot": 0.0005, "trailer": 0.0008, "joint": 0.001}
     tap: dict[int, list] = {}
     for k in range(600):
@@ -184,7 +186,7 @@ def test_live_bench_matches_a_pose_to_its_sync_on_the_bus_whatever_the_daemon_he
 
 
 def test_live_bench_does_not_call_a_run_with_a_problem_lossless(capsys: pytest.CaptureFixture[str]) -> None:
-    bench_live = _bench_live()
+    bench_live = _bench("bench_live")
     runs = [bench_live.RunResult(rate, 2.0, latency_ms=[0.5], cpu={"daemon": 1.0}) for rate in (100.0, 1000.0)]
     runs[1].problem = "no status of the daemon after the window"
     bench_live.print_targets(*runs)
@@ -193,12 +195,21 @@ def test_live_bench_does_not_call_a_run_with_a_problem_lossless(capsys: pytest.C
 
 def test_sync_timer_bench_tells_a_late_sync_from_a_missed_slot() -> None:
     """bench/vcan/bench_sync_timer.py needs a SocketCAN bus to run; its count of the schedule does not."""
-    sys.path.insert(0, str(BENCH / "vcan"))
-    try:
-        import bench_sync_timer
-    finally:
-        sys.path.remove(str(BENCH / "vcan"))
+    bench_sync_timer = _bench("bench_sync_timer", BENCH / "vcan")
     period = 0.010
     assert bench_sync_timer.schedule_gaps([0.0, 0.010, 0.026, 0.030, 0.040], period) == (0, 1)  # one sent late
     assert bench_sync_timer.schedule_gaps([0.0, 0.010, 0.030, 0.040], period) == (1, 0)  # one slot with no SYNC
     assert bench_sync_timer.schedule_gaps([0.0, 0.0101, 0.0199, 0.0302], period) == (0, 0)
+
+
+def test_replay_bench_makes_its_log_again_when_the_world_or_the_config_changes(tmp_path: Path) -> None:
+    bench_replay = _bench("bench_replay")
+    for name, text in (("ipecd/world/kinematics.py", "A = 1\n"), ("ipecd/protocol.py", "B = 2\n"),
+                       ("config/ipecd.yaml", "sync: {rate_hz: 100}\n")):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    before = bench_replay.sources(tmp_path)
+    for name in ("ipecd/world/kinematics.py", "ipecd/protocol.py", "config/ipecd.yaml"):
+        (tmp_path / name).write_text((tmp_path / name).read_text() + "# changed\n")
+        assert bench_replay.sources(tmp_path) != before, name
+        before = bench_replay.sources(tmp_path)
