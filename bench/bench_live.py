@@ -51,7 +51,9 @@ which:
 
 CPU (4): utime + stime of each process from /proc/PID/stat over the window, as a share of one core;
 RSS from /proc/PID/status VmRSS. `--minutes M`: the daemon at 1 kHz for M minutes, RSS after the
-warm-up and at the end (default 10; `--short`: the 1 kHz latency window's RSS stands in).
+warm-up and at the end (default 10; `--short`: the 1 kHz latency window's RSS stands in). Its nodes
+are the responder and nothing taps the bus: the tap keeps ~283 B a datagram for the latency, which
+this figure does not need, and shares the CPU.
 
 Where the CPU goes: `--profile HZ` runs the daemon's loop under cProfile (which inflates small
 functions); `--breakdown HZ` counts the loop thread's CPU time per part of the loop instead, with a
@@ -418,7 +420,8 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
              daemon_syncs: bool = True, probe: bool = False, profiler: str = "cprofile") -> RunResult:
     """Nodes, daemon and subscriber processes at `rate_hz`; measure over `window_s` after a warm-up.
     `nodes`: "emulator" (`ipecd emulate`, the world model; the bus tap measures latency) or
-    "responder" (bench/support/responder.py, for the capacity sweep; no tap: latency is not its question).
+    "responder" (bench/support/responder.py, for the capacity sweep and the memory run; no tap: latency is
+    not their question).
     `daemon_syncs`: the daemon is the SYNC master (`sync.produce: true`), else the responder is
     (`--sync`) and the daemon follows.
     `probe`: run bench_timer.py alongside over the window, at the same rate and scheduling: the slots a
@@ -831,7 +834,7 @@ def main(argv: list[str] | None = None) -> int:
             if minutes or not runs:
                 minutes = minutes or 1.0
                 memory = live_run(1000.0, 60.0 * minutes, tmp, rss_every_s=max(1.0, 6.0 * minutes),
-                                  priority=args.priority)
+                                  priority=args.priority, nodes="responder")
                 print_latency([memory])
             else:  # the 1 kHz run above stands in for the long one
                 memory, minutes = runs[1], seconds / 60.0

@@ -207,7 +207,8 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
 
 
 def memory_rows(minutes: float, tmp: Path) -> list[list[str]]:
-    r = bench_live.live_run(1000.0, 60.0 * minutes, tmp, rss_every_s=max(1.0, 6.0 * minutes), priority="fifo")
+    r = bench_live.live_run(1000.0, 60.0 * minutes, tmp, rss_every_s=max(1.0, 6.0 * minutes), priority="fifo",
+                            nodes="responder")
     if not r.rss_trace or r.problem:
         return [["daemon RSS over the long run", f"failed: {r.problem}", "", "**no**", ""]]
     first, last = r.rss_trace[0][1], r.rss_trace[-1][1]
