@@ -575,15 +575,19 @@ class Daemon:
     def _maybe_ready(self) -> None:
         """READY=1 once the bus is open and Zenoh is up. A notify socket that is full (the manager busy,
         at boot or a daemon-reload) drops the datagram: it is sent again at the next pass until it
-        goes, since a READY=1 lost would leave the unit "activating" for good (TimeoutStartSec=infinity)."""
+        goes, since a READY=1 lost would leave the unit "activating" for good (TimeoutStartSec=infinity).
+        A socket that refuses it (gone, or not a socket) is said once, and not tried again."""
         if self._ready_sent or not self.bus.is_open or self._link is None:
             return
         if self.notifier.enabled and not self.notifier.ready(
                 f"running on {self.cfg.can.interface} {self.cfg.can.channel}"):
-            if not self._ready_refused:
-                self._ready_refused = True
-                log.warning("systemd's notify socket did not take READY=1: trying again until it does")
-            return
+            if self.notifier.congested:
+                if not self._ready_refused:
+                    self._ready_refused = True
+                    log.warning("systemd's notify socket did not take READY=1 (its queue is full): trying "
+                                "again until it does")
+                return
+            log.warning("systemd's notify socket refused READY=1 (%s): not sent", self.notifier.last_error)
         self._ready_sent = True
         log.info("ready: CAN %s %s, poses on %s/pose", self.cfg.can.interface, self.cfg.can.channel,
                  self.cfg.key_prefix)

@@ -7,6 +7,7 @@ as sd_watchdog_enabled(3) advises, and only if WATCHDOG_PID (when set) names thi
 
 from __future__ import annotations
 
+import errno
 import os
 import socket
 from collections.abc import Mapping
@@ -26,6 +27,7 @@ class Notifier:
             # never block the caller (the real-time loop) on a reader that is behind: drop instead
             self._socket.setblocking(False)
         self.watchdog_interval_s = _watchdog_interval_s(env)
+        self.last_error: OSError | None = None  # of the last send that failed
 
     @property
     def enabled(self) -> bool:
@@ -37,9 +39,15 @@ class Notifier:
             return False
         try:
             self._socket.sendto(state.encode("utf-8"), self._address)
-        except OSError:
+        except OSError as exc:
+            self.last_error = exc
             return False
         return True
+
+    @property
+    def congested(self) -> bool:
+        """The last failed send found the manager's queue full (it drops, not refuses): worth a retry."""
+        return self.last_error is not None and self.last_error.errno in (errno.EAGAIN, errno.ENOBUFS)
 
     def ready(self, status: str | None = None) -> bool:
         return self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))

@@ -351,41 +351,64 @@ def test_a_hung_loop_stops_watchdog_pings_and_they_resume_after(zenoh_endpoint, 
         sock.close()
 
 
-def test_a_ready_the_notify_socket_did_not_take_is_sent_again(zenoh_endpoint, tmp_path):
+class CongestedNotifier(Notifier):
+    """A notify socket whose manager's queue is full for the first `full_for` READY=1s: EAGAIN, as a
+    busy PID 1 gives. A stand-in for the queue only, whose depth is a sysctl (net.unix.max_dgram_qlen,
+    10 in a container, 512 under systemd), so that no number of sends fills it for sure; the datagram
+    that does go is sent on a real socket to a real reader."""
+
+    def __init__(self, path: str, full_for: int) -> None:
+        super().__init__({"NOTIFY_SOCKET": path})
+        self.full_for = full_for
+        self.attempts = 0
+
+    def ready(self, status: str | None = None) -> bool:
+        self.attempts += 1
+        if self.attempts <= self.full_for:
+            self.last_error = BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
+            return False
+        return super().ready(status)
+
+
+def wait_until(predicate, timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_a_ready_the_notify_socket_did_not_take_is_sent_again(zenoh_endpoint, tmp_path, caplog):
     """The manager's notify queue full (PID 1 busy at boot): the datagram is dropped, and a READY=1
-    sent only once would leave the unit activating for good. The queue is kept full here by sending
-    into it, as other services' notifications would, until the daemon is up, then read."""
+    sent only once would leave the unit activating for good."""
     path = tmp_path / "notify"
     manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     manager.bind(str(path))
-    others = Notifier({"NOTIFY_SOCKET": str(path)})
-    cfg = make_cfg("loop-ready-again", zenoh_endpoint)
-    daemon = Daemon(cfg, notifier=Notifier({"NOTIFY_SOCKET": str(path)}))
+    manager.settimeout(0.2)
+    notifier = CongestedNotifier(str(path), full_for=5)
+    daemon = Daemon(make_cfg("loop-ready-again", zenoh_endpoint), notifier=notifier)
     try:
         with Nodes({"interface": "virtual", "channel": "loop-ready-again"}), running(daemon):
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline and not (daemon.bus.is_open and daemon._link is not None):
-                while others.status("another service"):
-                    pass
-                time.sleep(0.01)
-            full_until = time.monotonic() + 0.5  # the daemon tries while the queue stays full
-            while time.monotonic() < full_until:
-                while others.status("another service"):
-                    pass
-                time.sleep(0.01)
-            assert not daemon.ready
-            manager.settimeout(0.2)
-            got, deadline = [], time.monotonic() + 5
-            while time.monotonic() < deadline and not any(m.startswith("READY=1") for m in got):
-                try:
-                    got.append(manager.recv(4096).decode())
-                except TimeoutError:
-                    pass
-            assert any(m.startswith("READY=1") for m in got), got[-5:]
-            assert daemon.ready
+            assert wait_until(lambda: daemon.ready), notifier.attempts
+            got = []
+            while not any(m.startswith("READY=1") for m in got):
+                got.append(manager.recv(4096).decode())  # TimeoutError if it never came
     finally:
-        others.close()
         manager.close()
+    assert notifier.attempts == 6
+    assert sum("its queue is full): trying again" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_notify_socket_that_refuses_ready_is_said_once_and_not_tried_again(zenoh_endpoint, tmp_path, caplog):
+    """A NOTIFY_SOCKET that names nothing (ENOENT): retrying every pass would only burn a syscall."""
+    daemon = Daemon(make_cfg("loop-ready-refused", zenoh_endpoint),
+                    notifier=Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone")}))
+    with Nodes({"interface": "virtual", "channel": "loop-ready-refused"}), running(daemon):
+        assert wait_until(lambda: daemon.ready)
+        time.sleep(0.1)
+    refused = [r.getMessage() for r in caplog.records if "refused READY=1" in r.getMessage()]
+    assert len(refused) == 1 and "No such file or directory" in refused[0], refused
 
 
 class FullQueueBus(can.BusABC):
