@@ -82,6 +82,16 @@ def zenoh_keys(endpoint: str) -> dict[str, Any]:
     return {"mode": "peer", "listen": [endpoint], "connect": [], "multicast_scouting": False}
 
 
+def wait_until(predicate, timeout_s: float = 10.0) -> bool:
+    """True as soon as `predicate()` is, False if it is not within `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
 class Subscriber:
     """A second Zenoh peer connected to the daemon's endpoint, collecting poses and statuses."""
 
@@ -98,12 +108,7 @@ class Subscriber:
                                          None if payload is None else json.dumps(payload)))
 
     def wait_for(self, predicate, timeout_s: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.02)
-        return False
+        return wait_until(predicate, timeout_s)
 
     def close(self) -> None:
         for s in self._subs:
