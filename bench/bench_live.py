@@ -273,12 +273,15 @@ def bus_samples(frames: Iterable[tuple[float, Any]]) -> dict[int, list[TapSample
 
 def nearest_sync(samples: dict[int, list[TapSample]], seq: int, stamp: float, period_s: float) -> TapSample | None:
     """The sample on the bus of a pose: the SYNC with its counter (seq mod 256) nearest its stamp, within
-    half a period. Not by seq alone: the daemon unwraps counters from the first SYNC it heard, which
-    may be a multiple of 256 SYNCs after the bus's first (a daemon following a SYNC already running)."""
+    64 periods (a quarter of the counter's turn: unambiguous). Not by seq alone: the daemon unwraps
+    counters from the first SYNC it heard, which may be a multiple of 256 SYNCs after the bus's first
+    (a daemon following a SYNC already running). Not within half a period: as SYNC master the daemon
+    stamps a pose's sample after its send returns, and a send preempted for longer would drop exactly
+    the poses with the worst latency."""
     candidates = samples.get(seq % 256, [])
     i = bisect.bisect_left(candidates, stamp, key=lambda c: c[0])
     near = min(candidates[max(0, i - 1):i + 1], key=lambda c: abs(c[0] - stamp), default=None)
-    return near if near is not None and abs(near[0] - stamp) < 0.5 * period_s else None
+    return near if near is not None and abs(near[0] - stamp) < 64 * period_s else None
 
 
 # --- one live run ---------------------------------------------------------------------------------
@@ -331,7 +334,7 @@ class RunResult:
     incomplete: int = 0
     missed_slots: int = 0
     send_failed: int = 0  # SYNCs the daemon's send gave up on: their samples never were
-    unmatched: int = 0  # poses with no SYNC of their counter on the tap within half a period of their stamp
+    unmatched: int = 0  # poses with no SYNC of their counter on the tap within 64 periods of their stamp
     never_estimated: int = 0  # of the missing: samples the daemon had no pose for (its status says)
     cpu: dict[str, float] = field(default_factory=dict)  # % of one core, user + system
     daemon_sys: float = 0.0  # the system part of cpu["daemon"]
@@ -595,7 +598,7 @@ def print_latency(results: list[RunResult]) -> None:
         print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
               f"{r.lost:5d} {r.split}" + (f"  ! {r.problem}" if r.problem else ""))
         if r.unmatched:
-            print(f"{'':8} {r.unmatched} poses had no SYNC of their counter on the tap within half a period of "
+            print(f"{'':8} {r.unmatched} poses had no SYNC of their counter on the tap within 64 periods of "
                   "their stamp: no latency")
         if r.probe_slots:
             print(f"{'':8} a bare timer alongside (bench_timer.py, same rate and scheduling) missed "

@@ -185,6 +185,15 @@ def test_live_bench_matches_a_pose_to_its_sync_on_the_bus_whatever_the_daemon_he
     assert all(abs(v - 2.0) < 1e-6 for v in result.latency_ms), result.latency_ms[:3]
 
 
+def test_live_bench_keeps_the_latency_of_a_pose_whose_send_was_preempted() -> None:
+    """As SYNC master the daemon stamps a sample after its send returns: 0.6 ms after the SYNC went at
+    1 kHz is such a pose, the latest and the one the tail is about; 300 periods off is another turn."""
+    bench_live = _bench("bench_live")
+    tap = {0: [(10.0, {})], 1: [(10.001, {})]}
+    assert bench_live.nearest_sync(tap, 256, 10.0006, 0.001) == (10.0, {})
+    assert bench_live.nearest_sync(tap, 257, 10.001 + 0.3, 0.001) is None
+
+
 def test_live_bench_does_not_call_a_run_with_a_problem_lossless(capsys: pytest.CaptureFixture[str]) -> None:
     bench_live = _bench("bench_live")
     runs = [bench_live.RunResult(rate, 2.0, latency_ms=[0.5], cpu={"daemon": 1.0}) for rate in (100.0, 1000.0)]

@@ -113,7 +113,7 @@ def schedule_gaps(syncs: list[float], period_s: float) -> tuple[int, int]:
 def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[float, int, float]]) -> None:
     """The schedule, the complete samples and the latency, from what the bus carried and what the
     subscriber got: (arrival, seq, stamp) per pose. A pose is the sample of the SYNC with its counter
-    (seq mod 256) whose bus stamp is nearest its own stamp, within half a period."""
+    (seq mod 256) whose bus stamp is nearest its own stamp, within 64 periods."""
     period_s = 1.0 / run.rate_hz
     syncs = [stamp for stamp, f in frames if isinstance(f, SyncFrame)]
     run.syncs = len(syncs)
