@@ -13,8 +13,11 @@ process (bench_live's) stamps each pose on arrival, and this process reads the b
 does, with the kernel's receive stamp of every frame. Over the window:
 - the SYNC interval, one SYNC to the next: p50, p99, max;
 - missed slots: slots of the nominal schedule, over the span from the first SYNC to the last, that
-  have no SYNC (slots - SYNCs). The daemon's loop skips a slot it woke too late for; the kernel's
-  timer sends every one, late at worst. `late`: SYNCs half a period or more after the slot before
+  have no SYNC (slots - SYNCs). The daemon's loop keeps a fixed grid and skips a slot it woke too
+  late for: for it this is the slots skipped. The kernel's timer skips none, but re-arms from each
+  expiry (no grid): a stall, or a timer still slow before the daemon has tuned it, delays every SYNC
+  after it, and for it this count is the rate's shortfall over the span (0.3 s of stall at 100 Hz:
+  29), not SYNCs it failed to send. `late`: SYNCs half a period or more after the slot before
   them, i.e. intervals of 1.5 periods or more beyond those the missed slots explain (a SYNC late
   and the next on time is one late SYNC, no missed slot);
 - complete samples: SYNCs followed by all three answers on the bus, against rate x window;
