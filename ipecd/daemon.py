@@ -348,9 +348,10 @@ class Daemon:
         every interval plus the timer's latency (docs/sync-timer.md). At each status (once a second)
         the timer's latency is measured on the loop-back stamps over the SYNCs since the last correction
         (a window), and the interval corrected by KERNEL_TUNE_GAIN of the excess period the median
-        latency of the last KERNEL_TUNE_WINDOWS windows gives, at most KERNEL_TUNE_STEP of a period at
-        once: the rate is sync.rate_hz on average, and a stall of the host within one window, which
-        the kernel does not make up, moves nothing. A window with a counter gap or jump, a reopen or
+        latency of the last KERNEL_TUNE_WINDOWS windows gives (the smallest, while there are fewer), at
+        most KERNEL_TUNE_STEP of a period at once: the rate is sync.rate_hz on average, and a stall of
+        the host within one window, which the kernel does not make up, moves nothing from the second
+        window on. A window with a counter gap or jump, a reopen or
         the link down (an outage) says nothing about the timer: a new one starts."""
         sampler = self.pipeline.sampler
         mark = sampler.last_sync
@@ -366,7 +367,9 @@ class Daemon:
             return  # too few SYNCs yet (a status out of turn, on a change of state): the window goes on
         self._tune_from = marks
         self._timer_latencies.append((stamp1 - stamp0) / (seq1 - seq0) - self._kernel_interval_s)
-        excess = self._kernel_interval_s + statistics.median(self._timer_latencies) - self._period_s
+        latencies = self._timer_latencies  # the smallest while fewer than three: a stall only adds
+        latency = statistics.median(latencies) if len(latencies) == latencies.maxlen else min(latencies)
+        excess = self._kernel_interval_s + latency - self._period_s
         step = max(-KERNEL_TUNE_STEP, min(KERNEL_TUNE_STEP, KERNEL_TUNE_GAIN * excess / self._period_s))
         interval = min(self._period_s, max(0.5 * self._period_s, self._kernel_interval_s - step * self._period_s))
         if abs(interval - self._kernel_interval_s) >= 0.5e-6 and self.bus.retune_cycle(interval):

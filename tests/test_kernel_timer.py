@@ -109,6 +109,17 @@ def test_a_stall_within_one_window_moves_nothing(rig) -> None:
     assert daemon._kernel_interval_s == tuned
 
 
+def test_a_stall_in_the_second_window_after_the_start_moves_nothing_either(rig) -> None:
+    """Fewer than three windows have no median to speak of: the smallest latency is taken, which a
+    stall (it only adds) cannot raise."""
+    daemon, bus, timer = rig
+    latency = 0.02 * PERIOD_S
+    timer.seconds(1, latency)
+    timer.run(int(RATE_HZ), latency, stall_s=0.3)
+    daemon._tune_kernel_cycle()
+    assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * latency), pytest.approx(PERIOD_S - 0.75 * latency)]
+
+
 def test_a_timer_that_slows_for_good_is_followed(rig) -> None:
     """Not a stall: every window from some time on says the same, and the median follows it."""
     daemon, bus, timer = rig

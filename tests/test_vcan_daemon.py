@@ -407,13 +407,14 @@ def sync_frames(channel: str, seconds: float) -> list[tuple[float, int]]:
 def assert_kernel_schedule(frames: list[tuple[float, int]], seconds: float, rel: float) -> None:
     """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing.
     An interval a tenth of a period late or more is a stall of the VM, which the kernel does not make
-    up (it re-arms from the late expiry) and the tuner does not take as latency: left out of the mean."""
+    up (it re-arms from the late expiry) and the tuner does not take as latency: left out of the mean,
+    three at most (only long intervals are left out: more would bias the mean fast)."""
     assert len(frames) >= 0.8 * RATE_HZ * seconds, len(frames)
     steps = [(b[1] - a[1]) % 256 for a, b in itertools.pairwise(frames)]
     assert set(steps) == {1}, steps
     intervals = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
     kept = [i for i in intervals if i < 1.1 / RATE_HZ]
-    assert len(kept) >= 0.9 * len(intervals), intervals
+    assert len(intervals) - len(kept) <= 3, intervals
     period, with_stalls = sum(kept) / len(kept), sum(intervals) / len(intervals)
     print(f"kernel SYNC: {1e3 * period:.3f} ms on average over {len(kept)} intervals, "
           f"{len(intervals) - len(kept)} stalls left out (mean with them {1e3 * with_stalls:.3f} ms)")
