@@ -22,8 +22,9 @@ MAX_AGE_S = 3600.0
 
 
 class StaleWatch:
-    """A node is stale when its frame count has not grown for `stale_after_s` while the bus works; a
-    bus that is not working is its own state, and the timers start again when it is back."""
+    """A node is stale when its count (of answers used, or of frames heard) has not grown for
+    `stale_after_s` while the bus works; a bus that is not working is its own state, and the timers
+    start again when it is back."""
 
     def __init__(self, nodes: Iterable[str]) -> None:
         self.nodes = tuple(nodes)

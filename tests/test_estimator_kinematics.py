@@ -185,7 +185,7 @@ def test_ipec_heading_ignores_a_wrong_wheel_diameter():
 def test_ipec_with_a_hitch_offset_longer_than_the_link_survives_the_jackknife_where_its_lever_is_zero(off_deg):
     """d = 0.6 m > L = 0.5 m: at cos(phi) = -L/d (146.4 deg) the lever L + d cos(phi) of the link's
     kinematics is 0, and the trailer's heading rate ds sin(phi) / lever unbounded. The robot's own
-    wheels carry the heading there: driving straight, it stays on its line (before: 0.6 m off)."""
+    wheels carry the heading there: driving straight, it stays on its line (before: 0.9 m off)."""
     cfg = config.from_mapping({"hitch": {"offset_m": 0.6, "link_length_m": 0.5}})
     phi = math.acos(-0.5 / 0.6) + math.radians(off_deg)
     raw = round(phi / LSB14) % 16384

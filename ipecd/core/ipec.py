@@ -47,6 +47,7 @@ ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance 
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
 _PI = math.pi
 MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
+MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
 
 class Ipec(EstimatorBase):
@@ -97,7 +98,7 @@ class Ipec(EstimatorBase):
             c, s = math.cos(pm), math.sin(pm)
             lever = self._L + self._d * c
 
-        if abs(lever) < MIN_LEVERAGE * self._L:
+        if abs(lever) < MIN_LINK_LEVER * self._L:
             # no hitch angle to hold the headings together: the robot's own (calibrated) wheels carry
             # the heading; a short gap is bridged afterwards by the kinematics over the whole gap. Also
             # a link whose kinematics are singular (a hitch offset d > L, jackknifed to cos phi near -L/d:
