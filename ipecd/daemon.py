@@ -57,7 +57,7 @@ from ipecd import config, health, hot_reload, pose, signals, state_file
 from ipecd.bus import ManagedBus
 from ipecd.coalesce import AnswerCoalescer
 from ipecd.config import Config
-from ipecd.core.geometry import trailer_from_robot
+from ipecd.core.geometry import trailer_from_robot, wrap_angle
 from ipecd.core.types import Estimate, Pose2D
 from ipecd.errors import ConfigError, IpecdError
 from ipecd.pipeline import Pipeline, frame_id_name
@@ -70,7 +70,11 @@ MAX_WAIT_S = 0.05  # longest the loop sleeps in recv: bounds the reaction to sig
 STATUS_INTERVAL_S = 1.0
 ZENOH_RETRY_S = 2.0
 ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, then estimation goes on without
-SET_POSE_WAIT_S = 2.0
+# half the querier's 2 s (zenoh_io.query): the daemon's own "not applied" reaches it, and a second request
+# queued behind a waiting one (Zenoh runs one callback at a time per queryable) still gives up before its
+# querier does, so that neither is applied after its querier was told it timed out (three or more queued
+# within one stall of the loop can still be: the callback cannot see when a query was sent)
+SET_POSE_WAIT_S = 1.0
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
@@ -432,6 +436,7 @@ class Daemon:
 
     def _apply_set_pose(self, new_pose: Pose2D) -> str:
         """Set the robot pose; the answer is the pose message as it now stands (trailer from phi)."""
+        new_pose = Pose2D(new_pose.x, new_pose.y, wrap_angle(new_pose.theta))  # as every pose: (-pi, pi]
         self.estimator.set_pose(new_pose)
         last = self._latest_msg or {}
         phi = last.get("phi")
@@ -441,6 +446,7 @@ class Daemon:
                "trailer": {"x": trailer.x, "y": trailer.y, "theta": trailer.theta}, "phi": phi,
                "correction": {"robot": 0.0, "trailer": 0.0}, "method": self.estimator.method}
         msg.pop("stale", None)
+        msg.pop("covariance", None)  # the estimator's starts again from zero: the last one is not this pose's
         text = pose.dumps(msg)
         self.latest_json, self._latest_msg = text, msg
         self._save_state(wait=False)

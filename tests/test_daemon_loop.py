@@ -16,11 +16,13 @@ import can
 import pytest
 from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, wait_until, zenoh_keys
 
-from ipecd import config, state_file
+from ipecd import config, state_file, zenoh_io
 from ipecd import daemon as daemon_module
 from ipecd.bus import BusIOError, ManagedBus, open_bus
 from ipecd.core import make_estimator
+from ipecd.core.types import Pose2D
 from ipecd.daemon import Daemon
+from ipecd.errors import IpecdError
 from ipecd.systemd import Notifier
 
 
@@ -95,13 +97,70 @@ def test_bad_set_pose_is_refused_with_a_reason(zenoh_endpoint):
 
 
 def test_a_set_pose_that_timed_out_is_not_applied_later(zenoh_endpoint):
-    """The querier is told "did not apply within 2 s": the loop, when it comes to the request, must not
+    """The querier is told "did not apply within 1 s": the loop, when it comes to the request, must not
     apply it then (it did, so an operator who gave up or sent another got the pose he was told was not set)."""
     d = Daemon(make_cfg("loop-late-pose", zenoh_endpoint))  # no loop runs: nothing takes the request in time
-    with pytest.raises(ValueError, match="did not apply set_pose within 2 s; it will not be applied"):
+    with pytest.raises(ValueError, match="did not apply set_pose within 1 s; it will not be applied"):
         d.set_pose({"x": 5.0, "y": 0.0, "theta": 0.0})
     d._serve_requests()
     assert d.latest_json is None and not d._requests
+
+
+def test_a_set_pose_answer_is_a_pose_message_theta_wrapped_and_without_the_last_covariance(zenoh_endpoint):
+    """theta 4.0 came back as 4.0, outside (-pi, pi], beside a trailer wrapped; the covariance was the
+    last pose's, though the estimator's had just started again from zero."""
+    d = Daemon(make_cfg("loop-pose-answer", zenoh_endpoint, estimator={"method": "ipec"}))
+    d._latest_msg = {"seq": 7, "stamp": 1.5, "phi": 0.0, "covariance": [1.0] * 9}
+    answer = json.loads(d._apply_set_pose(Pose2D(1.0, 2.0, 4.0)))
+    assert answer["robot"]["theta"] == pytest.approx(4.0 - 2 * math.pi)
+    assert answer["trailer"]["theta"] == pytest.approx(answer["robot"]["theta"])  # phi 0
+    assert "covariance" not in answer and answer["seq"] == 7
+
+
+def test_two_set_poses_queued_in_one_stall_of_the_loop_are_refused_before_their_queriers_give_up(zenoh_endpoint):
+    """Zenoh serves one set_pose at a time: the second request's wait starts when the first gives up.
+    The daemon's 1 s against the querier's 2 s: both queriers hear the daemon's "not applied", and the
+    loop, back after the stall, applies neither (with 2 s the second was applied after its querier had
+    timed out)."""
+    d = Daemon(make_cfg("loop-two-poses", zenoh_endpoint))  # no loop runs: the loop is stalled
+    d._ensure_link()
+    d._link_thread.join(30)
+    assert d._link is not None
+    session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[zenoh_endpoint], multicast_scouting=False))
+    answers: dict[str, str] = {}
+
+    def ask(name: str, x: float) -> None:
+        try:
+            answers[name] = zenoh_io.query(session, "ipecd/robot1", "set_pose",
+                                           json.dumps({"x": x, "y": 0, "theta": 0}))
+        except IpecdError as exc:
+            answers[name] = str(exc)
+
+    try:
+        def reachable() -> bool:  # the daemon's queryables are found: `state` answers (no pose yet: an error)
+            try:
+                zenoh_io.query(session, "ipecd/robot1", "state", timeout_s=0.5)
+            except zenoh_io.QueryRefused:
+                return True
+            except zenoh_io.ZenohUnavailable:
+                return False
+            return True
+
+        assert wait_until(reachable, 20)
+        first = threading.Thread(target=ask, args=("first", 1.0))
+        first.start()
+        time.sleep(0.6)  # its daemon wait ends ~1.0 s after this, its querier's 2.0 s after: margin
+        second = threading.Thread(target=ask, args=("second", 7.0))
+        second.start()
+        first.join(10)
+        second.join(10)
+        d._serve_requests()
+    finally:
+        session.close()
+        d._link.close()
+    for name in ("first", "second"):
+        assert "did not apply set_pose within 1 s; it will not be applied" in answers[name], answers
+    assert d.latest_json is None
 
 
 @pytest.mark.parametrize("fault", ["silent", "off_counter"])
