@@ -68,7 +68,8 @@ def zenoh_config(zcfg: config.Zenoh) -> zenoh.Config:
     defaults) decides the rest. In particular an empty `listen` keeps Zenoh's default listener (a
     peer listens on a random TCP port), without which two peers meeting through a router never
     exchange data: the router leaves peers to connect to each other directly. The real-time
-    transmit queue is raised to `RT_QUEUE_BATCHES` unless the file sets its size.
+    transmit queue is raised to `RT_QUEUE_BATCHES` unless the file sets its size to other than Zenoh's 2
+    (a file that sets 2 gets 16 too: Zenoh's config does not say whether a value was set or defaulted).
     """
     if zcfg.config_file is not None:
         try:
@@ -330,11 +331,13 @@ def subscribe_poses(session: zenoh.Session, prefix: str, callback: Callable[[Any
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        text = sample.payload.to_string() if sample.kind == zenoh.SampleKind.PUT else ""
+        if sample.kind != zenoh.SampleKind.PUT:
+            return  # a DELETE carries no message
         try:
+            text = sample.payload.to_string()  # ValueError if not UTF-8
             message = json.loads(text)
         except ValueError:
-            message = None
+            text, message = "", None
         if not isinstance(message, dict):
             with lock:
                 sub.bad_messages += 1

@@ -152,11 +152,16 @@ def test_malformed_payloads_are_counted_and_skipped(pair):
     link, user = pair
     got: list[dict] = []
     sub = subscribe_when_ready(user, got.append)
-    for payload in ("not json", "[1, 2]", pose_payload(5)):
+    for payload in ("not json", "[1, 2]"):
         link.put_pose(payload)
-    wait_for(lambda: got, 10, "the good pose")
+    for _ in range(2):  # not UTF-8: it raised in Zenoh's thread, a traceback and uncounted
+        link._session.put(f"{PREFIX}/pose", b"\xff\xfe{")
+    link._session.delete(f"{PREFIX}/pose")  # a DELETE carries no message: neither a pose nor a bad one
+    link.put_pose(pose_payload(5))
+    wait_for(lambda: got and sub.bad_messages >= 4, 10, "the good pose and the four bad ones")
+    time.sleep(0.2)  # anything else would have come by now
     assert [m["seq"] for m in got] == [5]
-    assert (sub.received, sub.bad_messages) == (1, 2)
+    assert (sub.received, sub.bad_messages) == (1, 4)
 
 
 def test_put_after_the_session_died_counts_instead_of_raising():
