@@ -632,6 +632,31 @@ def capacity(rates: list[float], window_s: float, tmp: Path, priority: str, daem
     return runs
 
 
+@dataclass(frozen=True)
+class Capacity:
+    """A sweep's sustained rate against the two saturated buses (its frames: 4 a sample)."""
+
+    nominal_hz: float
+    delivered_hz: float
+
+    @property
+    def fps(self) -> float:
+        return 4 * self.delivered_hz
+
+    @property
+    def x_8_byte_frames(self) -> float:
+        return self.fps / SATURATED_FPS
+
+    @property
+    def x_protocol_samples(self) -> float:
+        return self.delivered_hz * wire_bits_per_sample() / BUS_BITS_PER_S
+
+
+def capacity_of(runs: list[RunResult]) -> Capacity:
+    best = sustained(runs)
+    return Capacity(best.rate_hz, best.delivered_hz) if best else Capacity(0.0, 0.0)
+
+
 def sustained(runs: list[RunResult]) -> RunResult | None:
     """The highest rate of the sweep that kept up, every lower one having kept up too: the highest
     zero-loss rate is not one that happened to be clean above a lossy one."""
@@ -661,14 +686,14 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
         share = f" = {100 * r.lost / max(r.expected, 1):.1f} %" if r.lost else ""
         print(f"  {r.rate_hz:6g} Hz nominal, {r.delivered_hz:7,.0f} Hz delivered over {r.window_s:g} s: "
               f"{verdict}{share}  {cpu}")
-    best = sustained(runs)
-    nominal, fps = (best.rate_hz, 4 * best.delivered_hz) if best else (0.0, 0.0)
+    cap = capacity_of(runs)
     target = TARGETS["capacity_fps"]
     bits = wire_bits_per_sample()
-    print(f"  highest sustained: {nominal:g} Hz nominal, delivered {fps / 4:,.0f} Hz = {fps:,.0f} frames/s = "
-          f"{fps / SATURATED_FPS:.2f} x a saturated 1 Mbit/s bus counted in 8-byte frames ({SATURATED_FPS:,} "
-          f"frames/s, the issue's definition); target >= {target:,} frames/s: {'met' if fps >= target else 'NOT met'}")
-    print(f"  in samples: {fps / 4:,.0f} samples/s = {fps / 4 * bits / BUS_BITS_PER_S:.2f} x a 1 Mbit/s bus saturated "
+    print(f"  highest sustained: {cap.nominal_hz:g} Hz nominal, delivered {cap.delivered_hz:,.0f} Hz = {cap.fps:,.0f} "
+          f"frames/s = {cap.x_8_byte_frames:.2f} x a saturated 1 Mbit/s bus counted in 8-byte frames "
+          f"({SATURATED_FPS:,} frames/s, the issue's definition); target >= {target:,} frames/s: "
+          f"{'met' if cap.fps >= target else 'NOT met'}")
+    print(f"  in samples: {cap.delivered_hz:,.0f} samples/s = {cap.x_protocol_samples:.2f} x a 1 Mbit/s bus saturated "
           f"with this protocol's own frames ({bits:.1f} bits a sample, stuffed, over bench_replay's emulator log: "
           f"{BUS_BITS_PER_S / bits:,.0f} samples/s)")
 

@@ -187,8 +187,7 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
         ((False, RATES_FOLLOWER), (True, RATES_MASTER))
     for daemon_syncs, rates in sweeps:
         runs = bench_live.capacity(rates, seconds, tmp, "fifo", daemon_syncs)
-        best, bits = bench_live.sustained(runs), bench_live.wire_bits_per_sample()
-        nominal, fps = (best.rate_hz, 4 * best.delivered_hz) if best else (0.0, 0.0)
+        cap = bench_live.capacity_of(runs)
         first_lost = next((r for r in runs if not r.kept_up), None)
         lost = (f"; {first_lost.rate_hz:g} Hz delivered {first_lost.delivered_hz:,.0f} Hz, lost {first_lost.lost} "
                 f"{first_lost.split}" if first_lost else "")
@@ -198,11 +197,11 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
         share = f"{100 * bench_live.SUSTAINED_SHARE:g} %"
         rows.append([f"capacity, {who}, fifo: highest sustained rate (zero loss, >= {share} delivered, every "
                      f"lower rate too) over {seconds:g} s windows",
-                     f"{nominal:g} Hz nominal, {fps / 4:,.0f} Hz delivered = {fps:,.0f} frames/s = "
-                     f"{fps / bench_live.SATURATED_FPS:.2f} x a saturated 1 Mbit/s bus in 8-byte frames; "
-                     f"{fps / 4 * bits / bench_live.BUS_BITS_PER_S:.2f} x one in this protocol's samples "
-                     f"({bench_live.BUS_BITS_PER_S / bits:,.0f} samples/s){lost}",
-                     f">= {target:,} frames/s", yes(fps >= target), cmd])
+                     f"{cap.nominal_hz:g} Hz nominal, {cap.delivered_hz:,.0f} Hz delivered = {cap.fps:,.0f} frames/s = "
+                     f"{cap.x_8_byte_frames:.2f} x a saturated 1 Mbit/s bus in 8-byte frames; "
+                     f"{cap.x_protocol_samples:.2f} x one in this protocol's samples "
+                     f"({bench_live.BUS_BITS_PER_S / bench_live.wire_bits_per_sample():,.0f} samples/s){lost}",
+                     f">= {target:,} frames/s", yes(cap.fps >= target), cmd])
     return rows
 
 

@@ -167,7 +167,7 @@ class Daemon:
         self._silent_watch = health.StaleWatch(NODES)  # on the frames heard: tells silent from unusable
         self.stale_nodes: list[str] = []
         self._ready_sent = False
-        self._ready_refused = False  # READY=1 was not taken once (logged once)
+        self._ready_congestion_logged = False  # the notify socket's full queue is said once
         self._last_watchdog = 0.0
         self._next_status = 0.0
         self._next_save = 0.0
@@ -355,8 +355,8 @@ class Daemon:
         latency of the last KERNEL_TUNE_WINDOWS windows gives (the smallest, while there are fewer), at
         most KERNEL_TUNE_STEP of a period at once: the rate is sync.rate_hz on average, and a stall of
         the host within one window, which the kernel does not make up, moves nothing from the second
-        window on. A window with a counter gap or jump, a reopen or
-        the link down (an outage) says nothing about the timer: a new one starts."""
+        window on. A window with a counter gap or jump, a reopen or the link down (an outage) says
+        nothing about the timer: a new one starts."""
         sampler = self.pipeline.sampler
         mark = sampler.last_sync
         if mark is None or self.bus.link_down:
@@ -591,8 +591,8 @@ class Daemon:
         if self.notifier.enabled and not self.notifier.ready(
                 f"running on {self.cfg.can.interface} {self.cfg.can.channel}"):
             if self.notifier.congested:
-                if not self._ready_refused:
-                    self._ready_refused = True
+                if not self._ready_congestion_logged:
+                    self._ready_congestion_logged = True
                     log.warning("systemd's notify socket did not take READY=1 (its queue is full): trying "
                                 "again until it does")
                 return
