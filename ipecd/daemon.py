@@ -5,7 +5,7 @@ already queued, read straight from the socket by ipecd.rx; no can.Notifier, whos
 silently), SYNC production, the pipeline, publishing, status, state saving and the systemd
 watchdog. After its own SYNC the loop sleeps for a learnt hold (ipecd.coalesce) and takes what
 has arrived at once, instead of waking once per answer. Other threads only hand work to it:
-Zenoh's queryable threads put `set_pose` requests on a queue and wait briefly for the answer; the
+a thread per `set_pose` request (zenoh_io) puts it on a queue and waits briefly for the answer; the
 Zenoh session is opened in a helper thread so that a slow or absent router never holds the loop; the
 state file is written by a one-thread executor so that an fsync on slow storage never delays a frame.
 
@@ -70,10 +70,9 @@ MAX_WAIT_S = 0.05  # longest the loop sleeps in recv: bounds the reaction to sig
 STATUS_INTERVAL_S = 1.0
 ZENOH_RETRY_S = 2.0
 ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, then estimation goes on without
-# half the querier's 2 s (zenoh_io.query): the daemon's own "not applied" reaches it, and a second request
-# queued behind a waiting one (Zenoh runs one callback at a time per queryable) still gives up before its
-# querier does, so that neither is applied after its querier was told it timed out (three or more queued
-# within one stall of the loop can still be: the callback cannot see when a query was sent)
+# half the querier's 2 s (zenoh_io.query): the daemon's own "not applied" reaches the querier before it gives
+# up, so that no request is applied after its querier was told it timed out. Each request waits in a
+# thread of its own (zenoh_io), from when it arrived, however many arrive within one stall of the loop
 SET_POSE_WAIT_S = 1.0
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown

@@ -37,6 +37,7 @@ from ipecd import config
 from ipecd.errors import ConfigError, IpecdError
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+MAX_WAITING_QUERIES = 8  # set_pose requests waiting for the daemon's loop at once, a thread each
 
 
 class ZenohUnavailable(IpecdError):
@@ -236,10 +237,17 @@ class DaemonLink:
     def put_status(self, payload: str) -> None:
         self._status.put(payload)
 
-    def _serve(self, name: str, answer: Callable[[zenoh.Query], str]) -> None:
-        key = f"{self.prefix}/{name}"
+    def _serve(self, name: str, answer: Callable[[zenoh.Query], str], *, in_own_thread: bool = False) -> None:
+        """Answer `<p>/<name>` with `answer(query)`; its ValueError or IpecdError is an error reply.
 
-        def on_query(query: zenoh.Query) -> None:
+        Zenoh runs one callback at a time per queryable. An answer that waits (set_pose waits for the
+        daemon's loop) is therefore worked out in a thread of its own, `in_own_thread`, so that each
+        request's wait starts when it arrives, not when the one before it has been answered. At most
+        MAX_WAITING_QUERIES wait at once; a request beyond them is refused at once."""
+        key = f"{self.prefix}/{name}"
+        waiting = threading.BoundedSemaphore(MAX_WAITING_QUERIES)
+
+        def respond(query: zenoh.Query, answer: Callable[[zenoh.Query], str]) -> None:
             try:
                 try:
                     _reply_json(query, key, answer(query))
@@ -247,6 +255,26 @@ class DaemonLink:
                     query.reply_err(str(exc))
             except zenoh.ZError:
                 self.queries_failed += 1  # the querier went away before the answer
+            finally:
+                query.drop()  # finalized now, not when Python collects it: the querier stops waiting
+
+        def respond_in_own_thread(query: zenoh.Query) -> None:
+            try:
+                respond(query, answer)
+            finally:
+                waiting.release()
+
+        def busy(_query: zenoh.Query) -> str:
+            raise ValueError(f"{MAX_WAITING_QUERIES} {name} requests are waiting already; this one is not taken")
+
+        def on_query(query: zenoh.Query) -> None:
+            if not in_own_thread:
+                respond(query, answer)
+            elif waiting.acquire(blocking=False):
+                threading.Thread(target=respond_in_own_thread, args=(query,), name=f"ipecd-{name}",
+                                 daemon=True).start()
+            else:
+                respond(query, busy)
 
         self._queryables.append(_declare(key, lambda: self._session.declare_queryable(key, on_query)))
 
@@ -263,13 +291,14 @@ class DaemonLink:
 
     def serve_set_pose(self, handler: Callable[[dict[str, float]], str]) -> None:
         """`<p>/set_pose` takes {"x", "y", "theta"} (m, m, rad); `handler` answers with the new pose
-        message or raises ValueError, which the querier receives as an error reply."""
+        message or raises ValueError, which the querier receives as an error reply. `handler` may wait:
+        it runs in a thread of its own per request."""
 
         def answer(query: zenoh.Query) -> str:
             payload = query.payload
             return handler(parse_pose_request(payload.to_bytes() if payload is not None else None))
 
-        self._serve("set_pose", answer)
+        self._serve("set_pose", answer, in_own_thread=True)
 
     def close(self) -> None:
         """Undeclare publishers and queryables first, the liveliness token last: when subscribers see

@@ -117,24 +117,24 @@ def test_a_set_pose_answer_is_a_pose_message_theta_wrapped_and_without_the_last_
     assert "covariance" not in answer and answer["seq"] == 7
 
 
-def test_two_set_poses_queued_in_one_stall_of_the_loop_are_refused_before_their_queriers_give_up(zenoh_endpoint):
-    """Zenoh serves one set_pose at a time: the second request's wait starts when the first gives up.
-    The daemon's 1 s against the querier's 2 s: both queriers hear the daemon's "not applied", and the
-    loop, back after the stall, applies neither (with 2 s the second was applied after its querier had
-    timed out)."""
-    d = Daemon(make_cfg("loop-two-poses", zenoh_endpoint))  # no loop runs: the loop is stalled
+def test_set_poses_queued_in_one_stall_of_the_loop_are_all_refused_before_their_queriers_give_up(zenoh_endpoint):
+    """Zenoh runs one callback at a time per queryable. When the callback itself waited, each request's
+    1 s began only when the one before it was answered: the third of three sent at once still waited
+    when its querier gave up at 2 s (a bare Zenoh timeout), and the loop, back after the stall, would
+    have applied it. Each request now waits in its own thread, from when it arrived: all are refused
+    with the daemon's own answer, and the loop applies none."""
+    d = Daemon(make_cfg("loop-queued-poses", zenoh_endpoint))  # no loop runs: the loop is stalled
     d._ensure_link()
     d._link_thread.join(30)
     assert d._link is not None
     session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[zenoh_endpoint], multicast_scouting=False))
-    answers: dict[str, str] = {}
+    answers: dict[int, str] = {}
 
-    def ask(name: str, x: float) -> None:
+    def ask(x: int) -> None:
         try:
-            answers[name] = zenoh_io.query(session, "ipecd/robot1", "set_pose",
-                                           json.dumps({"x": x, "y": 0, "theta": 0}))
+            answers[x] = zenoh_io.query(session, "ipecd/robot1", "set_pose", json.dumps({"x": x, "y": 0, "theta": 0}))
         except IpecdError as exc:
-            answers[name] = str(exc)
+            answers[x] = str(exc)
 
     try:
         def reachable() -> bool:  # the daemon's queryables are found: `state` answers (no pose yet: an error)
@@ -147,20 +147,19 @@ def test_two_set_poses_queued_in_one_stall_of_the_loop_are_refused_before_their_
             return True
 
         assert wait_until(reachable, 20)
-        first = threading.Thread(target=ask, args=("first", 1.0))
-        first.start()
-        time.sleep(0.6)  # its daemon wait ends ~1.0 s after this, its querier's 2.0 s after: margin
-        second = threading.Thread(target=ask, args=("second", 7.0))
-        second.start()
-        first.join(10)
-        second.join(10)
+        askers = [threading.Thread(target=ask, args=(x,)) for x in range(4)]
+        for asker in askers:
+            asker.start()
+        for asker in askers:
+            asker.join(10)
         d._serve_requests()
     finally:
         session.close()
         d._link.close()
-    for name in ("first", "second"):
-        assert "did not apply set_pose within 1 s; it will not be applied" in answers[name], answers
-    assert d.latest_json is None
+    assert sorted(answers) == [0, 1, 2, 3]
+    for answer in answers.values():
+        assert "did not apply set_pose within 1 s; it will not be applied" in answer, answers
+    assert d.latest_json is None and not d._requests
 
 
 @pytest.mark.parametrize("fault", ["silent", "off_counter"])

@@ -111,6 +111,45 @@ def test_set_pose_handler_refusal_is_an_error_reply(pair):
     assert ask(user, "state") == '{"seq": 1}'
 
 
+def test_set_pose_requests_wait_side_by_side_and_those_beyond_the_limit_are_refused_at_once(pair):
+    """The handler waits (the daemon's loop applies the pose): requests arriving together wait together,
+    each in its own thread, not one after the other in Zenoh's callback; one more than
+    MAX_WAITING_QUERIES is refused at once instead of starting one more thread."""
+    link, user = pair
+    limit = zenoh_io.MAX_WAITING_QUERIES
+    arrived = threading.Semaphore(0)
+    go = threading.Event()
+
+    def handler(pose: dict[str, float]) -> str:
+        arrived.release()
+        assert go.wait(20)
+        return json.dumps({"robot": pose})
+
+    link.serve_set_pose(handler)
+    link.serve_state(lambda: '{"seq": 1}')
+    assert ask(user, "state") == '{"seq": 1}'  # the queryables have reached the user's session
+    answers: dict[int, str] = {}
+
+    def request(x: int) -> None:  # one query each (no retry): its wait is the handler's, 20 s at most
+        try:
+            answers[x] = zenoh_io.query(user, PREFIX, "set_pose", json.dumps({"x": x, "y": 0, "theta": 0}),
+                                        timeout_s=30)
+        except zenoh_io.QueryRefused as exc:
+            answers[x] = str(exc)
+
+    waiting = [threading.Thread(target=request, args=(x,)) for x in range(limit)]
+    for thread in waiting:
+        thread.start()
+    for _ in range(limit):  # all in the handler together: one at a time, the second would never get there
+        assert arrived.acquire(timeout=20)
+    request(limit)
+    assert answers[limit] == f"{PREFIX}/set_pose: {limit} set_pose requests are waiting already; this one is not taken"
+    go.set()
+    for thread in waiting:
+        thread.join(20)
+    assert [json.loads(answers[x])["robot"]["x"] for x in range(limit)] == list(range(limit))
+
+
 def test_query_without_a_daemon_says_so():
     with zenoh_io.open_session(zcfg(listen=(free_endpoint(),))) as lonely:
         with pytest.raises(zenoh_io.ZenohUnavailable, match=r"query ipecd/ztest/state: no answer within 0.3 s"):
