@@ -1,7 +1,7 @@
 """The soak (issue 6, row 15): emulated driving at 100 Hz with random faults, for half an hour.
 
-    /work/venv/bin/python bench/soak.py                 # 30 minutes (outside CI)
-    /work/venv/bin/python bench/soak.py --minutes 2     # what tests/test_soak_short.py runs in CI
+    python bench/soak.py                 # 30 minutes (outside CI)
+    python bench/soak.py --minutes 2     # what tests/test_soak_short.py runs in CI
 
 Three processes, as a user would have them: `ipecd emulate --loop --scenario soak` (the robot, the
 trailer and the hitch encoder, answering SYNC, with the scenario's faults), the daemon `python -m ipecd`

@@ -3,7 +3,9 @@
 A test marked `vcan` needs a real SocketCAN interface: `$IPECD_TEST_CAN` (default `vcan0`). Where it
 is missing or down the test is skipped with the reason, except under `IPECD_REQUIRE_VCAN=1` (set by
 tests/vm/run-vcan-tests inside its VM), where that is a failure: CI must not pass with the suite
-silently skipped.
+silently skipped. Likewise under `IPECD_REQUIRE_ALL=1` (set by .ci/run) any test that skips (a tool
+missing, not root, no interface down) fails with its reason: CI installs everything, so a skip there
+means that a test CI counts on did not run.
 
 Fixtures for everyone: `free_tcp_port`, `zenoh_endpoint`, `udp_multicast_channel`; for vcan tests:
 `vcan_channel`, `vcanfd_channel`, `scratch_vcan`.
@@ -55,6 +57,16 @@ def _unavailable(problem: str) -> None:
     if _require_vcan():
         pytest.fail(f"IPECD_REQUIRE_VCAN=1 but {problem}", pytrace=False)
     pytest.skip(problem + hint)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    outcome = yield
+    report = outcome.get_result()  # type: ignore[attr-defined]
+    if report.skipped and os.environ.get("IPECD_REQUIRE_ALL", "") == "1" and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"IPECD_REQUIRE_ALL=1 (CI installs everything) but the test skipped: {reason}"
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:

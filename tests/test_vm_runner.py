@@ -75,7 +75,7 @@ def test_the_vcan_files_are_always_selected(runner: ModuleType) -> None:
 
 
 def test_a_run_where_every_vcan_test_skips_fails(tmp_path: Path) -> None:
-    env = {k: v for k, v in os.environ.items() if k != "IPECD_REQUIRE_VCAN"}
+    env = {k: v for k, v in os.environ.items() if k not in ("IPECD_REQUIRE_VCAN", "IPECD_REQUIRE_ALL")}
     env["IPECD_TEST_CAN"] = "lo"  # up, so the runner stays native; not CAN, so every vcan test skips
     done = subprocess.run([sys.executable, str(SCRIPT), "tests/test_vcan_socketcan.py"], cwd=SCRIPT.parents[2],
                           env=env, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,

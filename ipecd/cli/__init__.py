@@ -1,7 +1,7 @@
 """The `ipecd` command: the daemon when no subcommand is given, else one subcommand per module.
 
 Each subcommand module has `add_parser(subparsers)` and `run(args) -> int`, and imports its heavy
-dependencies (numpy, cantools, zenoh, python-can) inside `run`, so `ipecd --help` stays quick.
+dependencies (cantools, zenoh, python-can) inside `run`, so `ipecd --help` stays quick.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The pure estimation core: numpy and the standard library only; no bus, clock, file or network.
+"""The pure estimation core: the standard library only; no bus, clock, file or network.
 
 `make_estimator(cfg, method=None)` builds one of the methods of docs/estimator.md; every estimator has
 `step(Sample) -> Estimate`, `set_pose(Pose2D)` and `stats` (an `EstimatorStats`).
