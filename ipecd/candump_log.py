@@ -30,6 +30,7 @@ from __future__ import annotations
 import binascii
 from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 from ipecd.errors import IpecdError
 from ipecd.rx import CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK, Frame
@@ -42,10 +43,17 @@ class CandumpFormatError(IpecdError):
 
 
 def frames(path: str | Path) -> Iterator[Frame]:
-    """Every frame of the log, in order; CandumpFormatError names the first line that is not one.
-    The file is read as bytes: the ASCII never needs decoding, and `a2b_hex` takes bytes."""
+    """Every frame of the log file, in order. The file is opened now, not at the first frame: a log
+    that cannot be read (missing, no permission) raises OSError before anything else is done."""
+    return read(open(path, "rb"), str(path))  # noqa: SIM115 (read closes it)
+
+
+def read(lines: BinaryIO, name: str) -> Iterator[Frame]:
+    """Every frame of an open binary stream (a file, a pipe), in order, closing it at the end;
+    CandumpFormatError names the first line that is not a frame. Bytes: the ASCII never needs
+    decoding, and `a2b_hex` takes bytes."""
     number, line = 0, b""
-    with open(path, "rb") as lines:
+    with lines:
         try:
             for number, line in enumerate(lines, 1):  # noqa: B007 (the number is for the error below)
                 parts = line.split()
@@ -67,7 +75,7 @@ def frames(path: str | Path) -> Iterator[Frame]:
                     yield _other(seconds, ident, payload)
         except (ValueError, IndexError) as exc:  # binascii.Error is a ValueError
             text = line.decode("ascii", "replace").strip()[:80]
-            raise CandumpFormatError(f"{path}:{number}: not a candump -L frame: {text!r} ({exc})") from None
+            raise CandumpFormatError(f"{name}:{number}: not a candump -L frame: {text!r} ({exc})") from None
 
 
 _OPEN, _CLOSE = ord("("), ord(")")

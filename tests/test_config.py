@@ -219,6 +219,11 @@ def test_options_given_before_the_subcommand_are_kept(tmp_path, sub):
         assert common.load_config(args).can.channel == "can3"
     args = build_parser().parse_args(sub)
     assert common.load_config(args) == config.load(None)  # nothing given: the defaults
+    assert args.log_level == "info"
+    # --log-level before the subcommand, and after it (it was refused there: "unrecognized arguments")
+    assert build_parser().parse_args(["--log-level", "error", *sub]).log_level == "error"
+    if sub:
+        assert build_parser().parse_args([*sub, "--log-level", "warning"]).log_level == "warning"
 
 
 def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):

@@ -122,6 +122,8 @@ def test_replay_reads_the_log_formats_and_writes_one_pose_per_line_to_stdout(tmp
     assert result.returncode == 0, result.stderr
     poses = [json.loads(line) for line in result.stdout.splitlines()]
     assert [p["seq"] for p in poses] == list(range(300))
+    # on the recording's clock in every format (python-can reads .asc relative to its first frame by default)
+    assert poses[0]["stamp"] == pytest.approx(1_700_000_000.0, abs=1e-3)
     assert poses[-1]["robot"]["x"] == pytest.approx(299 * 100 * M_PER_TICK, rel=1e-9)
     assert poses[-1]["method"] == "dead-reckoning"
     assert "samples 300 (300 complete), poses 300, counter gaps 0" in result.stderr
@@ -132,6 +134,63 @@ def test_replay_of_a_missing_log_is_a_clear_error(tmp_path):
     result = ipecd("replay", str(tmp_path / "nope.log"))
     assert result.returncode == 2
     assert "nope.log: no such log file" in result.stderr
+
+
+def test_replay_reads_candump_text_on_standard_input_given_as_dash(tmp_path):
+    """`candump -L can0 | ipecd replay -`: the same poses as from the file."""
+    path = tmp_path / "straight.log"
+    straight_log(path, 50)
+    from_file = ipecd("replay", str(path))
+    from_pipe = subprocess.run([sys.executable, "-m", "ipecd", "replay", "-"], input=path.read_text(),
+                               capture_output=True, text=True, timeout=120)
+    assert from_pipe.returncode == 0, from_pipe.stderr
+    assert from_pipe.stdout == from_file.stdout and len(from_pipe.stdout.splitlines()) == 50
+
+
+def test_an_output_that_is_the_log_itself_is_refused_and_the_log_kept(tmp_path):
+    """The output was opened (emptied) before the log was read: replay wrote 0 poses from a 0-byte log."""
+    path = tmp_path / "run.log"
+    straight_log(path, 50)
+    before = path.read_bytes()
+    result = ipecd("replay", str(path), "--output", str(path))
+    assert result.returncode == 2
+    assert f"--output {path} is the log itself: writing the poses would destroy it" in result.stderr
+    assert path.read_bytes() == before
+
+
+def test_a_log_that_cannot_be_opened_leaves_the_output_as_it_was(tmp_path):
+    """A `.log` was opened only at its first frame, after --output had been emptied. A Unix socket named
+    .log is a file that cannot be opened even by root (ENXIO): a real fault, whoever runs the tests."""
+    import socket
+
+    unopenable = tmp_path / "socket.log"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(str(unopenable))
+    out = tmp_path / "poses.jsonl"
+    out.write_text("earlier poses\n")
+    try:
+        result = ipecd("replay", str(unopenable), "--output", str(out))
+    finally:
+        listener.close()
+    assert result.returncode == 2
+    assert f"ipecd: {unopenable}: cannot read: No such device or address" in result.stderr
+    assert out.read_text() == "earlier poses\n"
+
+
+@pytest.mark.parametrize("keep", ["nothing", "no SYNC"])
+def test_a_log_that_gives_no_sample_says_why_and_exits_1(tmp_path, keep):
+    """A candump filter without the SYNC identifier, a wrong can.ids.sync, an empty file: rc 0 with no
+    pose at all said nothing was wrong."""
+    full = tmp_path / "full.log"
+    straight_log(full, 20)
+    path = tmp_path / "partial.log"
+    path.write_text("" if keep == "nothing" else
+                    "".join(line for line in full.read_text().splitlines(True) if " 080#" not in line))
+    result = ipecd("replay", str(path))
+    assert result.returncode == 1 and result.stdout == ""
+    said = "the log holds no frame" if keep == "nothing" else \
+        "none of its 60 frames is a SYNC (can.ids.sync 0x080): SYNCs open the samples"
+    assert f"replay: no sample: {said}" in result.stderr
 
 
 def test_a_corrupt_or_foreign_blf_is_a_clear_error_not_a_traceback(tmp_path):

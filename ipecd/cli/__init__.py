@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"ipecd.cli.{name}")
         sub = module.add_parser(subparsers)
+        common.add_log_level_option(sub)
         sub.set_defaults(run=module.run)
     return parser
 

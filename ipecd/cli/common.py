@@ -35,7 +35,12 @@ def add_daemon_options(parser: argparse.ArgumentParser) -> None:
                         help="estimation method (overrides estimator.method)")
     parser.add_argument("--name", default=UNSET,
                         help="robot name, the Zenoh key prefix ipecd/<name>/ (overrides name)")
-    parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"),
+    add_log_level_option(parser, default="info")
+
+
+def add_log_level_option(parser: argparse.ArgumentParser, default: str = UNSET) -> None:
+    """Before the subcommand or after it, as --config is: `ipecd emulate ... --log-level error` too."""
+    parser.add_argument("--log-level", default=default, choices=("debug", "info", "warning", "error"),
                         help="logging threshold (default: info)")
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,9 +36,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Feed a recorded CAN log (candump -L .log, .asc, .blf, .trc, .csv, ...: any format "
         "python-can's LogReader reads) through the daemon's pipeline as fast as possible and write one "
         "pose JSON object per sample (the ipecd/<name>/pose schema). The log's SYNC frames open the "
-        "samples, whatever sync.produce says. A summary goes to stderr.",
-        epilog="Example: candump -L can0 > run.log; ipecd replay run.log --output poses.jsonl")
-    parser.add_argument("log", metavar="LOG", help="the recorded CAN log")
+        "samples, whatever sync.produce says. A summary goes to stderr. Exit status: 0; 1 when the log "
+        "gave no sample (no frame, or no SYNC frame); 2 on an error.",
+        epilog="Example: candump -L can0 > run.log; ipecd replay run.log --output poses.jsonl. "
+        "From a pipe: candump -L can0 | ipecd replay -")
+    parser.add_argument("log", metavar="LOG", help="the recorded CAN log; - reads candump -L text from standard input")
     common.add_config_option(parser)
     parser.add_argument("--estimator", choices=common.METHODS, default=common.UNSET,
                         help="estimation method (overrides estimator.method)")
@@ -46,21 +49,41 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 class Log:
-    """The frames of a log: a candump `.log` through ipecd.candump_log (~3x faster than python-can's
-    reader), any other format through `can.LogReader`, whose readers raise what their parsers raise
-    (struct.error, zlib.error, BLFParseError, ...): each becomes a LogReadError."""
+    """The frames of a log: a candump `.log` (or `-`, standard input) through ipecd.candump_log (~3x
+    faster than python-can's reader), any other format through `can.LogReader`, whose readers raise
+    what their parsers raise (struct.error, zlib.error, BLFParseError, ...): each becomes a
+    LogReadError. The log is opened here, before any output is, so a log that cannot be read leaves
+    the output as it was."""
 
     def __init__(self, path: str) -> None:
         import can
 
-        if not Path(path).is_file():
-            raise LogReadError(f"{path}: no such log file")
         self._reader: Any = None
-        if Path(path).suffix.lower() == ".log":
-            self.frames: Any = candump_log.frames(path)
+        self._file: Any = None  # the candump log's, closed even if replay never began to read it
+        if path == "-":
+            self.frames: Any = candump_log.read(sys.stdin.buffer, "standard input")
             return
+        file = Path(path)
+        if not file.exists():
+            raise LogReadError(f"{path}: no such log file")
+        if file.is_dir():
+            raise LogReadError(f"{path}: is a directory, not a log file")
+        suffixes = [s.lower() for s in file.suffixes[-2:]]
         try:
-            self._reader = can.LogReader(path)
+            if suffixes[-1:] == [".log"]:  # a file, or a named pipe
+                self._file = open(path, "rb")  # noqa: SIM115 (closed by close)
+                self.frames = candump_log.read(self._file, path)
+                return
+        except OSError as exc:
+            raise LogReadError(f"{path}: cannot read: {exc.strerror or repr(exc)}") from exc
+        if not file.is_file():
+            raise LogReadError(f"{path}: not a regular file; to read a pipe, give - and candump -L text on "
+                               "standard input")
+        # .asc stamps are kept on the recording's clock (its `date` line), as every other format's
+        # are, not made relative to the first frame (python-can's default for .asc)
+        options = {"relative_timestamp": False} if ".asc" in suffixes else {}
+        try:
+            self._reader = can.LogReader(path, **options)
         except Exception as exc:  # python-can's format readers: no common error type
             raise LogReadError(f"{path}: cannot read as a CAN log: {exc!r}") from exc
         self.frames = _records(self._reader, path)
@@ -69,7 +92,9 @@ class Log:
         if self._reader is not None:
             self._reader.stop()
         else:
-            self.frames.close()  # the generator's file, if replay stopped before its end
+            self.frames.close()
+            if self._file is not None:
+                self._file.close()
 
 
 def _records(reader: Any, path: str) -> Any:
@@ -187,6 +212,9 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = common.load_config(args)
     pipeline = Pipeline.from_config(cfg, make_estimator(cfg), own_sync=False)
+    if args.output and args.log != "-" and Path(args.output).exists() and Path(args.log).exists() \
+            and os.path.samefile(args.log, args.output):
+        raise LogReadError(f"--output {args.output} is the log itself: writing the poses would destroy it")
     log = Log(args.log)
     t0 = time.monotonic()
     try:
@@ -205,5 +233,11 @@ def run(args: argparse.Namespace) -> int:
             _finish(out)
     finally:
         log.close()
-    print(summary(pipeline.counters(), frames, poses, time.monotonic() - t0), file=sys.stderr)
+    counters = pipeline.counters()
+    print(summary(counters, frames, poses, time.monotonic() - t0), file=sys.stderr)
+    if counters["sampler"]["samples"] == 0:
+        said = "the log holds no frame" if frames == 0 else \
+            f"none of its {frames} frames is a SYNC (can.ids.sync 0x{cfg.can.ids.sync:03X}): SYNCs open the samples"
+        print(f"replay: no sample: {said}", file=sys.stderr)
+        return 1
     return 0
