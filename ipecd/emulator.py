@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from ipecd.core.geometry import wrap_angle
 from ipecd.core.types import Pose2D, Sample, Truth
 from ipecd.emulated_nodes import NodeFirmware
 from ipecd.errors import ConfigError
@@ -36,17 +37,16 @@ MIN_SLEEP_S = 150e-6  # a thread wakes up later than this anyway: shorter waits 
 
 
 def _compose(base: Pose2D, rel: Pose2D) -> Pose2D:
+    """`rel` (seen from `base`) in `base`'s frame; theta in (-pi, pi], as every published heading."""
     c, s = math.cos(base.theta), math.sin(base.theta)
-    theta = math.atan2(math.sin(base.theta + rel.theta), math.cos(base.theta + rel.theta))
-    return Pose2D(base.x + c * rel.x - s * rel.y, base.y + s * rel.x + c * rel.y, theta)
+    return Pose2D(base.x + c * rel.x - s * rel.y, base.y + s * rel.x + c * rel.y, wrap_angle(base.theta + rel.theta))
 
 
 def _relative(origin: Pose2D, pose: Pose2D) -> Pose2D:
     """`pose` seen from `origin`: the inverse of `_compose`."""
     c, s = math.cos(origin.theta), math.sin(origin.theta)
     dx, dy = pose.x - origin.x, pose.y - origin.y
-    theta = math.atan2(math.sin(pose.theta - origin.theta), math.cos(pose.theta - origin.theta))
-    return Pose2D(c * dx + s * dy, -s * dx + c * dy, theta)
+    return Pose2D(c * dx + s * dy, -s * dx + c * dy, wrap_angle(pose.theta - origin.theta))
 
 
 class LoopedWorld:

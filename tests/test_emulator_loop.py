@@ -217,3 +217,14 @@ def test_every_lap_has_bumps_of_its_own_the_same_from_run_to_run(tmp_path: Path)
     assert first[:n] == [s.robot.left_ticks for s, _ in WorldSim(sc, CFG)]  # lap 1: the scenario's own
     per_lap = [first[(k + 1) * n - 1] - first[k * n] for k in range(4)]
     assert min(abs(a - b) for a, b in combinations(per_lap, 2)) > 5  # tens of counts of bumps apart
+
+
+def test_a_heading_composed_across_a_lap_boundary_is_in_minus_pi_to_pi() -> None:
+    # atan2(sin, cos) gave -pi for a heading of -pi (a lap ending at -90 deg, the robot turned a
+    # further -90 deg into it): outside the (-pi, pi] every published heading is in (REP 103)
+    from ipecd.emulator import _compose, _relative
+
+    assert _compose(Pose2D(0.0, 0.0, -math.pi / 2), Pose2D(1.0, 0.0, -math.pi / 2)).theta == math.pi
+    assert _relative(Pose2D(0.0, 0.0, math.pi / 2), Pose2D(1.0, 0.0, -math.pi / 2)).theta == math.pi
+    back = _compose(Pose2D(2.0, 1.0, 3.0), _relative(Pose2D(2.0, 1.0, 3.0), Pose2D(0.5, -1.0, -2.5)))
+    assert (back.x, back.y, back.theta) == (pytest.approx(0.5), pytest.approx(-1.0), pytest.approx(-2.5))
