@@ -115,8 +115,8 @@ class EmulatorSummary:
 class Emulator:
     """The three encoder nodes of `scenario` on `bus` (a python-can bus).
 
-    speed: world seconds per wall second when producing SYNC; 0 = as fast as the bus takes it, with
-    synthetic timestamps. recorder: a python-can Listener (e.g. `can.Logger`) that sees every frame
+    speed: world seconds per wall second when producing SYNC, finite; 0 = as fast as the bus takes it,
+    with synthetic timestamps. recorder: a python-can Listener (e.g. `can.Logger`) that sees every frame
     sent, and in follow mode every SYNC received. truth_sink: called with each world step's `Truth`,
     whose seq is the sample number the daemon's sampler gives that SYNC."""
 
@@ -126,8 +126,8 @@ class Emulator:
         from ipecd.protocol import Codec
         from ipecd.world import WorldSim
 
-        if speed < 0:
-            raise ValueError(f"speed: {speed} is not >= 0")
+        if not (math.isfinite(speed) and speed >= 0):  # nan compares False with everything: it sent nothing
+            raise ValueError(f"speed: {speed} is not a finite number >= 0")
         if not produce_sync and scenario.rate_hz not in (None, cfg.sync.rate_hz):
             # each SYNC moves the world one scenario period, and they come at sync.rate_hz: the robot
             # would drive at the wrong real speed

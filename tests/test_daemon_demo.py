@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 
+import pytest
 from daemon_support import SCENARIO
 
 
@@ -27,9 +28,10 @@ def test_demo_prints_poses_beside_the_truth_and_the_accuracy_and_exits_0(tmp_pat
     assert float(errors["ipec"]) < 20.0 and float(errors["ipec"]) < float(errors["dead-reckoning"])
 
 
-def test_demo_refuses_a_speed_that_is_not_positive():
-    result = demo("--speed", "0")
-    assert result.returncode == 2 and "--speed" in result.stderr
+@pytest.mark.parametrize("speed", ["0", "inf"])
+def test_demo_refuses_a_speed_that_is_not_a_finite_positive_number(speed):
+    result = demo("--speed", speed)
+    assert result.returncode == 2 and f"--speed: {float(speed)} is not a finite number > 0" in result.stderr
 
 
 def _final_errors(stdout: str) -> dict[str, float]:

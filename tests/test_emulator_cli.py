@@ -112,6 +112,14 @@ def test_a_run_that_the_scenario_does_not_have_is_refused(tmp_path: Path) -> Non
     assert "--run: 5" in done.stderr
 
 
+@pytest.mark.parametrize("speed", ["nan", "inf", "-1"])
+def test_a_speed_that_is_no_finite_number_at_least_0_is_refused(speed: str) -> None:
+    # nan passed `speed < 0` and the run sent no frame at all
+    done = emulate("--interface", "virtual", "--sync", "--speed", speed, "--scenario", "paper-square", "--no-zenoh")
+    assert done.returncode == 2, done.stderr
+    assert f"--speed: {float(speed)} is not a finite number >= 0" in done.stderr and "Traceback" not in done.stderr
+
+
 def test_a_follower_whose_scenario_rate_is_not_the_sync_rate_is_refused(tmp_path: Path) -> None:
     # following the daemon's SYNC at sync.rate_hz (100) while stepping the world by 1/20 s would drive
     # the robot five times too fast; as SYNC master the emulator's own rate is the SYNC's

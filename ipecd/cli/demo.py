@@ -161,8 +161,8 @@ def run(args: argparse.Namespace) -> int:
     from ipecd.protocol import Codec
     from ipecd.world import WorldSim
 
-    if not args.speed > 0:
-        raise ConfigError(f"--speed: {args.speed} is not > 0")
+    if not (args.speed > 0 and math.isfinite(args.speed)):  # the emulator has no time scale for inf
+        raise ConfigError(f"--speed: {args.speed} is not a finite number > 0")
     cfg, scenario = _demo_config(args)
     truths: dict[int, Any] = {}
     poses: queue.Queue[dict[str, Any]] = queue.Queue()

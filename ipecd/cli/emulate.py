@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -43,8 +44,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="also be the SYNC master (for runs without the daemon, or a daemon with "
                         "sync.produce: false)")
     parser.add_argument("--speed", type=float, metavar="X",
-                        help="with --sync: X times real time; 0 = as fast as the bus takes it, with "
-                        "synthetic log timestamps (default 1, or 0 with --interface virtual and --record)")
+                        help="with --sync: X times real time, a finite X (nan and inf are refused); 0 = as "
+                        "fast as the bus takes it, with synthetic log timestamps (default 1, or 0 with "
+                        "--interface virtual and --record)")
     parser.add_argument("--record", metavar="FILE",
                         help="write the bus traffic with python-can's Logger (.log = candump -L; .asc, "
                         ".blf, .csv, ... by suffix)")
@@ -58,9 +60,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def _speed(args: argparse.Namespace, interface: str) -> float:
+    """--speed, else its default. nan is refused (the run sent nothing), and so is inf: it is no time
+    scale, and "as fast as possible" is 0."""
     if args.speed is not None:
-        if args.speed < 0:
-            raise ConfigError(f"--speed: {args.speed} is not >= 0")
+        if not (math.isfinite(args.speed) and args.speed >= 0):
+            raise ConfigError(f"--speed: {args.speed} is not a finite number >= 0")
         return args.speed
     recording_only = interface == "virtual" and args.record is not None
     return 0.0 if args.sync and recording_only else 1.0
