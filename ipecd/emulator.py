@@ -195,6 +195,8 @@ class Emulator:
     def _send(self, kind: str, msg: Any, stamp: float, stop: threading.Event) -> None:
         import can
 
+        from ipecd.pipeline import EXTENDED_KEY, frame_id_name
+
         msg.timestamp = stamp
         msg.is_rx = False
         attempts = 0
@@ -210,7 +212,9 @@ class Emulator:
                     return
                 time.sleep(SEND_TIMEOUT_S)
         self.summary.frames_by_kind[kind] = self.summary.frames_by_kind.get(kind, 0) + 1
-        key = "error" if msg.is_error_frame else f"0x{msg.arbitration_id:03X}"
+        # keyed as the daemon's status keys them (a 29-bit ID apart from the 11-bit one): the two reconcile
+        key = "error" if msg.is_error_frame else frame_id_name(
+            msg.arbitration_id | EXTENDED_KEY if msg.is_extended_id else msg.arbitration_id)
         self.summary.frames_by_id[key] = self.summary.frames_by_id.get(key, 0) + 1
         if self.recorder is not None:
             self.recorder.on_message_received(msg)

@@ -195,3 +195,14 @@ def test_every_fault_at_once_is_counted_and_nothing_crashes() -> None:
     assert faulty.counters["bus"]["error_frames"] == injected["error_frame"]
     assert faulty.counters["estimator"]["restarts"] == 1
     assert gap_m(faulty, clean) < 0.15
+
+
+def test_the_emulator_and_the_pipeline_count_the_same_frames_under_the_same_ids() -> None:
+    # the emulator keyed 0x{id:03X} whatever the frame's format: its 0x181 held the 29-bit garbage
+    # frames 0x00000181 the pipeline counts apart (1586 against 1556 + 30 on fault-mixed)
+    faulty = outcome("fault-mixed")
+    sent = dict(faulty.summary.frames_by_id)
+    assert sent.pop("error") == faulty.counters["bus"]["error_frames"] == faulty.summary.faults["error_frame"]
+    assert sent == faulty.counters["frames_by_id"]
+    extended = {k: v for k, v in sent.items() if len(k) == len("0x00000181")}
+    assert sum(extended.values()) == faulty.summary.faults["garbage_extended"] > 0
