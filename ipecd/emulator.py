@@ -136,6 +136,9 @@ class Emulator:
                               "rate in both, or make the emulator the SYNC master")
         self.cfg = cfg
         self.bus = bus
+        # every recorded frame names the configured channel: a log writer names a frame without one
+        # after its own default (candump's vcan0), and a received frame after its sender's bus
+        self.channel = cfg.can.channel
         self.produce_sync = produce_sync
         self.speed = speed
         self.recorder = recorder
@@ -199,6 +202,7 @@ class Emulator:
 
         msg.timestamp = stamp
         msg.is_rx = False
+        msg.channel = self.channel
         attempts = 0
         while True:
             try:
@@ -297,6 +301,7 @@ class Emulator:
                     frame = None
                 if isinstance(frame, SyncFrame):
                     if self.recorder is not None:
+                        msg.channel = self.channel
                         self.recorder.on_message_received(msg)
                     if not self._on_sync(frame.counter, now):
                         break

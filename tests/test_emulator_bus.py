@@ -110,6 +110,34 @@ def test_follower_answers_each_received_sync_and_a_counter_gap_moves_the_world_b
     assert emulator.summary.syncs == 6 and emulator.summary.steps == 8
 
 
+def test_a_followers_log_names_the_configured_channel_for_the_syncs_received_and_the_answers_sent(
+        tmp_path: Path) -> None:
+    # the answers went out without a channel (candump's writer named them vcan0) while the received
+    # SYNCs kept their sender's: canplayer would have sent the two to different interfaces
+    data = config.to_mapping(CFG)
+    data["can"].update(interface="virtual", channel="can7")
+    cfg = config.from_mapping(data)
+    log = tmp_path / "follow.log"
+    stop = threading.Event()
+    recorder = can.Logger(str(log))
+    with can.Bus(interface="virtual", channel="can7") as bus, can.Bus(interface="virtual", channel="can7") as master:
+        emulator = Emulator(cfg, scenario(tmp_path), bus, recorder=recorder)
+        worker = threading.Thread(target=emulator.run, args=(stop,))
+        worker.start()
+        try:
+            for counter in range(5):
+                master.send(CODEC.encode_sync(counter))
+                for _ in range(3):
+                    assert master.recv(5.0) is not None, f"no answer to SYNC {counter}"
+        finally:
+            stop.set()
+            worker.join(5.0)
+            recorder.stop()
+    lines = log.read_text().splitlines()
+    assert len(lines) == 5 * 4
+    assert {ln.split()[1] for ln in lines} == {"can7"}
+
+
 def test_loop_continues_counts_and_truth_from_where_the_robot_stopped(tmp_path: Path) -> None:
     sc = scenario(tmp_path)
     one = list(WorldSim(sc, CFG))

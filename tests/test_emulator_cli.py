@@ -64,6 +64,17 @@ def test_paper_square_on_virtual_records_a_log_that_cantools_decodes(tmp_path: P
     assert error_m < 0.03
 
 
+def test_every_frame_of_a_sync_masters_log_names_the_configured_channel(tmp_path: Path) -> None:
+    # python-can's candump writer names a frame sent without a channel vcan0, whatever --iface said
+    log = tmp_path / "can7.log"
+    done = emulate("--interface", "virtual", "--iface", "can7", "--sync", "--scenario", "paper-square",
+                   "--record", str(log), "--no-zenoh")
+    assert done.returncode == 0, done.stderr
+    lines = log.read_text().splitlines()
+    assert len(lines) == sum(summary_of(done.stderr)["frames_by_kind"].values())
+    assert {ln.split()[1] for ln in lines} == {"can7"}
+
+
 def test_the_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(tmp_path: Path) -> None:
     text = (resources.scenarios_dir() / "fault-mixed.yaml").read_text()
     (tmp_path / "other.yaml").write_text(re.sub(r"(?m)^seed: .*$", "seed: 424242", text))
