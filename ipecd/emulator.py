@@ -17,6 +17,7 @@ import heapq
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -118,7 +119,8 @@ class Emulator:
     speed: world seconds per wall second when producing SYNC, finite; 0 = as fast as the bus takes it,
     with synthetic timestamps. recorder: a python-can Listener (e.g. `can.Logger`) that sees every frame
     sent, and in follow mode every SYNC received. truth_sink: called with each world step's `Truth`,
-    whose seq is the sample number the daemon's sampler gives that SYNC."""
+    whose seq is the sample number the daemon's sampler gives that SYNC and whose stamp is that SYNC's
+    time (as the pose's): the stamp it was sent with, or received with when following."""
 
     def __init__(self, cfg: Any, scenario: Any, bus: Any, *, run: int = 0, produce_sync: bool = False,
                  speed: float = 1.0, recorder: Any = None, truth_sink: Callable[[Truth], None] | None = None,
@@ -157,11 +159,13 @@ class Emulator:
         self._node_due: dict[str, float] = {}
         self._last_counter: int | None = None
         self._seq = -1
+        self._unstamped: deque[Truth] = deque()  # the truths of world steps whose SYNC has no time yet
 
     # -- the world side ------------------------------------------------------------------------------
 
     def _advance(self, steps: int) -> tuple[Sample, Truth] | None:
-        """Step the world `steps` periods; the last step's (sample, truth), None at the scenario's end."""
+        """Step the world `steps` periods; the last step's (sample, truth), None at the scenario's end.
+        Each step's truth waits in `_unstamped` for the time of its SYNC (`_emit_truth`)."""
         item = None
         for _ in range(steps):
             item = self.world.step()
@@ -170,12 +174,16 @@ class Emulator:
                 return None
             self._seq += 1
             self.summary.steps += 1
-            truth = item[1]._replace(seq=self._seq, stamp=(self.summary.steps - 1) * self.period_s)
-            self.summary.world_time_s = truth.stamp
-            if self.truth_sink is not None:
-                self.truth_sink(truth)
-                self.summary.truths += 1
+            self.summary.world_time_s = (self.summary.steps - 1) * self.period_s
+            self._unstamped.append(item[1]._replace(seq=self._seq))
         return item
+
+    def _emit_truth(self, stamp: float) -> None:
+        """The oldest waiting truth, stamped with the time of its SYNC, to the sink."""
+        truth = self._unstamped.popleft()._replace(stamp=stamp)
+        if self.truth_sink is not None:
+            self.truth_sink(truth)
+            self.summary.truths += 1
 
     def _plan(self, due0: float, sample: Sample, counter: int) -> None:
         """The nodes latched `sample` at the SYNC `counter` sent or received at `due0`: queue their answers."""
@@ -224,7 +232,8 @@ class Emulator:
             self.recorder.on_message_received(msg)
 
     def _send_due(self, until: float, stop: threading.Event, synthetic: bool) -> None:
-        """Send every pending frame due before `until` (in the run's clock), waiting for each if real."""
+        """Send every pending frame due before `until` (in the run's clock), waiting for each if real.
+        A SYNC's truth goes out with the SYNC's stamp, also when the SYNC is lost (msg None)."""
         while self._pending and self._pending[0][0] < until:
             due, _, kind, msg = heapq.heappop(self._pending)
             if synthetic:
@@ -234,7 +243,10 @@ class Emulator:
                 if wait > MIN_SLEEP_S and not stop.is_set():
                     stop.wait(wait)  # stopping sends what is pending at once
                 stamp = time.time()
-            self._send(kind, msg, stamp, stop)
+            if msg is not None:
+                self._send(kind, msg, stamp, stop)
+            if kind == "sync":
+                self._emit_truth(stamp)
 
     def run(self, stop: threading.Event) -> EmulatorSummary:
         """Answer (and with `produce_sync` send) SYNCs until the scenario ends or `stop` is set."""
@@ -260,7 +272,9 @@ class Emulator:
             sample, _ = item
             due0 = start + k * wall_period_s
             counter = k % COUNTER_MODULUS
-            if not self.firmware.sync_lost():
+            if self.firmware.sync_lost():
+                self._push(due0, "sync", None)  # not sent: its truth still has the time it was due
+            else:
                 self._push(due0, "sync", self.codec.encode_sync(counter))
                 self._plan(due0, sample, counter)
             for p in self.firmware.extras():
@@ -303,13 +317,14 @@ class Emulator:
                     if self.recorder is not None:
                         msg.channel = self.channel
                         self.recorder.on_message_received(msg)
-                    if not self._on_sync(frame.counter, now):
+                    if not self._on_sync(frame.counter, now, msg.timestamp):
                         break
             self._send_due(time.monotonic(), stop, synthetic=False)
         self._send_due(math.inf, stop, synthetic=False)
 
-    def _on_sync(self, counter: int, now: float) -> bool:
-        """One received SYNC: step the world, plan the answers; False at the scenario's end."""
+    def _on_sync(self, counter: int, now: float, stamp: float) -> bool:
+        """One received SYNC (at `now` on the monotonic clock, `stamp` its bus time): step the world,
+        plan the answers; False at the scenario's end."""
         if self._last_counter is None:
             self._seq = counter - 1  # the sampler numbers the first sample by the first counter it sees
         steps = self._steps_for(counter)
@@ -318,6 +333,9 @@ class Emulator:
             item = self.world.last
         else:
             item = self._advance(steps)
+        # the last step is this SYNC's; those before it, of SYNCs lost on the way, a period apart before it
+        for i in range(len(self._unstamped)):
+            self._emit_truth(stamp - (steps - 1 - i) * self.period_s)
         if item is None:
             return False
         if not self.firmware.sync_lost():

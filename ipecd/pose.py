@@ -5,7 +5,8 @@
  "phi", "correction": {"robot", "trailer"}, "method"} plus "covariance" (robot x, y, theta, 3x3
 row-major) when the estimator has one, "stale" (the silent nodes) while a node is silent, and
 "decimation" (N: one sample in N is published, so seq steps by N; 2N or more is a lost pose) while
-publish.rate_hz decimates. Metres and radians, x forward, y left, theta counter-clockwise in
+publish.rate_hz decimates. A truth's stamp and seq are those of the pose of the same sample (the SYNC's
+time and number). Metres and radians, x forward, y left, theta counter-clockwise in
 (-pi, pi] (REP 103). New fields may be added; none is ever removed or renamed.
 """
 

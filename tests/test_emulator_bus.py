@@ -138,6 +138,32 @@ def test_a_followers_log_names_the_configured_channel_for_the_syncs_received_and
     assert {ln.split()[1] for ln in lines} == {"can7"}
 
 
+def test_a_followers_truth_is_stamped_with_the_time_the_sync_of_its_sample_was_received(tmp_path: Path) -> None:
+    # truth was stamped in world time from 0 whatever the SYNC's time; the truths of SYNCs lost on the
+    # way (253, 254) get the times they were due, a period apart before the one received
+    truths: list[Truth] = []
+    stop = threading.Event()
+    sent = [(250, 1000.0), (251, 1000.01), (252, 1000.02), (255, 1000.05), (0, 1000.06)]
+    with can.Bus(interface="virtual", channel="h6-stamp") as bus, \
+            can.Bus(interface="virtual", channel="h6-stamp", preserve_timestamps=True) as master:
+        emulator = Emulator(CFG, scenario(tmp_path), bus, truth_sink=truths.append)
+        worker = threading.Thread(target=emulator.run, args=(stop,))
+        worker.start()
+        try:
+            for counter, stamp in sent:
+                sync = CODEC.encode_sync(counter)
+                sync.timestamp = stamp
+                master.send(sync)
+                for _ in range(3):
+                    assert master.recv(5.0) is not None, f"no answer to SYNC {counter}"
+        finally:
+            stop.set()
+            worker.join(5.0)
+    assert [t.seq for t in truths] == list(range(250, 257))
+    assert [t.stamp for t in truths] == pytest.approx([1000.0, 1000.01, 1000.02, 1000.03, 1000.04, 1000.05, 1000.06],
+                                                      abs=1e-9)
+
+
 def test_loop_continues_counts_and_truth_from_where_the_robot_stopped(tmp_path: Path) -> None:
     sc = scenario(tmp_path)
     one = list(WorldSim(sc, CFG))

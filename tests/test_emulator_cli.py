@@ -75,6 +75,30 @@ def test_every_frame_of_a_sync_masters_log_names_the_configured_channel(tmp_path
     assert {ln.split()[1] for ln in lines} == {"can7"}
 
 
+def test_a_real_time_truth_is_stamped_with_its_syncs_time_as_the_replayed_pose_is(tmp_path: Path) -> None:
+    # truth was stamped in world time from 0 (0.0, 0.01, ...) while the pose of the same seq has the
+    # SYNC's bus time (1797608057.17, ...): the two lined up by seq only
+    (tmp_path / "short.yaml").write_text("seed: 2\npath: [{straight: 0.3}]\nfaults: {drop: {sync: 0.1}}\n"
+                                         "speed: {cruise_mps: 1.0, accel_mps2: 2.0}\n")
+    log, truth_path, poses_path = tmp_path / "rt.log", tmp_path / "truth.jsonl", tmp_path / "poses.jsonl"
+    done = emulate("--interface", "virtual", "--sync", "--speed", "10", "--scenario", str(tmp_path / "short.yaml"),
+                   "--record", str(log), "--truth", str(truth_path), "--no-zenoh")
+    assert done.returncode == 0, done.stderr
+    summary = summary_of(done.stderr)
+    replayed = subprocess.run([*IPECD, "replay", str(log), "--output", str(poses_path)], capture_output=True,
+                              text=True, timeout=120, check=False)
+    assert replayed.returncode == 0, replayed.stderr
+    truths = {t["seq"]: t for t in map(json.loads, truth_path.read_text().splitlines())}
+    poses = [json.loads(ln) for ln in poses_path.read_text().splitlines()]
+    assert len(truths) == summary["steps"] and summary["faults"]["drop_sync"] > 0
+    assert len(poses) == summary["steps"] - summary["faults"]["drop_sync"]
+    for p in poses:  # the log's stamps are whole microseconds
+        assert p["stamp"] == pytest.approx(truths[p["seq"]]["stamp"], abs=1e-6), p["seq"]
+    assert poses[0]["stamp"] > 1e9  # the wall clock, as a real bus stamps frames
+    lost = sorted(set(truths) - {p["seq"] for p in poses})
+    assert all(truths[s - 1]["stamp"] < truths[s]["stamp"] < truths[s + 1]["stamp"] for s in lost if s + 1 in truths)
+
+
 def test_the_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(tmp_path: Path) -> None:
     text = (resources.scenarios_dir() / "fault-mixed.yaml").read_text()
     (tmp_path / "other.yaml").write_text(re.sub(r"(?m)^seed: .*$", "seed: 424242", text))
