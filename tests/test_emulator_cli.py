@@ -99,6 +99,20 @@ def test_a_real_time_truth_is_stamped_with_its_syncs_time_as_the_replayed_pose_i
     assert all(truths[s - 1]["stamp"] < truths[s]["stamp"] < truths[s + 1]["stamp"] for s in lost if s + 1 in truths)
 
 
+def test_a_db_record_holds_every_frame_sent(tmp_path: Path) -> None:
+    # python-can's SqliteWriter writes from a thread and its stop() dropped what was still queued:
+    # 501 of 15204 frames at --speed 0
+    import sqlite3
+
+    db = tmp_path / "run.db"
+    done = emulate("--interface", "virtual", "--sync", "--scenario", "paper-square", "--record", str(db), "--no-zenoh")
+    assert done.returncode == 0, done.stderr
+    summary = summary_of(done.stderr)
+    with sqlite3.connect(db) as conn:
+        rows = conn.execute("select count(*), count(distinct ts) from messages").fetchone()
+    assert sum(summary["frames_by_kind"].values()) == 4 * summary["steps"] == rows[0] == rows[1]
+
+
 def test_the_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(tmp_path: Path) -> None:
     text = (resources.scenarios_dir() / "fault-mixed.yaml").read_text()
     (tmp_path / "other.yaml").write_text(re.sub(r"(?m)^seed: .*$", "seed: 424242", text))

@@ -89,10 +89,9 @@ def _truth_sink(outlets: list[Any]) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    import can
-
     from ipecd.bus import open_bus
     from ipecd.emulator import Emulator
+    from ipecd.recording import open_log
     from ipecd.world import load_scenario
 
     cfg = common.load_config(args)
@@ -109,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         recorder = None
         if args.record is not None:
             try:
-                recorder = can.Logger(args.record)
+                recorder = open_log(args.record)
             except (OSError, ValueError) as exc:
                 raise ConfigError(f"--record {args.record}: {exc}") from exc
             stack.callback(recorder.stop)
