@@ -107,7 +107,7 @@ class EmulatorSummary:
     truths: int = 0
     loops: int = 0
     world_time_s: float = 0.0
-    ended: str = "stopped"  # "scenario_end" or "stopped"
+    ended: str = "stopped"  # "scenario_end", "stopped", or "error": the recorder or the truth sink raised
 
     def as_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -255,6 +255,9 @@ class Emulator:
                 self._run_master(stop)
             else:
                 self._run_follower(stop)
+        except Exception:
+            self.summary.ended = "error"
+            raise
         finally:
             self.summary.faults = dict(sorted(self.firmware.injected.items()))
             self.summary.loops = self.world.loops

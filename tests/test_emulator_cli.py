@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import re
@@ -147,6 +148,41 @@ def test_a_signal_stops_a_real_time_run_cleanly_with_the_log_complete(tmp_path: 
     assert summary_of(stderr)["ended"] == "stopped"
     lines = log.read_text().splitlines()
     assert lines and all(LOG_LINE.match(ln) for ln in lines)
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full, a device every write to fails")
+@pytest.mark.parametrize("option, name, scenario, said, ended", [
+    ("--record", "full.log", "paper-square", "No space left on device", "error"),  # a failing write, mid-run
+    ("--truth", "full.jsonl", "paper-square", "No space left on device", "error"),
+    ("--record", "full.blf", "short", "No space left on device", "scenario_end"),  # only closing fails (a seek)
+    ("--record", "full.db", "paper-square", "database or disk is full", None),  # in python-can's writer thread
+])
+def test_an_output_that_cannot_be_written_is_a_one_line_error_after_the_summary(
+        tmp_path: Path, option: str, name: str, scenario: str, said: str, ended: str | None) -> None:
+    # these were tracebacks, without the summary (or, for .db, a traceback of the writer's thread, a
+    # file without a frame and exit 0)
+    (tmp_path / "short.yaml").write_text("seed: 2\npath: [{straight: 0.05}]\n")
+    out = tmp_path / name
+    out.symlink_to("/dev/full")
+    done = emulate("--interface", "virtual", "--sync", "--scenario",
+                   scenario if scenario == "paper-square" else str(tmp_path / "short.yaml"), option, str(out),
+                   "--no-zenoh")
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.endswith(f"\nipecd: {option} {out}: cannot write: {said}\n"), done.stderr
+    assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr
+    summary = summary_of(done.stderr)
+    assert summary["syncs"] > 0 and summary["ended"] == (ended or summary["ended"])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("asammdf") is not None, reason="asammdf is installed: .mf4 is written")
+def test_a_log_format_python_can_cannot_write_here_is_a_clear_error(tmp_path: Path) -> None:
+    # python-can writes .mf4 only with asammdf (which ipecd does not need); its NotImplementedError was a traceback
+    done = emulate("--interface", "virtual", "--sync", "--scenario", "paper-square", "--record",
+                   str(tmp_path / "run.mf4"), "--no-zenoh")
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"ipecd: --record {tmp_path / 'run.mf4'}: cannot write: The asammdf package "
+                                  "was not found"), done.stderr
+    assert "Traceback" not in done.stderr
 
 
 def test_an_unknown_scenario_is_a_clear_error_not_a_traceback(tmp_path: Path) -> None:

@@ -14,7 +14,6 @@ import signal
 import sys
 import threading
 from contextlib import ExitStack
-from pathlib import Path
 from typing import Any
 
 from ipecd import rx, signals
@@ -70,13 +69,6 @@ def _speed(args: argparse.Namespace, interface: str) -> float:
     return 0.0 if args.sync and recording_only else 1.0
 
 
-def _open_truth(path: str) -> Any:
-    try:
-        return Path(path).open("w", encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"--truth {path}: cannot write: {exc.strerror}") from exc
-
-
 def _truth_sink(outlets: list[Any]) -> Any:
     from ipecd.pose import dumps, truth_message
 
@@ -91,7 +83,7 @@ def _truth_sink(outlets: list[Any]) -> Any:
 def run(args: argparse.Namespace) -> int:
     from ipecd.bus import open_bus
     from ipecd.emulator import Emulator
-    from ipecd.recording import open_log
+    from ipecd.recording import Recorder, TruthFile
     from ipecd.world import load_scenario
 
     cfg = common.load_config(args)
@@ -101,36 +93,36 @@ def run(args: argparse.Namespace) -> int:
     speed = _speed(args, cfg.can.interface)
     stop = threading.Event()
     signals.handle({signal.SIGINT: stop.set, signal.SIGTERM: stop.set})
-    with ExitStack() as stack:
-        bus = open_bus(cfg.can, cfg.can.ids)
-        stack.callback(bus.shutdown)
-        rx.enlarge_receive_buffer(bus)
-        recorder = None
-        if args.record is not None:
-            try:
-                recorder = open_log(args.record)
-            except (OSError, ValueError) as exc:
-                raise ConfigError(f"--record {args.record}: {exc}") from exc
-            stack.callback(recorder.stop)
-        outlets: list[Any] = []
-        if args.truth is not None:
-            truth_file = stack.enter_context(_open_truth(args.truth))
-            outlets.append(lambda line: truth_file.write(line + "\n"))
-        if not args.no_zenoh:
-            from ipecd import zenoh_io
+    emulator = None
+    try:
+        with ExitStack() as stack:
+            bus = open_bus(cfg.can, cfg.can.ids)
+            stack.callback(bus.shutdown)
+            rx.enlarge_receive_buffer(bus)
+            recorder = None
+            if args.record is not None:
+                recorder = stack.enter_context(Recorder(args.record))
+            outlets: list[Any] = []
+            if args.truth is not None:
+                outlets.append(stack.enter_context(TruthFile(args.truth)).write)
+            if not args.no_zenoh:
+                from ipecd import zenoh_io
 
-            session = zenoh_io.open_session(cfg.zenoh)
-            stack.callback(session.close)
-            publisher = zenoh_io.TruthPublisher(session, cfg.key_prefix)
-            stack.callback(publisher.close)
-            outlets.append(publisher.put)
-        emulator = Emulator(cfg, scenario, bus, run=args.run_index, produce_sync=args.sync, speed=speed,
-                            recorder=recorder, truth_sink=_truth_sink(outlets), loop=args.loop)
-        mode = "answering SYNC"
-        if args.sync:
-            mode = f"SYNC master at {speed:g}x real time" if speed else "SYNC master, as fast as possible"
-        log.info("emulating %s run %d on %s %s (%s)", scenario.name, args.run_index, cfg.can.interface,
-                 cfg.can.channel, mode)
-        summary = emulator.run(stop)
-    print(json.dumps({"emulate": summary.as_dict()}, sort_keys=True), file=sys.stderr)
+                session = zenoh_io.open_session(cfg.zenoh)
+                stack.callback(session.close)
+                publisher = zenoh_io.TruthPublisher(session, cfg.key_prefix)
+                stack.callback(publisher.close)
+                outlets.append(publisher.put)
+            emulator = Emulator(cfg, scenario, bus, run=args.run_index, produce_sync=args.sync, speed=speed,
+                                recorder=recorder, truth_sink=_truth_sink(outlets), loop=args.loop)
+            mode = "answering SYNC"
+            if args.sync:
+                mode = f"SYNC master at {speed:g}x real time" if speed else "SYNC master, as fast as possible"
+            log.info("emulating %s run %d on %s %s (%s)", scenario.name, args.run_index, cfg.can.interface,
+                     cfg.can.channel, mode)
+            emulator.run(stop)
+    finally:
+        # what the run did, also when an output failed it or failed to close (ipecd prints that error next)
+        if emulator is not None:
+            print(json.dumps({"emulate": emulator.summary.as_dict()}, sort_keys=True), file=sys.stderr)
     return 0
