@@ -26,6 +26,7 @@ from ipecd.core.geometry import wrap_angle
 from ipecd.core.types import Pose2D, Sample, Truth
 from ipecd.emulated_nodes import NodeFirmware
 from ipecd.errors import ConfigError
+from ipecd.pipeline import EXTENDED_KEY, frame_id_name
 
 COUNTER_MODULUS = 256
 # python-can interfaces that carry a frame with is_error_frame=True to the other readers (docs/emulator.md)
@@ -205,8 +206,6 @@ class Emulator:
 
     def _send(self, kind: str, msg: Any, stamp: float, stop: threading.Event) -> None:
         import can
-
-        from ipecd.pipeline import EXTENDED_KEY, frame_id_name
 
         msg.timestamp = stamp
         msg.is_rx = False
