@@ -1,6 +1,7 @@
 # ipecd configuration (a contract: the keys and their meaning do not change).
 # Every key is optional; a missing key takes the default shown here. `ipecd check-config FILE --keys`
 # prints the effective configuration and every key's unit and meaning. Command-line flags override.
+# A key given twice in one mapping is refused (YAML would keep the last one silently).
 
 name: robot1                      # Zenoh key prefix is ipecd/<name>/   [A-Za-z0-9_-]+
 

@@ -1,8 +1,9 @@
 """The configuration contract: every key declared once, with type, unit, default, bounds and meaning.
 
-A file is read with `yaml.safe_load` and checked against these frozen dataclasses. A file may give
-only some keys; the rest take their defaults. An unknown key, a wrong type or a value out of bounds
-raises `ConfigError` naming the key's full path, the value seen and what was expected.
+A file is read with `read_yaml` (YAML's safe loader, refusing a key given twice) and checked against
+these frozen dataclasses. A file may give only some keys; the rest take their defaults. An unknown
+key, a wrong type or a value out of bounds raises `ConfigError` naming the key's full path, the value
+seen and what was expected.
 """
 
 from __future__ import annotations
@@ -267,23 +268,53 @@ def _deep_copy(data: Any) -> Any:
     return data
 
 
+class _DuplicateKey(yaml.YAMLError):
+    def __init__(self, key: Any, line: int, first: int) -> None:
+        super().__init__(f"line {line}: duplicate key {key!r} (first at line {first})")
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """The safe loader, but a key given twice in one mapping is an error: plain YAML keeps the last,
+    so a second `can:` block silently replaced the first one whole."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        first: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base`: overriding merged keys is its purpose
+                continue
+            key_value, line = self.construct_object(key_node, deep=True), key_node.start_mark.line + 1
+            try:
+                if key_value in first:
+                    raise _DuplicateKey(key_value, line, first[key_value])
+                first[key_value] = line
+            except TypeError:  # unhashable: the safe loader's own error says so
+                continue
+        return super().construct_mapping(node, deep=deep)
+
+
+def read_yaml(path: str | Path, what: str = "configuration") -> Any:
+    """Parse a YAML file a user writes (a configuration, a scenario): ConfigError names the file and
+    why it is not read, e.g. `F: line 6: duplicate key 'can' (first at line 1)`."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:  # a comment saved in Latin-1 (a degree sign) is enough
+        raise ConfigError(f"{path}: not UTF-8 text: byte {exc.start} ({exc.object[exc.start:exc.end]!r}) "
+                          f"{exc.reason}; save the file as UTF-8") from exc
+    try:
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader)
+    except _DuplicateKey as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+
+
 def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None, *,
          daemon: bool = False) -> Config:
     """Load a configuration file (None: the built-in defaults), then apply `overrides`; `daemon`:
     also check what only the daemon needs (`check_for_daemon`)."""
-    data: Any = {}
-    if path is not None:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror}") from exc
-        except UnicodeDecodeError as exc:  # a comment saved in Latin-1 (a degree sign) is enough
-            raise ConfigError(f"{path}: not UTF-8 text: byte {exc.start} ({exc.object[exc.start:exc.end]!r}) "
-                              f"{exc.reason}; save the file as UTF-8") from exc
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    data: Any = {} if path is None else read_yaml(path)
     try:
         cfg = from_mapping(data, overrides)
         if daemon:

@@ -95,6 +95,34 @@ def test_unreadable_and_invalid_yaml(tmp_path):
         config.load(f)
 
 
+@pytest.mark.parametrize("text, said", [
+    ("can:\n  interface: virtual\n  channel: can0\nsync:\n  rate_hz: 1000\ncan:\n  reopen_max_s: 1\n",
+     "line 6: duplicate key 'can' (first at line 1)"),
+    ("can:\n  channel: can0\n  ids: {sync: 0x80}\n  channel: can1\n",
+     "line 4: duplicate key 'channel' (first at line 2)"),
+    ("can:\n  ids: {sync: 0x80, robot: 0x181,\n        sync: 0x90}\n",
+     "line 3: duplicate key 'sync' (first at line 2)"),
+])
+def test_a_key_given_twice_is_refused_at_any_depth(tmp_path, text, said):
+    """YAML keeps the last of two equal keys: a second `can:` block silently replaced the first one
+    whole (its interface and channel back to the defaults), and check-config passed it."""
+    f = tmp_path / "twice.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        config.load(f)
+    assert str(err.value) == f"{f}: {said}"
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 2 and said in res.stderr, res.stderr
+
+
+def test_merge_keys_may_still_override_what_they_merge(tmp_path):
+    f = tmp_path / "merge.yaml"
+    f.write_text("robot: &wheels {wheelbase_m: 0.5, wheel_radius_m: 0.1}\n"
+                 "trailer:\n  <<: *wheels\n  wheelbase_m: 0.6\n")
+    cfg = config.load(f)
+    assert (cfg.trailer.wheelbase_m, cfg.trailer.wheel_radius_m, cfg.robot.wheelbase_m) == (0.6, 0.1, 0.5)
+
+
 def test_a_file_that_is_not_utf8_is_a_config_error_naming_the_byte(tmp_path):
     """A degree sign saved in Latin-1 was a UnicodeDecodeError: a traceback from check-config and the
     start, and on SIGHUP an "internal error" (logged only at the 1st, 2nd, 4th, ...) instead of "not reloaded"."""

@@ -129,6 +129,15 @@ def test_file_errors_name_the_file(tmp_path):
         load_scenario(tmp_path / "missing.yaml", CFG)
 
 
+def test_a_scenario_key_given_twice_is_refused(tmp_path):
+    """A scenario is a file a user writes like a configuration: a second `speed:` must not silently
+    replace the first."""
+    f = tmp_path / "twice.yaml"
+    f.write_text("path: [{straight: 1.0}]\nspeed: {cruise_mps: 0.2}\nseed: 3\nspeed: {accel_mps2: 0.5}\n")
+    with pytest.raises(ConfigError, match=r"twice.yaml: line 4: duplicate key 'speed' \(first at line 2\)$"):
+        load_scenario(f, CFG)
+
+
 def test_a_run_that_does_not_exist():
     sc = from_mapping({"path": PATH}, CFG)
     with pytest.raises(ConfigError, match="run 1 does not exist"):

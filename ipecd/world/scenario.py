@@ -17,9 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from ipecd.config import Config, Hitch, Vehicle, build, key
+from ipecd.config import Config, Hitch, Vehicle, build, key, read_yaml
 from ipecd.core.types import TICKS_MODULUS
 from ipecd.errors import ConfigError
 from ipecd.resources import scenarios_dir
@@ -412,14 +410,7 @@ def resolve(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path, cfg: Config) -> Scenario:
     """Load and validate a scenario by shipped name or file path; errors name the file and the key."""
     path = resolve(name_or_path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the scenario: {exc.strerror}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    data = read_yaml(path, "scenario")  # a key given twice is refused, as in a configuration
     try:
         return from_mapping(data, cfg, name=path.stem, source=path)
     except ConfigError as exc:
