@@ -9,6 +9,7 @@ seen and what was expected.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import re
 import types
 import typing
@@ -45,7 +46,9 @@ class CanIds:
 class Can:
     interface: str = key("socketcan", "python-can interface name (socketcan, virtual, udp_multicast, pcan, ...); "
                                        "another name stops the start")
-    channel: str = key("vcan0", "python-can channel; `--iface` overrides")
+    channel: str = key("vcan0", "python-can channel; `--iface` overrides. Not empty; for socketcan a Linux "
+                                "interface name (1 to 15 bytes, no '/', ':' or whitespace), for udp_multicast an "
+                                "IP multicast address (e.g. 239.74.163.2)")
     ids: CanIds = key(CanIds(), "11-bit identifiers of the four protocol v1 frames")
     reopen_max_s: float = key(5.0, "longest wait between attempts to reopen a lost bus", unit="s", gt=0, le=300)
 
@@ -211,12 +214,36 @@ def _check_relations(cfg: Config) -> None:
     if cfg.can.interface not in VALID_INTERFACES:
         raise ConfigError(f"can.interface: {cfg.can.interface!r} is not a python-can interface (one of "
                           f"{', '.join(sorted(VALID_INTERFACES))})")
+    _check_channel(cfg.can)
     ids = dataclasses.asdict(cfg.can.ids)
     seen: dict[int, str] = {}
     for name, value in ids.items():
         if value in seen:
             raise ConfigError(f"can.ids.{name}: 0x{value:03X} is already used by can.ids.{seen[value]}")
         seen[value] = name
+
+
+def _check_channel(can: Can) -> None:
+    """A channel the interface can never open is refused here rather than retried for ever at the start
+    ("Name or service not known"); an empty socketcan channel would bind to every CAN interface at once.
+    Other interfaces' channels are the vendors' formats, left to python-can."""
+    ch = can.channel
+    if not ch.strip():
+        raise ConfigError(f"can.channel: {ch!r} is empty: name the bus (for socketcan an empty name listens "
+                          f"to every CAN interface at once)")
+    if can.interface == "socketcan" and (len(ch.encode()) > 15 or ch in (".", "..")
+                                         or any(c in "/:" or c.isspace() for c in ch)):
+        # the kernel's dev_valid_name(): under IFNAMSIZ (16) bytes, no '/', ':' or space, not . or ..
+        raise ConfigError(f"can.channel: {ch!r} is not a Linux network interface name, which can.interface "
+                          f"'socketcan' needs (1 to 15 bytes, no '/', ':' or whitespace, not '.' or '..')")
+    if can.interface == "udp_multicast":
+        try:
+            multicast = ipaddress.ip_address(ch).is_multicast
+        except ValueError:
+            multicast = False
+        if not multicast:
+            raise ConfigError(f"can.channel: {ch!r} is not an IP multicast address, which can.interface "
+                              f"'udp_multicast' needs (224.0.0.0/4 or ff00::/8, e.g. 239.74.163.2)")
 
 
 def check_for_daemon(cfg: Config) -> None:

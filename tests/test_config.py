@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -67,7 +68,7 @@ def test_integers_accepted_for_numbers_and_empty_file(tmp_path):
     ("can: {ids: {sync: 0x800}}", "can.ids.sync: 2048 is not <= 2047"),
     ("can: {ids: {robot: 0x182}}", "can.ids.trailer: 0x182 is already used by can.ids.robot"),
     ("sync: {timer: bcm}", "sync.timer: 'bcm' is not one of 'daemon', 'kernel'"),
-    ("{can: {interface: udp_multicast}, sync: {timer: kernel}}",
+    ("{can: {interface: udp_multicast, channel: 239.74.163.2}, sync: {timer: kernel}}",
      "sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast manager); "
      "'udp_multicast' has none"),
     ("sync: {timer: kernel, produce: false}", "sync.timer: 'kernel' keeps the daemon's SYNC schedule, and "
@@ -84,6 +85,41 @@ def test_errors_name_the_key_the_value_and_the_expectation(tmp_path, text, messa
         config.load(f, daemon=True)
     assert message in str(info.value)
     assert str(f) in str(info.value)
+
+
+@pytest.mark.parametrize("can, said", [
+    ({"channel": ""}, "can.channel: '' is empty"),
+    ({"channel": "  "}, "can.channel: '  ' is empty"),
+    ({"channel": "vcan0/x"}, "can.channel: 'vcan0/x' is not a Linux network interface name"),
+    ({"channel": "can 0"}, "can.channel: 'can 0' is not a Linux network interface name"),
+    ({"channel": ".."}, "can.channel: '..' is not a Linux network interface name"),
+    ({"channel": "a-sixteen-bytes!"}, "can.channel: 'a-sixteen-bytes!' is not a Linux network interface name"),
+    ({"interface": "udp_multicast"}, "can.channel: 'vcan0' is not an IP multicast address"),
+    ({"interface": "udp_multicast", "channel": "192.0.2.1"}, "can.channel: '192.0.2.1' is not an IP multicast"),
+    ({"interface": "virtual", "channel": ""}, "can.channel: '' is empty"),
+])
+def test_a_channel_the_interface_cannot_open_is_refused(tmp_path, can, said):
+    """The daemon waited for ever on 'Name or service not known' (udp_multicast on vcan0), and an empty
+    socketcan channel bound the socket to every CAN interface at once."""
+    f = tmp_path / "bus.yaml"
+    f.write_text(yaml.safe_dump({"can": can}))
+    with pytest.raises(ConfigError, match=re.escape(said)):
+        config.load(f)
+
+
+@pytest.mark.parametrize("can", [{"channel": "can0"}, {"channel": "a-fifteen-bytes"}, {"channel": "vcan-h6.1"},
+                                 {"interface": "udp_multicast", "channel": "239.74.163.2"},
+                                 {"interface": "udp_multicast", "channel": "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"},
+                                 {"interface": "virtual", "channel": "any name/at all"},
+                                 {"interface": "pcan", "channel": "PCAN_USBBUS1"}])
+def test_channels_the_interface_can_open_are_kept(can):
+    assert config.from_mapping({"can": can}).can.channel == can["channel"]
+
+
+def test_check_config_refuses_a_channel_the_flags_make_wrong():
+    for args in (("--interface", "udp_multicast"), ("--iface", "")):
+        res = _ipecd(*args, "check-config", str(SHIPPED))
+        assert res.returncode == 2 and "can.channel: " in res.stderr, (args, res.stderr)
 
 
 def test_unreadable_and_invalid_yaml(tmp_path):
@@ -188,7 +224,7 @@ def test_check_config_applies_the_top_level_flags_as_the_daemon_would(tmp_path):
     kernel = tmp_path / "kernel.yaml"
     kernel.write_text("sync: {timer: kernel}\n")  # socketcan only: fine as written, refused with the flag
     assert _ipecd("check-config", str(kernel)).returncode == 0
-    res = _ipecd("--interface", "udp_multicast", "check-config", str(kernel))
+    res = _ipecd("--interface", "udp_multicast", "--iface", "239.74.163.2", "check-config", str(kernel))
     assert res.returncode == 2 and "socketcan" in res.stderr, res.stderr
 
 
@@ -262,7 +298,8 @@ def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):
 
     f = tmp_path / "robot.yaml"
     f.write_text("sync: {timer: kernel}\n")
-    assert config.load(f, {"can.interface": "udp_multicast"}).sync.timer == "kernel"  # emulate --interface
+    emulate = {"can.interface": "udp_multicast", "can.channel": "239.74.163.2"}  # emulate --interface --iface
+    assert config.load(f, emulate).sync.timer == "kernel"
     assert config.load(f, daemon=True).can.interface == "socketcan"
     with pytest.raises(ConfigError, match="needs can.interface 'socketcan'"):
         config.load(f, {"can.interface": "virtual"}, daemon=True)
@@ -272,6 +309,6 @@ def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):
     assert (demo.can.interface, demo.sync.produce, demo.sync.timer) == ("virtual", False, "daemon")
     res = _ipecd("check-config", str(f))
     assert res.returncode == 0, res.stderr
-    f.write_text("can: {interface: udp_multicast}\nsync: {timer: kernel}\n")
+    f.write_text("can: {interface: udp_multicast, channel: 239.74.163.2}\nsync: {timer: kernel}\n")
     res = _ipecd("check-config", str(f))
     assert res.returncode == 2 and "sync.timer: 'kernel' needs can.interface 'socketcan'" in res.stderr
