@@ -337,10 +337,29 @@ def read_yaml(path: str | Path, what: str = "configuration") -> Any:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
 
 
+def _blame(message: str, path: str | Path | None, overrides: Mapping[str, Any],
+           flags: Mapping[str, str]) -> str:
+    """Where a refused value came from: a key given on the command line is not the file's fault
+    (`name (from --name): ...`); a file's key refused because of a flag says the flag
+    (`F (with --interface 'udp_multicast'): can.channel: ...`); anything else is the file's."""
+    given = {k: v for k, v in overrides.items() if v is not None}
+    lead, sep, rest = message.partition(": ")
+    key = lead.partition("[")[0]  # zenoh.connect[0]: the list's key
+    if sep and key in given:
+        return f"{lead} (from {flags.get(key, 'the command line')}): {rest}"
+    # a relation names its other keys dotted (can.interface), never the bare top-level words (name)
+    mentioned = [k for k in given if "." in k and re.search(rf"(?<![\w.]){re.escape(k)}(?![\w.])", message)]
+    with_flags = ", ".join(f"{flags.get(k, k + ' from the command line')} {given[k]!r}" for k in mentioned)
+    where = f"{path} (with {with_flags})" if path is not None and mentioned else \
+        f"with {with_flags}" if mentioned else path
+    return message if where is None else f"{where}: {message}"
+
+
 def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None, *,
-         daemon: bool = False) -> Config:
+         daemon: bool = False, flags: Mapping[str, str] | None = None) -> Config:
     """Load a configuration file (None: the built-in defaults), then apply `overrides`; `daemon`:
-    also check what only the daemon needs (`check_for_daemon`)."""
+    also check what only the daemon needs (`check_for_daemon`). `flags` names the command-line option
+    each override came from (dotted key -> `--iface`), for the error that refuses one."""
     data: Any = {} if path is None else read_yaml(path)
     try:
         cfg = from_mapping(data, overrides)
@@ -348,7 +367,7 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
             check_for_daemon(cfg)
         return cfg
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}" if path is not None else str(exc)) from None
+        raise ConfigError(_blame(str(exc), path, overrides or {}, flags or {})) from None
 
 
 def to_mapping(cfg: Any) -> Any:

@@ -116,12 +116,6 @@ def test_channels_the_interface_can_open_are_kept(can):
     assert config.from_mapping({"can": can}).can.channel == can["channel"]
 
 
-def test_check_config_refuses_a_channel_the_flags_make_wrong():
-    for args in (("--interface", "udp_multicast"), ("--iface", "")):
-        res = _ipecd(*args, "check-config", str(SHIPPED))
-        assert res.returncode == 2 and "can.channel: " in res.stderr, (args, res.stderr)
-
-
 def test_unreadable_and_invalid_yaml(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         config.load(tmp_path / "missing.yaml")
@@ -175,6 +169,25 @@ def test_overrides_apply_on_top_of_the_file(tmp_path):
     assert cfg.can.channel == "vcan7" and cfg.estimator.method == "ipec-1994" and cfg.name == "robot1"
     with pytest.raises(ConfigError, match="estimator.method"):
         config.load(None, {"estimator.method": "nope"})
+
+
+def test_a_refused_flag_is_blamed_on_the_flag_not_on_the_file(tmp_path):
+    """`ipecd --name 'robot 1' check-config F` said "F: name: 'robot 1' does not match": the file was fine."""
+    res = _ipecd("--name", "robot 1", "check-config", str(SHIPPED))
+    assert res.returncode == 2
+    assert res.stderr.strip() == r"ipecd: name (from --name): 'robot 1' does not match [A-Za-z0-9_\-]+"
+    res = _ipecd("--iface", "", "check-config", str(SHIPPED))
+    assert res.returncode == 2 and res.stderr.startswith("ipecd: can.channel (from --iface): '' is empty"), res.stderr
+    # the file's value refused because of a flag: both are named
+    res = _ipecd("--interface", "udp_multicast", "check-config", str(SHIPPED))
+    assert res.returncode == 2 and res.stderr.startswith(
+        f"ipecd: {SHIPPED} (with --interface 'udp_multicast'): can.channel: 'vcan0' is not an IP multicast"), res.stderr
+    f = tmp_path / "c.yaml"
+    f.write_text("robot: {wheelbase_m: -1}\n")  # the file's own mistake stays the file's
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(f))}: robot.wheelbase_m: -1.0 is not > 0$"):
+        config.load(f, {"name": "robot9", "can.channel": "can1"}, flags={"name": "--name"})
+    with pytest.raises(ConfigError, match=r"^zenoh.connect\[0\] \(from the command line\): 5 is not a string$"):
+        config.load(None, {"zenoh.connect": [5]})
 
 
 def test_configs_are_frozen():

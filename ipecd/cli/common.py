@@ -13,6 +13,10 @@ METHODS = ("ipec", "ipec-1994", "dead-reckoning")
 UNSET = argparse.SUPPRESS
 
 
+# the configuration key each top-level flag overrides -> the flag's dest (and name: --iface)
+OVERRIDES = {"can.channel": "iface", "can.interface": "interface", "estimator.method": "estimator", "name": "name"}
+
+
 def add_config_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", default=UNSET,
                         help="configuration file (default: built-in defaults, "
@@ -47,10 +51,6 @@ def add_log_level_option(parser: argparse.ArgumentParser, default: str = UNSET) 
 def load_config(args: argparse.Namespace, *, daemon: bool = False, path: str | None = None) -> config.Config:
     """The configuration file named by --config (or `path`), with the command-line flags applied on
     top; `daemon`: checked for the daemon too (config.check_for_daemon)."""
-    overrides = {
-        "can.channel": getattr(args, "iface", None),
-        "can.interface": getattr(args, "interface", None),
-        "estimator.method": getattr(args, "estimator", None),
-        "name": getattr(args, "name", None),
-    }
-    return config.load(path or getattr(args, "config", None), overrides, daemon=daemon)
+    overrides = {key: getattr(args, dest, None) for key, dest in OVERRIDES.items()}
+    flags = {key: f"--{dest}" for key, dest in OVERRIDES.items()}
+    return config.load(path or getattr(args, "config", None), overrides, daemon=daemon, flags=flags)

@@ -85,6 +85,10 @@ class SeqWatch:
         return f"# gap: {lost} missing (between seq {last} and {seq}, one sample in {step} published)"
 
 
+_FLAGS = {"name": "--name", "zenoh.connect": "--connect", "zenoh.listen": "--listen", "zenoh.mode": "--mode",
+          "zenoh.multicast_scouting": "--no-scouting"}  # for the error that refuses one
+
+
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return {"name": getattr(args, "name", None), "zenoh.connect": args.connect, "zenoh.listen": args.listen,
             "zenoh.mode": args.mode, "zenoh.multicast_scouting": False if args.no_scouting else None}
@@ -93,7 +97,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     from ipecd import config, signals, zenoh_io
 
-    cfg = config.load(getattr(args, "config", None), _overrides(args))
+    cfg = config.load(getattr(args, "config", None), _overrides(args), flags=_FLAGS)
     prefix = cfg.key_prefix
     events: queue.Queue[tuple[str, Any]] = queue.Queue()
     stop = threading.Event()
