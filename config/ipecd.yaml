@@ -40,11 +40,13 @@ zenoh:
   connect: []                     # endpoints, e.g. [tcp/192.0.2.1:7447]
   listen: []                      # endpoints, e.g. [tcp/0.0.0.0:7447]
   multicast_scouting: true        # discover peers by UDP multicast
-  config_file: null               # a full Zenoh JSON5 config; keys above that differ from their defaults win
+  config_file: null               # a full Zenoh JSON5 config; keys above that differ from their defaults win;
+                                  # a relative path is relative to this file's directory
 
 publish:
   rate_hz: null                   # Hz, (0, 5000]: decimate poses; null: one pose per sample
 
-state_file: null                  # last pose, saved atomically; null: $STATE_DIRECTORY/pose.json under systemd
+state_file: null                  # last pose, saved atomically; null: $STATE_DIRECTORY/pose.json under systemd;
+                                  # a relative path is relative to this file's directory
 resume: false                     # start from the pose in state_file instead of the origin
 state_save_interval_s: 5.0        # s, (0, 3600]

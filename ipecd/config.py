@@ -103,7 +103,8 @@ class Zenoh:
     listen: list[str] = key([], "endpoints to listen on")
     multicast_scouting: bool = key(True, "discover peers by UDP multicast")
     config_file: str | None = key(None, "a full Zenoh JSON5 config file; the keys above that differ from "
-                                        "their defaults are applied on top")
+                                        "their defaults are applied on top. A relative path is relative to the "
+                                        "directory of the configuration file that gives it")
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,8 @@ class Config:
     zenoh: Zenoh = key(Zenoh(), "the Zenoh session poses are published on")
     publish: Publish = key(Publish(), "pose publishing")
     state_file: str | None = key(None, "where the last pose is saved; null: $STATE_DIRECTORY/pose.json under "
-                                       "systemd, else nowhere")
+                                       "systemd, else nowhere. A relative path is relative to the directory of "
+                                       "the configuration file that gives it")
     resume: bool = key(False, "start from the pose in state_file instead of the origin")
     state_save_interval_s: float = key(5.0, "how often the pose is saved", unit="s", gt=0, le=3600)
 
@@ -337,6 +339,24 @@ def read_yaml(path: str | Path, what: str = "configuration") -> Any:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
 
 
+# keys naming a file: written relative in a configuration file, they are relative to that file
+PATH_KEYS = ("zenoh.config_file", "state_file")
+
+
+def _relative_to(base: Path, data: Any) -> Any:
+    """The file's relative paths made absolute from its directory: the daemon runs in `/` under
+    systemd, so against the working directory check-config's verdict depended on where it ran."""
+    for dotted in PATH_KEYS:
+        *parents, last = dotted.split(".")
+        node = data
+        for p in parents:
+            node = node.get(p) if isinstance(node, Mapping) else None
+        value = node.get(last) if isinstance(node, dict) else None
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            node[last] = str(base / value)
+    return data
+
+
 def _blame(message: str, path: str | Path | None, overrides: Mapping[str, Any],
            flags: Mapping[str, str]) -> str:
     """Where a refused value came from: a key given on the command line is not the file's fault
@@ -360,7 +380,7 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
     """Load a configuration file (None: the built-in defaults), then apply `overrides`; `daemon`:
     also check what only the daemon needs (`check_for_daemon`). `flags` names the command-line option
     each override came from (dotted key -> `--iface`), for the error that refuses one."""
-    data: Any = {} if path is None else read_yaml(path)
+    data: Any = {} if path is None else _relative_to(Path(path).absolute().parent, read_yaml(path))
     try:
         cfg = from_mapping(data, overrides)
         if daemon:

@@ -253,6 +253,23 @@ def test_a_zenoh_configuration_zenoh_refuses_stops_the_start_and_check_config(tm
             assert res.returncode == 2 and said in res.stderr, (args, res.stderr)
 
 
+def test_relative_paths_in_a_file_are_relative_to_that_file(tmp_path, monkeypatch):
+    """Under systemd the working directory is `/`: `config_file: zenoh.json5` beside the file passed
+    check-config run from that directory and stopped the service."""
+    etc = tmp_path / "etc"
+    etc.mkdir()
+    (etc / "zenoh.json5").write_text('{mode: "peer"}\n')
+    f = etc / "ipecd.yaml"
+    f.write_text("zenoh: {config_file: zenoh.json5}\nstate_file: state/pose.json\n")
+    for cwd in ("/", str(etc), str(tmp_path)):
+        monkeypatch.chdir(cwd)
+        cfg = config.load(Path(f).relative_to(tmp_path) if cwd == str(tmp_path) else f, daemon=True)
+        assert (cfg.zenoh.config_file, cfg.state_file) == (str(etc / "zenoh.json5"), str(etc / "state" / "pose.json"))
+    f.write_text(f"zenoh: {{config_file: {etc / 'zenoh.json5'}}}\nstate_file: null\n")  # absolute, null: as given
+    cfg = config.load(f)
+    assert (cfg.zenoh.config_file, cfg.state_file) == (str(etc / "zenoh.json5"), None)
+
+
 @pytest.mark.parametrize(("data", "said"), [([1, 2], "the configuration: [1, 2] is not a mapping of keys"),
                                            ("text", "the configuration: 'text' is not a mapping of keys"),
                                            ({"can": 5}, "can: 5 is not a mapping of keys")])
