@@ -17,6 +17,7 @@ sync:
   timer: daemon                   # daemon | kernel: who keeps the SYNC schedule; kernel (socketcan only) misses
                                   # no slot when the daemon is late: docs/sync-timer.md
   stale_after_s: 0.5              # s, (0, 60]: a node none of whose answers is used this long makes the status `stale`
+                                  # at least 2 SYNC periods plus the answer window in periods (0.07 s here, 5 s at 1 Hz)
   answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete (3..100 SYNC periods)
 
 # Differential drives. wheelbase_m: m, (0, 10]; wheel_radius_m: m, (0, 2]; ticks_per_rev: counts, >0

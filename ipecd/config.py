@@ -60,7 +60,10 @@ class Sync:
     timer: str = key("daemon", "who keeps the SYNC schedule when produce is true: the daemon's loop, or the kernel "
                                "(SocketCAN's broadcast manager sends the 256 counters in turn; socketcan only)",
                      choices=("daemon", "kernel"))
-    stale_after_s: float = key(0.5, "a node none of whose answers is used this long makes the status `stale`",
+    stale_after_s: float = key(0.5, "a node none of whose answers is used this long makes the status `stale`; "
+                               "at least 2 SYNC periods plus the answer window (answer_window_s in whole "
+                               "periods, 3..100), the longest a healthy node goes between two used answers: one "
+                               "answer lost, the next as late as the window takes (0.07 s at 100 Hz, 5 s at 1 Hz)",
                                unit="s", gt=0, le=60)
     answer_window_s: float = key(0.05, "how long a sample waits for late answers before it is used incomplete "
                                  "(a longer wait costs latency only for samples with a missing answer); "
@@ -248,14 +251,39 @@ def _check_channel(can: Can) -> None:
                               f"'udp_multicast' needs (224.0.0.0/4 or ff00::/8, e.g. 239.74.163.2)")
 
 
+def least_stale_after_s(sync: Sync) -> float:
+    """The shortest sync.stale_after_s that a healthy node never trips. The count of a node's used
+    answers grows as each arrives; an answer is used until the SYNC `window` periods after its own
+    (the sampler's window). So a lost answer, then the next one as late as the window takes it, leave
+    2 + window periods between two used answers; a shorter stale_after_s flips `stale` and `ok` with
+    nothing wrong (every period at 1 Hz with 0.5 s)."""
+    from ipecd.sampler import window_syncs  # the sampler's own rule for the window
+
+    return (2 + window_syncs(sync.rate_hz, sync.answer_window_s)) / sync.rate_hz
+
+
+def check_stale_after(sync: Sync) -> None:
+    """sync.stale_after_s against the SYNC rate and the answer window (`least_stale_after_s`)."""
+    from ipecd.sampler import window_syncs
+
+    least = least_stale_after_s(sync)
+    if sync.stale_after_s < least - 1e-9:
+        window = window_syncs(sync.rate_hz, sync.answer_window_s)
+        raise ConfigError(f"sync.stale_after_s: {sync.stale_after_s!r} is shorter than {least:.3g} s at "
+                          f"sync.rate_hz {sync.rate_hz:g} (2 SYNC periods plus the answer window's {window}): a "
+                          f"healthy node would go stale and back; make it at least {least:.3g}")
+
+
 def check_for_daemon(cfg: Config) -> None:
     """What only the daemon needs of a configuration. The emulator, the demo and replay read the same
     file for its bus, IDs and geometry, on other interfaces too, and keep no SYNC schedule. The Zenoh
     configuration must be one Zenoh accepts (a missing `zenoh.config_file`, an endpoint it cannot
-    parse): no retry would mend it."""
+    parse): no retry would mend it. sync.stale_after_s must outlast what a healthy node takes between
+    two used answers (`check_stale_after`)."""
     from ipecd import zenoh_io  # the daemon's only; zenoh_io imports this module
 
     zenoh_io.zenoh_config(cfg.zenoh)
+    check_stale_after(cfg.sync)
     if cfg.sync.timer == "kernel" and not cfg.sync.produce:
         raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false")
     if cfg.sync.timer == "kernel" and cfg.can.interface != "socketcan":

@@ -657,16 +657,17 @@ class Daemon:
             return
         try:
             new = self._reload_config()
+            safe, unsafe = hot_reload.changes(self.cfg, new)
+            applied = hot_reload.apply(self.cfg, safe) if safe else self.cfg  # checked with the running rate
         except ConfigError as exc:
             log.error("SIGHUP: configuration not reloaded, keeping the running one: %s", exc)
             return
-        safe, unsafe = hot_reload.changes(self.cfg, new)
         if unsafe:
             log.warning("SIGHUP: %s changed but need a restart; not applied", ", ".join(unsafe))
         if not safe:
             log.info("SIGHUP: nothing to apply")
             return
-        self.cfg = hot_reload.apply(self.cfg, safe)
+        self.cfg = applied
         self._configure_runtime(self.cfg)
         # a shorter interval counts from now, not after the old one has run out (up to an hour)
         self._next_save = min(self._next_save, time.monotonic() + self.cfg.state_save_interval_s)

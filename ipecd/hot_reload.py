@@ -12,6 +12,7 @@ from typing import Any
 
 from ipecd import config
 from ipecd.config import Config
+from ipecd.errors import ConfigError
 
 SAFE_TO_RELOAD = ("publish.rate_hz", "sync.stale_after_s", "state_save_interval_s")
 
@@ -33,7 +34,8 @@ def changes(running: Config, new: Config) -> tuple[dict[str, Any], list[str]]:
 
 
 def apply(running: Config, safe: Mapping[str, Any]) -> Config:
-    """The running configuration with the safe changes applied (validated again)."""
+    """The running configuration with the safe changes applied, validated again: the file's new
+    sync.stale_after_s was checked against the file's rate, which is not applied before a restart."""
     data = config.to_mapping(running)
     for dotted, value in safe.items():
         *parents, last = dotted.split(".")
@@ -41,4 +43,10 @@ def apply(running: Config, safe: Mapping[str, Any]) -> Config:
         for p in parents:
             node = node[p]
         node[last] = value
-    return config.from_mapping(data)
+    cfg = config.from_mapping(data)
+    try:
+        config.check_stale_after(cfg.sync)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; sync.rate_hz and sync.answer_window_s are the running ones until a "
+                          f"restart") from None
+    return cfg

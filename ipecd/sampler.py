@@ -33,6 +33,12 @@ _BACKWARDS = COUNTER_MODULUS // 2
 _new = tuple.__new__  # builds a Sample without the NamedTuple constructor's keyword handling (once per sample)
 
 
+def window_syncs(rate_hz: float, window_s: float) -> int:
+    """The SYNCs a sample waits for its late answers (`Sampler.for_rate`): `window_s` of them, rounded
+    up, 3..100; sync.stale_after_s is bounded by it too."""
+    return min(100, max(3, math.ceil(window_s * rate_hz - 1e-9)))
+
+
 class NodeFrameLike(Protocol):
     """What the sampler needs of protocol.NodeFrame."""
 
@@ -123,7 +129,7 @@ class Sampler:
         delayed by a busy host still make their sample; complete samples leave at once regardless.
         Rounded up, so that the window is never shorter than `window_s` below the cap (100 SYNCs: still
         20 ms at the highest rate, 5 kHz)."""
-        window = min(100, max(3, math.ceil(window_s * rate_hz - 1e-9)))
+        window = window_syncs(rate_hz, window_s)
         return cls(window_syncs=window, recent_syncs=min(_BACKWARDS - 1, max(32, 2 * window)))
 
     @property

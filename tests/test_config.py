@@ -253,6 +253,59 @@ def test_a_zenoh_configuration_zenoh_refuses_stops_the_start_and_check_config(tm
             assert res.returncode == 2 and said in res.stderr, (args, res.stderr)
 
 
+@pytest.mark.parametrize("sync, least", [({"rate_hz": 1}, "5"), ({"rate_hz": 5, "stale_after_s": 0.9}, "1"),
+                                         ({"rate_hz": 100, "answer_window_s": 2}, "1.02"),
+                                         ({"rate_hz": 1000, "answer_window_s": 0.5, "stale_after_s": 0.1}, "0.102")])
+def test_a_stale_after_s_a_healthy_node_would_trip_is_refused(tmp_path, sync, least):
+    """rate_hz 1 with the default 0.5 s flipped every node stale and back each SYNC period, with
+    nothing wrong; the bound is 2 periods plus the sampler's answer window, in periods (3..100)."""
+    f = tmp_path / "slow.yaml"
+    f.write_text(yaml.safe_dump({"sync": sync}))
+    # without daemon=True (the emulator's, replay's: they keep no stale timer) it is accepted
+    assert config.load(f).sync.stale_after_s == sync.get("stale_after_s", 0.5)
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(f))}: sync.stale_after_s: .* is shorter than "
+                                          rf"{re.escape(least)} s at sync.rate_hz"):
+        config.load(f, daemon=True)
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 2 and f"make it at least {least}" in res.stderr, res.stderr
+    f.write_text(yaml.safe_dump({"sync": {**sync, "stale_after_s": float(least)}}))
+    assert config.load(f, daemon=True).sync.stale_after_s == float(least)  # the bound itself is fine
+
+
+def test_the_stale_bound_follows_the_sampler_window_and_keeps_the_defaults():
+    from ipecd.sampler import Sampler
+
+    for rate, window in ((1, 0.05), (10, 0.05), (100, 0.05), (100, 2.0), (20, 1.0), (5000, 0.05)):
+        sync = config.Sync(rate_hz=rate, answer_window_s=window)
+        syncs = Sampler.for_rate(rate, window).window_syncs
+        assert config.least_stale_after_s(sync) == pytest.approx((2 + syncs) / rate)
+    assert config.least_stale_after_s(config.Sync()) == pytest.approx(0.07)  # 100 Hz, 50 ms: 0.5 s is ample
+
+
+def test_at_the_bound_a_healthy_node_never_goes_stale_and_below_it_does():
+    """The bound is the daemon's own rules played out: the real sampler and StaleWatch at 1 Hz, a node
+    whose answer to SYNC 1 is lost and whose answer to SYNC 2 comes just before the window gives it up."""
+    from types import SimpleNamespace
+
+    from ipecd.health import StaleWatch
+    from ipecd.sampler import Sampler
+
+    least = config.least_stale_after_s(config.Sync(rate_hz=1.0))
+    for stale_after_s, goes_stale in ((least, False), (0.95 * least, True)):
+        sampler, watch, seen_stale = Sampler.for_rate(1.0, 0.05), StaleWatch(["robot"]), False
+        answers = {0: 0.001, 2: 2 + sampler.window_syncs - 0.001, 5: 5.001, 6: 6.001, 7: 7.001}
+        for step in range(800):  # the daemon's housekeeping: every 10 ms
+            now = step / 100
+            for counter, at in answers.items():  # what came since the last step, before this step's SYNC
+                if now - 0.01 < at <= now:
+                    sampler.on_node(SimpleNamespace(node="robot", counter=counter, reading=None), at)
+            if step % 100 == 0:
+                sampler.on_sync(step // 100, now)
+            seen_stale |= bool(watch.update(sampler.stats.used_by_node, True, now, stale_after_s))
+        assert sampler.stats.used_by_node["robot"] == 5  # the late one was used, not `late`
+        assert seen_stale is goes_stale, stale_after_s
+
+
 def test_relative_paths_in_a_file_are_relative_to_that_file(tmp_path, monkeypatch):
     """Under systemd the working directory is `/`: `config_file: zenoh.json5` beside the file passed
     check-config run from that directory and stopped the service."""
@@ -318,6 +371,23 @@ def test_options_given_before_the_subcommand_are_kept(tmp_path, sub):
     assert build_parser().parse_args(["--log-level", "error", *sub]).log_level == "error"
     if sub:
         assert build_parser().parse_args([*sub, "--log-level", "warning"]).log_level == "warning"
+
+
+def test_the_demo_at_a_slow_scenario_rate_lengthens_a_stale_after_s_meant_for_another(tmp_path):
+    """The demo's daemon samples at the scenario's rate, not the file's: a file's 0.5 s, fine at its
+    100 Hz, would stop the demo of a 4 Hz scenario; it is lengthened to what 4 Hz needs, never shortened."""
+    from ipecd.cli.demo import _demo_config
+    from ipecd.daemon import Daemon
+
+    scenario = tmp_path / "slow.yaml"
+    scenario.write_text("rate_hz: 4\npath: [{straight: 0.2}]\n")
+    demo, _ = _demo_config(argparse.Namespace(scenario=str(scenario)))
+    assert (demo.sync.rate_hz, demo.sync.stale_after_s) == (4.0, 1.25)
+    Daemon(demo)  # the daemon's checks pass
+    f = tmp_path / "robot.yaml"
+    f.write_text("sync: {stale_after_s: 3.0}\n")
+    demo, _ = _demo_config(argparse.Namespace(config=str(f), scenario=str(scenario)))
+    assert demo.sync.stale_after_s == 3.0
 
 
 def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):

@@ -14,6 +14,7 @@ import time
 
 import can
 import pytest
+import yaml
 from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, wait_until, zenoh_keys
 
 from ipecd import config, state_file, zenoh_io
@@ -218,6 +219,32 @@ def test_a_shorter_save_interval_reloaded_counts_from_the_reload(zenoh_endpoint,
     d._next_save = time.monotonic() + 3600
     d._reload()
     assert d.cfg.state_save_interval_s == 1 and d._next_save <= time.monotonic() + 1.0
+
+
+def test_a_reload_refuses_a_stale_after_s_too_short_for_the_running_rate(zenoh_endpoint, tmp_path, caplog):
+    """At 1 Hz a 0.5 s stale_after_s flips healthy nodes stale and back every period: refused at a
+    SIGHUP as at the start, also when the file's new rate would have allowed it (the rate needs a restart)."""
+    old = make_cfg("loop-reload-stale", zenoh_endpoint, sync={"rate_hz": 1.0, "stale_after_s": 5.0})
+    f = tmp_path / "ipecd.yaml"
+    d = Daemon(old, reload=lambda: config.load(f, daemon=True))
+    data = config.to_mapping(old)
+    data["sync"]["stale_after_s"] = 0.5
+    f.write_text(yaml.safe_dump(data))
+    d._reload()
+    assert d.cfg.sync.stale_after_s == 5.0
+    assert "not reloaded, keeping the running one: " + str(f) + ": sync.stale_after_s: 0.5 is shorter than 5 s" \
+        in caplog.text
+    data["sync"]["rate_hz"] = 100.0  # fine at 100 Hz, but the daemon keeps 1 Hz until a restart
+    f.write_text(yaml.safe_dump(data))
+    caplog.clear()
+    d._reload()
+    assert d.cfg.sync.stale_after_s == 5.0 and d.cfg.sync.rate_hz == 1.0
+    assert "sync.stale_after_s: 0.5 is shorter than 5 s at sync.rate_hz 1" in caplog.text
+    assert "sync.rate_hz and sync.answer_window_s are the running ones until a restart" in caplog.text
+    data["sync"]["stale_after_s"] = 6.0  # long enough at either rate: applied
+    f.write_text(yaml.safe_dump(data))
+    d._reload()
+    assert d.cfg.sync.stale_after_s == 6.0 and d.cfg.sync.rate_hz == 1.0
 
 
 def test_a_link_whose_queryables_cannot_be_declared_is_closed_before_the_retry(zenoh_endpoint):

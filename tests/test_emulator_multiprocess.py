@@ -118,13 +118,16 @@ def test_every_sync_of_another_process_is_answered_by_all_three_nodes(tmp_path: 
 # the window. The window only decides how long an incomplete sample waits before it is given up, so a
 # long one lets answers held up by a stall of this shared machine still make their sample instead of
 # being counted `late`; a lost answer still fails the test (node_frames, complete, incomplete).
+# sync.stale_after_s must then be at least 2 SYNC periods plus that window (1.02 s at 100 Hz).
 ANSWER_WINDOW_S = 2.0
+STALE_AFTER_S = 2.0
 
 
 def daemon_config(tmp_path: Path, udp: Any, rate_hz: int, endpoint: str) -> Path:
     path = tmp_path / "ipecd.yaml"
     path.write_text(f"name: h6pair\ncan: {{interface: udp_multicast, channel: '{udp.channel}'}}\n"
-                    f"sync: {{produce: true, rate_hz: {rate_hz}, answer_window_s: {ANSWER_WINDOW_S}}}\n"
+                    f"sync: {{produce: true, rate_hz: {rate_hz}, answer_window_s: {ANSWER_WINDOW_S}, "
+                    f"stale_after_s: {STALE_AFTER_S}}}\n"
                     f"zenoh: {{mode: peer, multicast_scouting: false, listen: ['{endpoint}']}}\n")
     return path
 

@@ -94,6 +94,9 @@ def _demo_config(args: argparse.Namespace) -> tuple[Any, Any]:
     data["sync"].update(produce=False, timer="daemon")  # the emulator is the SYNC master: faster than real time
     if scenario.rate_hz is not None:
         data["sync"]["rate_hz"] = scenario.rate_hz
+        # the file's stale_after_s was meant for its own rate: at least what the scenario's rate needs
+        least = config.least_stale_after_s(config.build(config.Sync, data["sync"], "sync"))
+        data["sync"]["stale_after_s"] = max(data["sync"]["stale_after_s"], least)
     data["zenoh"].update(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"], multicast_scouting=False,
                          config_file=None)
     data["state_file"], data["resume"] = None, False
