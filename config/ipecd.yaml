@@ -2,6 +2,7 @@
 # Every key is optional; a missing key takes the default shown here. `ipecd check-config FILE --keys`
 # prints the effective configuration and every key's unit and meaning. Command-line flags override.
 # A key given twice in one mapping is refused (YAML would keep the last one silently).
+# Numbers: YAML reads 5e-2 as text (an exponent needs a '.' and a sign): write 5.0e-2 or 0.05.
 
 name: robot1                      # Zenoh key prefix is ipecd/<name>/   [A-Za-z0-9_-]+
 

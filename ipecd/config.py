@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import math
 import re
 import types
 import typing
@@ -151,6 +152,28 @@ def _expected(tp: Any) -> str:
     return _TYPE_NAMES.get(tp, getattr(tp, "__name__", str(tp)))
 
 
+_SCIENTIFIC = re.compile(r"([-+]?)(\d*)(?:\.(\d*))?[eE]([-+]?)(\d+)")
+
+
+def _number_hint(value: str, tp: Any) -> str:
+    """How to write a number that YAML read as text. YAML 1.1 (PyYAML) takes an exponent only after a
+    '.' and with a sign: 5e-2 is the string '5e-2', refused with no word of why."""
+    try:
+        number = float(value)
+    except ValueError:
+        return ""
+    if not math.isfinite(number) or tp is int and not number.is_integer():
+        return ""
+    plain = str(int(number)) if tp is int else repr(number).removesuffix(".0")
+    plain = "" if "e" in plain else plain  # 1e-07 is text again
+    m = _SCIENTIFIC.fullmatch(value)
+    if m is None:
+        return f" (it is text: write {plain}, without quotes)" if plain else ""
+    sign, whole, fraction, exp_sign, exp = m.groups()
+    as_yaml = "" if tp is int else f"{sign}{whole or '0'}.{fraction or '0'}e{exp_sign or '+'}{exp}"
+    return f" (YAML reads {value} as text: write {' or '.join(w for w in (as_yaml, plain) if w)})"
+
+
 def _coerce(path: str, value: Any, tp: Any) -> Any:
     """Check `value` against the annotated type `tp`; ints are accepted where floats are declared."""
     origin = typing.get_origin(tp)
@@ -169,7 +192,8 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if tp in (int, float) and isinstance(value, bool) or not isinstance(value, tp):
-        raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}")
+        hint = _number_hint(value, tp) if tp in (int, float) and isinstance(value, str) else ""
+        raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}{hint}")
     return value
 
 

@@ -116,6 +116,29 @@ def test_channels_the_interface_can_open_are_kept(can):
     assert config.from_mapping({"can": can}).can.channel == can["channel"]
 
 
+@pytest.mark.parametrize("text, said, written", [
+    ("sync: {answer_window_s: 5e-2}", "sync.answer_window_s: '5e-2' is not a number (YAML reads 5e-2 as text: "
+                                      "write 5.0e-2 or 0.05)", ("5.0e-2", "0.05")),
+    ("sync: {rate_hz: 1E3}", "(YAML reads 1E3 as text: write 1.0e+3 or 1000)", ("1.0e+3", "1000")),
+    ("robot: {ticks_per_rev: 8e3}", "robot.ticks_per_rev: '8e3' is not an integer (YAML reads 8e3 as text: "
+                                    "write 8000)", ("8000",)),
+    ("sync: {rate_hz: '100'}", "sync.rate_hz: '100' is not a number (it is text: write 100, without quotes)", ("100",)),
+])
+def test_a_number_yaml_reads_as_text_is_refused_saying_how_to_write_it(tmp_path, text, said, written):
+    """YAML 1.1 takes an exponent only after a '.' and with a sign: `5e-2` is the string '5e-2', and
+    "'5e-2' is not a number" left the reader to guess why. Still refused; the ways it says to write load."""
+    f = tmp_path / "text.yaml"
+    f.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=re.escape(said) + "$"):
+        config.load(f)
+    for form in written:
+        f.write_text(re.sub(r"'?[0-9.]+[eE]?[-+]?[0-9]*'?}", form + "}", text) + "\n")
+        assert f.read_text().endswith(f": {form}}}\n") and config.load(f)
+    f.write_text("sync: {rate_hz: fast}\n")  # words get no hint
+    with pytest.raises(ConfigError, match="sync.rate_hz: 'fast' is not a number$"):
+        config.load(f)
+
+
 def test_unreadable_and_invalid_yaml(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         config.load(tmp_path / "missing.yaml")
