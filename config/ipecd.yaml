@@ -10,7 +10,7 @@ can:
   interface: socketcan            # any python-can interface name (socketcan, virtual, udp_multicast, pcan, ...)
   channel: vcan0                  # --iface overrides; socketcan: an interface name, udp_multicast: a multicast group
   ids: {sync: 0x080, robot: 0x181, trailer: 0x182, joint: 0x183}   # 11-bit identifiers, distinct
-  reopen_max_s: 5.0               # s, (0, 300]: longest back-off between attempts to reopen a lost bus
+  reopen_max_s: 5.0               # s, [0.1, 300]: longest back-off between attempts to reopen a lost bus (from 0.1 s, doubling)
 
 sync:
   produce: true                   # the daemon sends SYNC; false: follow another master's SYNC

@@ -35,6 +35,11 @@ def key(default: Any, doc: str, *, unit: str = "", gt: float | None = None, ge: 
     return field(default=default, metadata=meta)
 
 
+# ipecd.bus.FIRST_RETRY_S, the first wait before reopening a lost bus: can.reopen_max_s below it would
+# not be the longest wait. Not imported: ipecd.bus imports this module (a test keeps the two equal).
+FIRST_RETRY_S = 0.1
+
+
 @dataclass(frozen=True)
 class CanIds:
     sync: int = key(0x080, "SYNC frame identifier", ge=0, le=0x7FF)
@@ -51,7 +56,8 @@ class Can:
                                 "interface name (1 to 15 bytes, no '/', ':' or whitespace), for udp_multicast an "
                                 "IP multicast address (e.g. 239.74.163.2)")
     ids: CanIds = key(CanIds(), "11-bit identifiers of the four protocol v1 frames")
-    reopen_max_s: float = key(5.0, "longest wait between attempts to reopen a lost bus", unit="s", gt=0, le=300)
+    reopen_max_s: float = key(5.0, "longest wait between attempts to reopen a lost bus; the first wait is "
+                                   f"{FIRST_RETRY_S:g} s, doubling up to this", unit="s", ge=FIRST_RETRY_S, le=300)
 
 
 @dataclass(frozen=True)

@@ -139,6 +139,20 @@ def test_a_number_yaml_reads_as_text_is_refused_saying_how_to_write_it(tmp_path,
         config.load(f)
 
 
+def test_reopen_max_s_is_at_least_the_first_retry(tmp_path):
+    """The bus waits FIRST_RETRY_S before its first reopen whatever can.reopen_max_s says: 0.01 was
+    accepted and was not the longest wait."""
+    from ipecd import bus
+
+    f = tmp_path / "retry.yaml"
+    f.write_text("can: {reopen_max_s: 0.01}\n")
+    with pytest.raises(ConfigError, match=r"can.reopen_max_s: 0.01 is not >= 0.1$"):
+        config.load(f)
+    f.write_text(f"can: {{reopen_max_s: {bus.FIRST_RETRY_S}}}\n")
+    assert config.load(f).can.reopen_max_s == bus.FIRST_RETRY_S
+    assert config.FIRST_RETRY_S == bus.FIRST_RETRY_S  # config cannot import it: bus imports config
+
+
 def test_unreadable_and_invalid_yaml(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         config.load(tmp_path / "missing.yaml")
