@@ -47,6 +47,7 @@ zenoh:
 
 publish:
   rate_hz: null                   # Hz, (0, 5000]: decimate poses; null: one pose per sample
+                                  # one sample in round(sync.rate_hz / rate_hz): 60 at 100 Hz publishes 50
 
 state_file: null                  # last pose, saved atomically; null: $STATE_DIRECTORY/pose.json under systemd;
                                   # a relative path is relative to this file's directory

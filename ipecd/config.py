@@ -119,7 +119,10 @@ class Zenoh:
 
 @dataclass(frozen=True)
 class Publish:
-    rate_hz: float | None = key(None, "decimate poses to this rate; null: one per sample", unit="Hz", gt=0, le=5000)
+    rate_hz: float | None = key(None, "decimate poses to this rate; null: one per sample. One sample in N is "
+                                      "published, N = sync.rate_hz / rate_hz rounded to the nearest whole number "
+                                      "(at least 1), so the rate is sync.rate_hz / N: 60 at 100 Hz publishes 50; "
+                                      "check-config prints it", unit="Hz", gt=0, le=5000)
 
 
 @dataclass(frozen=True)
@@ -446,6 +449,13 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
         return cfg
     except ConfigError as exc:
         raise ConfigError(_blame(str(exc), path, overrides or {}, flags or {})) from None
+
+
+def decimation(cfg: Config) -> int:
+    """N, for one sample in N published: publish.rate_hz as the nearest whole divisor of sync.rate_hz
+    (the samples come at that rate and a pose is one sample's), never above it; 1 when null."""
+    rate = cfg.publish.rate_hz
+    return 1 if rate is None else max(1, round(cfg.sync.rate_hz / rate))
 
 
 def to_mapping(cfg: Any) -> Any:

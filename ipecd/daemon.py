@@ -648,8 +648,7 @@ class Daemon:
     # --- configuration, state, signals -------------------------------------------------------------
 
     def _configure_runtime(self, cfg: Config) -> None:
-        rate = cfg.publish.rate_hz
-        self._decimate_every = 1 if rate is None else max(1, round(cfg.sync.rate_hz / rate))
+        self._decimate_every = config.decimation(cfg)
 
     def _reload(self) -> None:
         if self._reload_config is None:

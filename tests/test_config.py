@@ -278,6 +278,23 @@ def test_check_config_applies_the_top_level_flags_as_the_daemon_would(tmp_path):
     assert res.returncode == 2 and "socketcan" in res.stderr, res.stderr
 
 
+def test_check_config_says_the_publish_rate_the_rounding_comes_to(tmp_path):
+    """publish.rate_hz is rounded to a whole divisor of sync.rate_hz (one sample in N): 60 at 100 Hz
+    published 50 Hz and nothing said so."""
+    from ipecd.daemon import Daemon
+
+    f = tmp_path / "publish.yaml"
+    f.write_text("publish: {rate_hz: 60}\n")
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[-1] == "# publish.rate_hz 60: one sample in 2 published, 50 Hz at sync.rate_hz 100"
+    assert yaml.safe_load(res.stdout)["publish"]["rate_hz"] == 60.0  # still the effective configuration, as YAML
+    assert Daemon(config.load(f))._decimate_every == 2  # what the daemon does
+    f.write_text("sync: {rate_hz: 1000}\npublish: {rate_hz: 3000}\n")  # never above the sampling rate
+    assert "one sample in 1 published, 1000 Hz" in _ipecd("check-config", str(f)).stdout
+    assert "# publish" not in _ipecd("check-config", str(SHIPPED)).stdout  # null: every sample, nothing to say
+
+
 def test_a_zenoh_configuration_zenoh_refuses_stops_the_start_and_check_config(tmp_path):
     """A missing zenoh.config_file or an endpoint Zenoh cannot parse never gets better by retrying:
     exit 2 naming the key, from the daemon and from check-config (the daemon retried for ever)."""

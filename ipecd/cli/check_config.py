@@ -15,8 +15,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "check-config", help="validate a configuration file and print the effective configuration",
         description="Validate FILE against the configuration schema, as the daemon reads it. Prints the "
         "effective configuration (every key, defaults filled in, the top-level flags such as --iface applied: "
-        "`ipecd --iface can0 check-config FILE` shows what `ipecd --iface can0 --config FILE` would run) and "
-        "exits 0, or names the offending key and exits 2.")
+        "`ipecd --iface can0 check-config FILE` shows what `ipecd --iface can0 --config FILE` would run), "
+        "then, if publish.rate_hz is set, the rate it comes to as a comment, and exits 0; or names the "
+        "offending key and exits 2.")
     parser.add_argument("file", metavar="FILE", help="configuration file (YAML)")
     parser.add_argument("--keys", action="store_true", help="also list every key with its unit and meaning")
     return parser
@@ -25,6 +26,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args, daemon=True, path=args.file)
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
+    if cfg.publish.rate_hz is not None:  # rounded to a whole divisor of the SYNC rate: say what it comes to
+        every = config.decimation(cfg)
+        print(f"# publish.rate_hz {cfg.publish.rate_hz:g}: one sample in {every} published, "
+              f"{cfg.sync.rate_hz / every:g} Hz at sync.rate_hz {cfg.sync.rate_hz:g}")
     if args.keys:
         for path, default, unit, limits, doc in config.describe():
             print(f"# {path} [{unit or '-'}] default {default!r}{'; ' + limits if limits else ''}: {doc}")
