@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -240,3 +242,13 @@ def test_ipec_publishes_a_positive_semidefinite_growing_covariance():
     for o in out[1:]:
         eig = np.linalg.eigvalsh(np.array(o.covariance).reshape(3, 3))
         assert eig.min() >= -1e-12 * eig.max() and eig.max() > 0
+
+
+def test_the_core_imports_nothing_beyond_the_standard_library():
+    """The estimators are pure: no bus, no file format, no network. Each method module imported
+    ipecd.config (and so yaml) for an annotation only."""
+    code = ("import sys, ipecd.core, ipecd.core.ipec, ipecd.core.ipec1994, ipecd.core.dead_reckoning; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('yaml', 'can', 'cantools', 'zenoh', 'orjson', 'numpy') or m == 'ipecd.config'))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert done.stdout.strip() == "[]"

@@ -13,11 +13,14 @@ the gate. A stamp far ahead but finite is taken: a long outage (a link down, a s
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from ipecd.config import Config
 from ipecd.core.geometry import joint_lsb_rad, phi_from_raw, trailer_from_robot, wrap_angle
 from ipecd.core.odometry import EstimatorStats, WheelOdometry
 from ipecd.core.types import JOINT_SENSOR_FAULT, Estimate, JointReading, Pose2D, Sample
+
+if TYPE_CHECKING:  # only annotations: the core imports no I/O (ipecd.config reads YAML)
+    from ipecd.config import Config
 
 _new = tuple.__new__  # an Estimate per sample: without the NamedTuple constructor's Python frame
 

@@ -7,11 +7,15 @@ is assumed to have moved like the other one (straight motion), the best a lone o
 
 from __future__ import annotations
 
-from ipecd.config import Config
+from typing import TYPE_CHECKING
+
 from ipecd.core.base import EstimatorBase
 from ipecd.core.geometry import wrap_angle
 from ipecd.core.odometry import integrate_arc
 from ipecd.core.types import Estimate, Pose2D, Sample
+
+if TYPE_CHECKING:  # only annotations: the core imports no I/O (ipecd.config reads YAML)
+    from ipecd.config import Config
 
 
 class DeadReckoning(EstimatorBase):

@@ -32,13 +32,16 @@ is not a calibrated 1-sigma.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from ipecd.config import Config
 from ipecd.core.base import EstimatorBase
 from ipecd.core.bump_detector import BumpDetector
 from ipecd.core.geometry import wrap_angle
 from ipecd.core.odometry import integrate_arc
 from ipecd.core.types import Estimate, Pose2D, Sample
+
+if TYPE_CHECKING:  # only annotations: the core imports no I/O (ipecd.config reads YAML)
+    from ipecd.config import Config
 
 _new = tuple.__new__  # a Pose2D per sample, without the NamedTuple constructor's Python frame
 

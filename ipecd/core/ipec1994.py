@@ -21,12 +21,15 @@ psi would compare poses of different times.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from ipecd.config import Config
 from ipecd.core.base import EstimatorBase
 from ipecd.core.geometry import trailer_from_robot, wrap_angle
 from ipecd.core.odometry import integrate_arc
 from ipecd.core.types import Estimate, Pose2D, Sample
+
+if TYPE_CHECKING:  # only annotations: the core imports no I/O (ipecd.config reads YAML)
+    from ipecd.config import Config
 
 
 class Ipec1994(EstimatorBase):
