@@ -9,6 +9,7 @@ k * period schedule as a second virtual bus receives them (p50, p99, max).
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import tempfile
 import threading
@@ -60,6 +61,7 @@ def schedule(cfg, scenario, rate_hz: float, seconds: float) -> list[float]:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     from ipecd import config
     from ipecd.world import load_scenario
 

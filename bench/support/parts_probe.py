@@ -120,6 +120,9 @@ def _wrapped_call_ns() -> float:
 
 
 def main(argv: list[str]) -> int:
+    if not argv or argv[0].startswith("-"):  # --help is no file name: say how to call it, run nothing
+        print(__doc__.split("\n\n")[1].strip(), file=sys.stderr)
+        return 2
     out, ipecd_args = argv[0], argv[1:]
     probe = Probe()
     for label, target in PARTS:
