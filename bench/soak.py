@@ -358,14 +358,16 @@ def account(result: dict[str, Any]) -> dict[str, Any]:
         "all_frames": (sum(sent.values()), received_from_emulator),
     }
     lost_node = node_sent - s["node_frames"]
+    not_sent = e.get("send_failures_by_kind", {})  # the emulator's own: its bus refused them (a loaded host)
     gaps = {  # why readings are missing from samples; the sum should be the daemon's `incomplete`
         "unanswered_syncs_x3": 3 * (f["sync"]["sent"] - e["syncs"]),
         "dropped_by_fault": dropped, "silent_by_fault": silent, "late": s["late"], "orphans": s["orphans"],
-        "lost_on_the_bus": lost_node, "duplicates_not_injected": s["duplicates"] - injected.get("duplicate", 0),
+        "lost_on_the_bus": lost_node, "not_sent_by_the_emulator": sum(not_sent.get(n, 0) for n in NODES),
+        "duplicates_not_injected": s["duplicates"] - injected.get("duplicate", 0),
     }
     gaps["explained"] = sum(gaps.values())
     gaps["incomplete"] = missing
-    return {"books": books, "versus": versus, "gaps": gaps,
+    return {"books": books, "versus": versus, "gaps": gaps, "not_sent": dict(not_sent),
             "syncs": {"sent": f["sync"]["sent"], "samples": s["samples"], "heard_by_nodes": syncs_heard,
                       "answered": e["syncs"], "dropped_by_fault": injected.get("drop_sync", 0),
                       "missed_slots": f["sync"]["missed_slots"], "send_failed": f["sync"]["send_failed"],
@@ -407,8 +409,11 @@ def checks(result: dict[str, Any], acct: dict[str, Any] | None,
           f"poses {f['poses']}, unpublished {f['unpublished']}")
     over = [k for k, (sent, got) in v.items() if k != "duplicates" and got > sent]
     check("no category received more than sent", not over, ", ".join(over) or "none")
+    # a garbage frame planned (counted injected) is missing if the bus lost it or the emulator's bus refused it
+    garbage_not_sent = acct["not_sent"].get("garbage", 0)
     mismatched = [k for k in GARBAGE_KINDS if v[f"garbage_{k}"][1] > v[f"garbage_{k}"][0]
-                  or v[f"garbage_{k}"][0] - v[f"garbage_{k}"][1] > v["all_frames"][0] - v["all_frames"][1]]
+                  or v[f"garbage_{k}"][0] - v[f"garbage_{k}"][1]
+                  > v["all_frames"][0] - v["all_frames"][1] + garbage_not_sent]
     check("rejections by reason match the garbage injected", not mismatched and not
           (set(f["decode_errors"]) - set(GARBAGE_KINDS)), f["decode_errors"])
     sent_all, got_all = v["all_frames"]

@@ -104,6 +104,7 @@ class EmulatorSummary:
     faults: dict[str, int] = field(default_factory=dict)
     send_retries: int = 0
     send_failures: int = 0
+    send_failures_by_kind: dict[str, int] = field(default_factory=dict)  # the frames never sent, by kind
     receive_errors: int = 0  # recv raised (link down): waited out, as a node does
     truths: int = 0
     loops: int = 0
@@ -220,6 +221,8 @@ class Emulator:
                 self.summary.send_retries += 1
                 if stop.is_set() or (attempts >= SEND_ATTEMPTS and self.speed > 0):
                     self.summary.send_failures += 1
+                    failed = self.summary.send_failures_by_kind
+                    failed[kind] = failed.get(kind, 0) + 1
                     return
                 time.sleep(SEND_TIMEOUT_S)
         self.summary.frames_by_kind[kind] = self.summary.frames_by_kind.get(kind, 0) + 1

@@ -201,6 +201,9 @@ def test_a_full_receiver_queue_is_retried_briefly_then_counted_not_raised(tmp_pa
     assert sent == 4
     assert summary.send_failures == 4 * summary.steps - 4
     assert summary.send_retries == 3 * summary.send_failures
+    # by kind, for books that must close (bench/soak.py): the frames never sent are no bus loss
+    kinds = {k: n + summary.send_failures_by_kind.get(k, 0) for k, n in summary.frames_by_kind.items()}
+    assert kinds == dict.fromkeys(("sync", "robot", "trailer", "joint"), summary.steps)
 
 
 def test_stop_ends_a_real_time_run_promptly(tmp_path: Path) -> None:

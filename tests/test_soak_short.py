@@ -98,8 +98,8 @@ def test_the_daemons_counts_agree_with_what_the_emulator_sent_and_injected(soak_
         if what != "duplicates":
             assert got <= sent, what
     for kind in GARBAGE_KINDS:  # each rejection reason is the garbage the emulator sent of that kind
-        sent, got = versus[f"garbage_{kind}"]
-        assert sent > 0 and sent - got <= sent_all - got_all, kind
+        sent, got = versus[f"garbage_{kind}"]  # planned: lost on the bus, or refused by the emulator's own bus
+        assert sent > 0 and sent - got <= sent_all - got_all + acct["not_sent"].get("garbage", 0), kind
     assert set(soak_report["final_status"]["decode_errors"]) <= set(GARBAGE_KINDS)
     assert gaps["explained"] == gaps["incomplete"]
     assert gaps["dropped_by_fault"] == sum(injected.get(f"drop_{n}", 0) for n in ("robot", "trailer", "joint"))
