@@ -79,7 +79,9 @@ def interface_is_up(name: str) -> bool:
 
 
 def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
-    """Open the configured python-can bus; BusIOError if it cannot be opened now, ConfigError if never."""
+    """Open the configured python-can bus; BusIOError if it cannot be opened now, ConfigError if never.
+    Every exception of the backend is one of the two: one that escaped would fail every pass of the
+    loop, and the watchdog would restart the unit instead of the status saying why."""
     import can
 
     try:
@@ -87,8 +89,14 @@ def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
         return can.Bus(interface=can_cfg.interface, channel=can_cfg.channel, can_filters=filters)
     except can.CanInterfaceNotImplementedError as exc:
         raise ConfigError(f"can.interface: {can_cfg.interface!r} is not usable here: {exc}") from exc
+    except ImportError as exc:  # a backend whose own package is missing (neovi without python-ics)
+        module = f" (module {exc.name!r})" if exc.name else ""
+        raise ConfigError(f"can.interface: {can_cfg.interface!r} needs a package that is not installed "
+                          f"here{module}: {exc}") from exc
     except (can.CanError, OSError, ValueError) as exc:
         raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc}", _errno_of(exc)) from exc
+    except Exception as exc:  # backends raise what they like (socketcand without host and port: TypeError)
+        raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc!r}") from exc
 
 
 class PackedSender:

@@ -216,6 +216,36 @@ def test_a_known_interface_whose_driver_is_missing_here_is_retried_and_said_not_
     assert len(errors) == 1 and "retrying with backoff" in errors[0].getMessage()
 
 
+def _ics_installed() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("ics") is not None
+
+
+@pytest.mark.parametrize(("interface", "error", "said"), [
+    ("socketcand", "TypeError", "cannot open CAN socketcand can0: TypeError("),
+    pytest.param("neovi", "ConfigError", "can.interface: 'neovi' needs a package that is not installed here: "
+                 "Please install python-ics",
+                 marks=pytest.mark.skipif(_ics_installed(), reason="python-ics is installed here")),
+])
+def test_whatever_python_can_raises_at_open_is_the_bus_waiting_with_its_reason(interface, error, said, caplog):
+    """Real opens, no fake: python-can's socketcand without host and port raises TypeError, neovi
+    without python-ics ImportError. Both escaped ensure_open (only CanError, OSError and ValueError
+    were caught), so that every pass of the loop failed. Now each is a bus that does not open:
+    last_error says why, logged once, retried with backoff."""
+    cfg = config.from_mapping({"can": {"interface": interface, "channel": "can0", "reopen_max_s": 0.5}}).can
+    clock = Clock()
+    bus = ManagedBus(cfg, config.CanIds(), clock=clock)
+    with caplog.at_level(logging.WARNING, logger="ipecd.bus"):
+        opened = [bus.ensure_open()]
+        clock.t += 1.0
+        opened.append(bus.ensure_open())
+    assert opened == [False, False] and not bus.is_open and bus.opens == 0
+    assert said in bus.last_error, bus.last_error
+    assert [r.levelno for r in caplog.records if r.name == "ipecd.bus"] == [
+        logging.ERROR if error == "ConfigError" else logging.WARNING]
+
+
 def test_a_misspelt_interface_is_a_configuration_error_naming_the_valid_ones(tmp_path):
     with pytest.raises(ConfigError, match=r"can.interface: 'socketcann' is not a python-can interface \(one of "
                                           r".*socketcan, socketcand, .*udp_multicast, .*virtual\)"):

@@ -289,6 +289,34 @@ def test_bus_missing_at_start_is_waiting_then_works_when_it_appears(zenoh_endpoi
         sub.close()
 
 
+def test_a_bus_python_can_fails_to_open_with_a_type_error_is_waiting_and_the_watchdog_fed(zenoh_endpoint, tmp_path):
+    """socketcand without host and port: python-can raises TypeError (a real open). It escaped the bus,
+    every pass of the loop was an internal error, no WATCHDOG=1 and no status: systemd would have
+    restarted the unit again and again for a bus it can only wait for."""
+    path = tmp_path / "notify"
+    manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    manager.bind(str(path))
+    manager.settimeout(0.2)
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})
+    cfg = make_cfg("unused", zenoh_endpoint, can={"interface": "socketcand", "channel": "can0"})
+    got: list[str] = []
+
+    def heard(prefix: str) -> bool:
+        with contextlib.suppress(TimeoutError):
+            got.append(manager.recv(4096).decode())
+        return any(m.startswith(prefix) for m in got)
+
+    try:
+        with running(Daemon(cfg, notifier=notifier)) as d:
+            assert wait_until(lambda: heard("WATCHDOG=1"), 20), got
+            assert wait_until(lambda: heard("STATUS=waiting"), 20), got
+            status = d.status()
+    finally:
+        manager.close()
+    assert d.internal_errors == 0 and status["state"] == "waiting"
+    assert "TypeError" in status["bus"]["last_error"] and "host" in status["bus"]["last_error"]
+
+
 def test_state_is_saved_on_stop_and_resumed(zenoh_endpoint, tmp_path):
     path = tmp_path / "pose.json"
     cfg = make_cfg("loop-state", zenoh_endpoint, state_file=str(path), resume=True)
