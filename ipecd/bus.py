@@ -61,12 +61,19 @@ def can_filters(ids: CanIds) -> list[dict[str, Any]]:
     return [{"can_id": value, "can_mask": 0x7FF, "extended": False} for value in asdict(ids).values()]
 
 
-def _errno_of(exc: BaseException) -> int | None:
+ERRNO_INTERFACES = frozenset({"socketcan", "udp_multicast"})  # python-can's error_code is the kernel's errno
+
+
+def _errno_of(exc: BaseException, interface: str) -> int | None:
+    """The kernel's errno behind `exc`, or None. A CanError's error_code is one only when python-can
+    raised it from an OSError (its __cause__), or on socketcan and udp_multicast: other backends put
+    their own status codes there (kvaser's canlib -13, canERR_TXBUFOFL, is a full transmit buffer,
+    not EACCES), and a code taken for an errno closes and reopens a bus that only has to wait."""
     if isinstance(exc, OSError):
         return exc.errno
-    code = getattr(exc, "error_code", None)
-    if code is None and isinstance(exc.__cause__, OSError):
-        code = exc.__cause__.errno
+    if isinstance(exc.__cause__, OSError):
+        return exc.__cause__.errno
+    code = getattr(exc, "error_code", None) if interface in ERRNO_INTERFACES else None
     return code if isinstance(code, int) else None
 
 
@@ -94,7 +101,8 @@ def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
         raise ConfigError(f"can.interface: {can_cfg.interface!r} needs a package that is not installed "
                           f"here{module}: {exc}") from exc
     except (can.CanError, OSError, ValueError) as exc:
-        raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc}", _errno_of(exc)) from exc
+        raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc}",
+                         _errno_of(exc, can_cfg.interface)) from exc
     except Exception as exc:  # backends raise what they like (socketcand without host and port: TypeError)
         raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc!r}") from exc
 
@@ -231,7 +239,7 @@ class ManagedBus:
                 else:
                     self._bus.send(msg, timeout=0)
             except Exception as exc:  # see recv
-                code = _errno_of(exc)
+                code = _errno_of(exc, self._cfg.interface)
                 if code in (errno_codes.ENOBUFS, None) and time.monotonic() + RETRY_SLEEP_S < deadline:
                     self.send_retries += 1
                     time.sleep(RETRY_SLEEP_S)
@@ -267,7 +275,7 @@ class ManagedBus:
             self._cycle = self._bus.send_periodic(msgs, period_s, store_task=False)
         except Exception as exc:  # no can-bcm module, the interface gone meanwhile, ...
             error = BusIOError(f"CAN {self._cfg.channel}: the kernel's cyclic send (broadcast manager) "
-                               f"could not start: {exc}", _errno_of(exc))
+                               f"could not start: {exc}", _errno_of(exc, self._cfg.interface))
             if self.last_error != str(error):
                 log.warning("%s", error)
             self.last_error = self._cycle_error = str(error)
@@ -336,7 +344,7 @@ class ManagedBus:
         log.info("CAN %s: the link is up again", self._cfg.channel)
 
     def _fault(self, what: str, exc: BaseException) -> None:
-        code = _errno_of(exc)
+        code = _errno_of(exc, self._cfg.interface)
         error = BusIOError(f"CAN {self._cfg.channel}: {what} failed: {exc}", code)
         if self.last_error != str(error):
             log.warning("%s", error)

@@ -267,7 +267,8 @@ def test_missing_bus_error_names_the_channel_and_errno_meaning():
 
 class FlakyBus:
     """A python-can bus double whose send/recv raise chosen OS errors: ENOBUFS, ENETDOWN and ENODEV
-    cannot be produced on demand without a real SocketCAN interface, which this kernel does not have."""
+    cannot be produced on demand without a real SocketCAN interface, which this kernel does not have.
+    Raised as python-can's socketcan raises them: a CanOperationError from the OSError."""
 
     def __init__(self, send_errors=(), recv_errors=()) -> None:
         self.send_errors = list(send_errors)
@@ -278,13 +279,15 @@ class FlakyBus:
     def send(self, msg, timeout=None):
         if self.send_errors:
             code = self.send_errors.pop(0)
-            raise can.CanOperationError(f"Failed to transmit: {os.strerror(code)}", code)
+            raise can.CanOperationError(f"Failed to transmit: {os.strerror(code)}", code) from OSError(
+                code, os.strerror(code))
         self.sent.append(msg)
 
     def recv(self, timeout=None):
         if self.recv_errors:
             code = self.recv_errors.pop(0)
-            raise can.CanOperationError(f"Failed to receive: {os.strerror(code)}", code)
+            raise can.CanOperationError(f"Failed to receive: {os.strerror(code)}", code) from OSError(
+                code, os.strerror(code))
         return can.Message(arbitration_id=0x181)
 
     def shutdown(self):
@@ -311,6 +314,46 @@ def test_enobufs_that_persists_gives_up_within_the_budget_and_keeps_the_bus():
     assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.002)
     assert time.monotonic() - t0 < 0.05  # loose safety bound; the budget is 2 ms
     assert bus.send_dropped == 1 and bus.is_open and not fake.shut
+
+
+class VendorStatusBus(FlakyBus):
+    """python-can's kvaser backend raises CANLIBOperationError with canlib's own status in error_code,
+    -13 (canERR_TXBUFOFL) for a full transmit buffer, with no OSError behind it. A stand-in: python-can
+    raises it only from canlib, which is not installed here; the error is built as CANLIBError builds it."""
+
+    def __init__(self, full_for: int) -> None:
+        super().__init__()
+        self.full_for = full_for
+
+    def send(self, msg, timeout=None):
+        if self.full_for:
+            self.full_for -= 1
+            raise can.CanOperationError("Function canWrite failed - Transmit buffer overflow", -13)
+        super().send(msg, timeout)
+
+
+def test_a_vendor_status_code_is_no_errno_so_a_full_transmit_buffer_is_retried_and_the_bus_kept():
+    """-13 read as an errno was a bus fault: the bus closed and reopened, its receive queue lost."""
+    fake = VendorStatusBus(full_for=3)
+    bus = ManagedBus(config.Can(interface="kvaser", channel="0"), config.CanIds(), opener=lambda c, i: fake)
+    assert bus.ensure_open()
+    assert bus.send(can.Message(arbitration_id=0x80), budget_s=0.5)
+    assert len(fake.sent) == 1 and bus.send_retries == 3 and bus.send_dropped == 0
+    assert bus.is_open and not fake.shut and bus.losses == 0 and bus.opens == 1
+
+
+def test_error_codes_are_errnos_only_from_an_os_error_or_on_the_kernels_interfaces():
+    from ipecd.bus import _errno_of
+
+    vendor = can.CanOperationError("Function canWrite failed - Transmit buffer overflow", -13)
+    assert _errno_of(vendor, "kvaser") is None and _errno_of(vendor, "usb2can") is None
+    socketcan = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+    assert _errno_of(socketcan, "socketcan") == errno.ENOBUFS
+    try:
+        raise can.CanOperationError("failed to send via socket") from OSError(errno.ENETDOWN, "Network is down")
+    except can.CanOperationError as exc:  # udp_multicast's: no error_code, the OSError behind it
+        assert _errno_of(exc, "udp_multicast") == errno.ENETDOWN and _errno_of(exc, "pcan") == errno.ENETDOWN
+    assert _errno_of(OSError(errno.ENODEV, "No such device"), "serial") == errno.ENODEV
 
 
 def test_enetdown_keeps_the_socket_and_marks_the_link_down_until_a_frame_arrives():

@@ -517,7 +517,7 @@ def test_a_notify_socket_that_refuses_ready_is_said_once_and_not_tried_again(zen
 
 class FullQueueBus(can.BusABC):
     """A bus whose transmit queue is always full (ENOBUFS), as a saturated SocketCAN queue would be;
-    not producible here without a real CAN controller."""
+    not producible here without a real CAN controller. Raised as python-can's socketcan raises it."""
 
     def __init__(self) -> None:
         super().__init__(channel="full")
@@ -525,7 +525,8 @@ class FullQueueBus(can.BusABC):
 
     def send(self, msg, timeout=None):
         self.attempts += 1
-        raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+        raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS) from OSError(
+            errno.ENOBUFS, "No buffer space available")
 
     def _recv_internal(self, timeout):
         time.sleep(timeout or 0)
@@ -627,7 +628,8 @@ def test_a_stalled_subscriber_does_not_slow_the_loop(zenoh_endpoint):
 
 class LinkDownBus(can.BusABC):
     """A SocketCAN bus whose link goes down (ENETDOWN on send and once on receive) and comes back up,
-    as `ip link set vcan0 down/up` does: not producible on this kernel, which has no SocketCAN."""
+    as `ip link set vcan0 down/up` does: not producible on this kernel, which has no SocketCAN. Raised
+    as python-can's socketcan raises it, a CanOperationError from the OSError."""
 
     def __init__(self, channel: str) -> None:
         super().__init__(channel=channel)
@@ -637,13 +639,15 @@ class LinkDownBus(can.BusABC):
 
     def send(self, msg, timeout=None):
         if self.down:
-            raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+            raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN) from OSError(
+                errno.ENETDOWN, "Network is down")
         self.inner.send(msg, timeout)
 
     def _recv_internal(self, timeout):
         if self.report_down:
             self.report_down = False
-            raise can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)
+            raise can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN) from OSError(
+                errno.ENETDOWN, "Network is down")
         return self.inner.recv(timeout), False
 
     def shutdown(self):

@@ -158,7 +158,7 @@ class _FailingAfter:
     def recv(self, timeout: float) -> can.Message | None:
         if self.frames:
             return self.frames.pop(0)
-        raise can.CanOperationError("link down", 100)
+        raise can.CanOperationError("link down", 100) from OSError(100, "Network is down")  # as socketcan's
 
     def shutdown(self) -> None:
         pass
