@@ -146,6 +146,9 @@ class ManagedBus:
 
     def __init__(self, can_cfg: Can, ids: CanIds, *, clock: Callable[[], float] = time.monotonic,
                  opener: Callable[[Can, CanIds], Any] = open_bus) -> None:
+        import can
+
+        self._can_error = can.CanError
         self._cfg = can_cfg
         self._ids = ids
         self._clock = clock
@@ -156,6 +159,8 @@ class ManagedBus:
         self._cycle: Any = None  # the kernel's cyclic SYNC task (sync.timer kernel), if running
         self._retune_failed = False  # said once, until a retune works again
         self._cycle_error: str | None = None  # why the last start_cycle failed, while it is last_error
+        self._send_error: str | None = None  # why the last send was dropped, until one succeeds
+        self._send_failures = 0  # sends dropped on a bus that was kept (logged at 1, 2, 4, ...)
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
@@ -197,7 +202,7 @@ class ManagedBus:
         self.opens += 1
         self._backoff_s = FIRST_RETRY_S
         self.link_down = False
-        self.last_error = None
+        self.last_error = self._send_error = None
         log.info("CAN %s %s open", self._cfg.interface, self._cfg.channel)
         return True
 
@@ -228,7 +233,8 @@ class ManagedBus:
         return self._undecodable_before + (self._reader.undecodable if self._reader is not None else 0)
 
     def send(self, msg: can.Message, budget_s: float) -> bool:
-        """Send, retrying a full queue for at most `budget_s`; False if the frame was not sent."""
+        """Send, retrying a full queue (or a CanError with no errno) for at most `budget_s`; False if the
+        frame was not sent. A failure with any other errno is a bus fault (`_fault`)."""
         if self._bus is None:
             return False
         deadline = time.monotonic() + budget_s
@@ -240,17 +246,42 @@ class ManagedBus:
                     self._bus.send(msg, timeout=0)
             except Exception as exc:  # see recv
                 code = _errno_of(exc, self._cfg.interface)
-                if code in (errno_codes.ENOBUFS, None) and time.monotonic() + RETRY_SLEEP_S < deadline:
+                if code not in (errno_codes.ENOBUFS, None):
+                    self.send_dropped += 1
+                    self._fault("send", exc)
+                    return False
+                # a full queue, or a CanError without an errno (socketcan's own "Transmit buffer full", a
+                # vendor's status): it may pass in a moment. Anything else (a TypeError: a bug) will not
+                if (code is not None or isinstance(exc, self._can_error)) and \
+                        time.monotonic() + RETRY_SLEEP_S < deadline:
                     self.send_retries += 1
                     time.sleep(RETRY_SLEEP_S)
                     continue
                 self.send_dropped += 1
-                if code not in (errno_codes.ENOBUFS, None):
-                    self._fault("send", exc)
+                self._send_failed(exc, code)
                 return False
+            if self._send_error is not None:
+                self._send_works()
             if self.link_down:
                 self._link_up()
             return True
+
+    def _send_failed(self, exc: Exception, code: int | None) -> None:
+        """A frame dropped on a bus that is kept: `last_error` says why while sends fail, and the log at
+        the 1st, 2nd, 4th, 8th, ... such drop (a bus that refuses every SYNC would log each one)."""
+        self._send_failures += 1
+        detail = str(exc) if isinstance(exc, self._can_error) else repr(exc)
+        error = BusIOError(f"CAN {self._cfg.channel}: send failed: {detail}", code)
+        self.last_error = self._send_error = str(error)
+        if self._send_failures & (self._send_failures - 1) == 0:
+            log.warning("%s; frame dropped (%d sends failed so far)", error, self._send_failures,
+                        exc_info=None if isinstance(exc, self._can_error) else exc)
+
+    def _send_works(self) -> None:
+        """A send succeeded: the send failure in `last_error` is over."""
+        if self.last_error == self._send_error:
+            self.last_error = None
+        self._send_error = None
 
     @property
     def cycling(self) -> bool:

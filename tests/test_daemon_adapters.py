@@ -356,6 +356,48 @@ def test_error_codes_are_errnos_only_from_an_os_error_or_on_the_kernels_interfac
     assert _errno_of(OSError(errno.ENODEV, "No such device"), "serial") == errno.ENODEV
 
 
+class RefusingBus(FlakyBus):
+    """A bus whose send raises `refusal` while it is set: python-can's socketcan raises
+    CanOperationError("Transmit buffer full") without an errno when the socket is not writable, pcan
+    its PcanCanOperationError; neither can be had here (no SocketCAN, no PCAN-Basic): a stand-in."""
+
+    refusal: Exception | None = None
+
+    def send(self, msg, timeout=None):
+        if self.refusal is not None:
+            raise self.refusal
+        super().send(msg, timeout)
+
+
+def test_send_failures_without_an_errno_are_logged_at_1_2_4_8_and_in_last_error_until_a_send_works(caplog):
+    """They were retried, dropped and counted, and said nowhere: no log line, last_error null."""
+    fake = RefusingBus()
+    fake.refusal = can.CanOperationError("Transmit buffer full")
+    bus = managed(fake)
+    with caplog.at_level(logging.INFO, logger="ipecd.bus"):
+        dropped = [bus.send(can.Message(arbitration_id=0x80), budget_s=0.0) for _ in range(100)]
+    assert dropped == [False] * 100 and bus.send_dropped == 100 and bus.is_open and bus.losses == 0
+    said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(said) == 7, said  # the 1st, 2nd, 4th, ..., 64th
+    assert said[-1] == "CAN unused: send failed: Transmit buffer full; frame dropped (64 sends failed so far)"
+    assert bus.last_error == "CAN unused: send failed: Transmit buffer full"
+    fake.refusal = None
+    assert bus.send(can.Message(arbitration_id=0x80), budget_s=0.0) and bus.last_error is None
+
+
+def test_a_send_that_fails_with_an_error_python_can_does_not_raise_is_dropped_at_once_with_its_traceback(caplog):
+    """A TypeError is a bug, not a full queue: it was retried for the whole budget, and said nowhere."""
+    fake = RefusingBus()
+    fake.refusal = TypeError("a bug in a backend")
+    bus = managed(fake)
+    with caplog.at_level(logging.WARNING, logger="ipecd.bus"):
+        assert not bus.send(can.Message(arbitration_id=0x80), budget_s=1.0)
+    assert bus.send_retries == 0 and bus.send_dropped == 1 and bus.is_open
+    assert bus.last_error == "CAN unused: send failed: TypeError('a bug in a backend')"
+    (record,) = caplog.records
+    assert record.exc_info is not None and record.exc_info[0] is TypeError
+
+
 def test_enetdown_keeps_the_socket_and_marks_the_link_down_until_a_frame_arrives():
     fake = FlakyBus(recv_errors=[errno.ENETDOWN])
     bus = managed(fake)
