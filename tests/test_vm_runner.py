@@ -74,6 +74,13 @@ def test_the_vcan_files_are_always_selected(runner: ModuleType) -> None:
     assert runner.names_tests(["tests/test_vcan_socketcan.py", "-x"]) and not runner.names_tests(["-k", "x"])
 
 
+def test_the_guest_gets_the_pythonpath_of_the_run(runner: ModuleType, tmp_path: Path) -> None:
+    """The guest inherits no environment: PYTHONPATH=<worktree> was lost there, and the VM tested the
+    ipecd the venv installs (another checkout's) instead of the worktree's."""
+    assert "\nexport PYTHONPATH='/work/a b:/c'\n" in runner.guest_script(tmp_path, [], "/work/a b:/c")
+    assert "PYTHONPATH" not in runner.guest_script(tmp_path, [], None)
+
+
 def test_a_run_where_every_vcan_test_skips_fails(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("IPECD_REQUIRE_VCAN", "IPECD_REQUIRE_ALL")}
     env["IPECD_TEST_CAN"] = "lo"  # up, so the runner stays native; not CAN, so every vcan test skips
