@@ -7,7 +7,9 @@ errno where the kernel gave one, and the daemon only ever sees three situations:
   returns, so it is kept open and the state clears with the next frame received or sent;
 - the bus is lost (ENODEV: the adapter went away, or any other failure): it is closed and reopened
   with exponential backoff up to `can.reopen_max_s`. A bus that cannot be opened at start is the
-  same situation (status `waiting`), never an exit, unless the configuration itself is wrong.
+  same situation (status `waiting`), never an exit, unless the configuration itself is wrong. The
+  backoff starts from its first step again only once a bus has worked (received or sent a frame):
+  one that opens and fails at once is an open that failed.
 
 On socketcan, kernel filters pass only the four configured standard (11-bit) identifiers; error
 frames are not subject to them and are still received; frames with other identifiers, and extended
@@ -162,7 +164,11 @@ class ManagedBus:
         self._send_error: str | None = None  # why the last send was dropped, until one succeeds
         self._send_failures = 0  # sends dropped on a bus that was kept (logged at 1, 2, 4, ...)
         self._next_attempt = clock()
-        self._backoff_s = FIRST_RETRY_S
+        self._backoff_s = FIRST_RETRY_S  # the next wait before an open: reset only by a bus that worked
+        self._said: str | None = None  # the last open or bus error logged, not logged again until the bus works
+        self._proven = False  # the bus open now has received a frame or sent one
+        self._quiet_opens = 0  # opens not logged since the bus last worked (each lost before it worked)
+        self._watch = False  # a frame received or sent has news: the open is unproven, or the link down
         self.link_down = False
         self.last_error: str | None = None
         self.opens = 0
@@ -189,10 +195,10 @@ class ManagedBus:
         try:
             self._bus = self._opener(self._cfg, self._ids)
         except (BusIOError, ConfigError) as exc:  # ConfigError: a known interface whose driver is missing here
-            if self.last_error != str(exc):
+            if self._said != str(exc):
                 log.log(logging.ERROR if isinstance(exc, ConfigError) else logging.WARNING,
                         "%s; retrying with backoff up to %.1f s", exc, self._cfg.reopen_max_s)
-            self.last_error = str(exc)
+            self.last_error = self._said = str(exc)
             self._next_attempt = now + self._backoff_s
             self._backoff_s = min(2 * self._backoff_s, self._cfg.reopen_max_s)
             return False
@@ -200,10 +206,17 @@ class ManagedBus:
         if self._cfg.interface == "udp_multicast":
             self._packed_sender = PackedSender.for_bus(self._bus)
         self.opens += 1
-        self._backoff_s = FIRST_RETRY_S
         self.link_down = False
         self.last_error = self._send_error = None
-        log.info("CAN %s %s open", self._cfg.interface, self._cfg.channel)
+        # not a working bus yet: one that opens and fails at once (a vendor adapter in bus-off, a socket
+        # bound to no interface) is reopened with the backoff growing, and said once, not every 0.1 s
+        if self._proven or self.opens == 1:
+            log.info("CAN %s %s open", self._cfg.interface, self._cfg.channel)
+        else:
+            self._quiet_opens += 1
+            log.debug("CAN %s %s open again", self._cfg.interface, self._cfg.channel)
+        self._proven = False
+        self._watch = True
         return True
 
     def recv(self, timeout_s: float) -> Any:
@@ -221,11 +234,31 @@ class ManagedBus:
         except Exception as exc:  # python-can backends raise CanError, OSError or their own: all a bus fault
             self._fault("receive", exc)
             return []
-        # frames the socket queued before the link went down still come after ENETDOWN: only a frame
-        # on a link that is up again says it is back
-        if frames and self.link_down and interface_is_up(self._cfg.channel):
-            self._link_up()
+        if frames and self._watch:
+            self._frames_came()
         return frames
+
+    def _frames_came(self) -> None:
+        """Frames on an open that was unproven or a link that was down. Frames the socket queued
+        before the link went down still come after ENETDOWN: only those on a link that is up again
+        say it is back."""
+        if not self.link_down or interface_is_up(self._cfg.channel):
+            self._works()
+
+    def _works(self) -> None:
+        """The bus carried a frame: the next loss starts the backoff from its first step again, and
+        an error seen before is said again."""
+        self._watch = False
+        if not self._proven:
+            self._proven = True
+            self._backoff_s = FIRST_RETRY_S
+            self._said = None
+            if self._quiet_opens:
+                log.info("CAN %s %s works, after %d opens that failed at once", self._cfg.interface,
+                         self._cfg.channel, self._quiet_opens)
+                self._quiet_opens = 0
+        if self.link_down:
+            self._link_up()
 
     @property
     def undecodable(self) -> int:
@@ -260,10 +293,10 @@ class ManagedBus:
                 self.send_dropped += 1
                 self._send_failed(exc, code)
                 return False
+            if self._watch:
+                self._works()
             if self._send_error is not None:
                 self._send_works()
-            if self.link_down:
-                self._link_up()
             return True
 
     def _send_failed(self, exc: Exception, code: int | None) -> None:
@@ -299,7 +332,7 @@ class ManagedBus:
         if self._bus is None:
             return False
         if not interface_is_up(self._cfg.channel):
-            self.link_down = True  # the first frame received once the cycle runs clears it
+            self.link_down = self._watch = True  # the first frame received once the cycle runs clears it
             return False
         self.stop_cycle()
         try:
@@ -369,20 +402,25 @@ class ManagedBus:
                 log.debug("closing the bus: %s", exc)
 
     def _link_up(self) -> None:
-        """The link works again: its error is over (the status's last_error is null once the bus works)."""
+        """The link works again: its error is over (the status's last_error is null once the bus works),
+        and the next outage is said again."""
         self.link_down = False
-        self.last_error = None
+        self.last_error = self._said = None
         log.info("CAN %s: the link is up again", self._cfg.channel)
 
     def _fault(self, what: str, exc: BaseException) -> None:
+        """ENETDOWN: the link is down, the socket kept. Anything else: the bus is lost, closed and
+        reopened after the backoff; one lost before it ever worked counts as an open that failed."""
         code = _errno_of(exc, self._cfg.interface)
         error = BusIOError(f"CAN {self._cfg.channel}: {what} failed: {exc}", code)
-        if self.last_error != str(error):
+        if self._said != str(error):
             log.warning("%s", error)
-        self.last_error = str(error)
+        self.last_error = self._said = str(error)
         if code == errno_codes.ENETDOWN:
-            self.link_down = True
+            self.link_down = self._watch = True
             return
         self.losses += 1
         self.close()
         self._next_attempt = self._clock() + self._backoff_s
+        if not self._proven:
+            self._backoff_s = min(2 * self._backoff_s, self._cfg.reopen_max_s)

@@ -438,6 +438,49 @@ def test_enodev_closes_the_bus_and_it_is_reopened_after_the_backoff():
     assert bus.ensure_open() and bus.opens == 2
 
 
+def test_a_bus_that_opens_and_fails_at_once_is_reopened_with_the_backoff_growing_and_said_once(caplog):
+    """A bus open resets nothing; one that has worked does. Each open reset the backoff and the error,
+    so that such a bus was reopened every 0.1 s for ever, with two log lines each time. A stand-in:
+    a send that fails with ENXIO (a socket bound to no interface, tests/test_vcan_bus_faults.py has
+    it on real SocketCAN) cannot be had here."""
+    cfg = config.from_mapping({"can": {"interface": "virtual", "channel": "unused", "reopen_max_s": 0.5}}).can
+    clock, opened, buses = Clock(), [], []
+
+    def opener(c, ids):
+        opened.append(clock.t)
+        buses.append(FlakyBus(send_errors=[errno.ENXIO]))
+        return buses[-1]
+
+    bus = ManagedBus(cfg, config.CanIds(), clock=clock, opener=opener)
+    with caplog.at_level(logging.INFO, logger="ipecd.bus"):
+        for _ in range(300):  # 3 s
+            if bus.ensure_open():
+                assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.0)
+            clock.t += 0.01
+        gaps = [b - a for a, b in zip(opened, opened[1:], strict=False)]
+        assert gaps == pytest.approx([0.1, 0.2, 0.4, 0.5, 0.5, 0.5, 0.5], abs=0.011)
+        said = [r.getMessage() for r in caplog.records]
+        assert said == ["CAN virtual unused open",
+                        "CAN unused: send failed: Failed to transmit: No such device or address [Error Code 6] "
+                        "(no such device)"]
+        # once a bus works, a loss starts the backoff from its first step again, and says itself again
+        while not bus.ensure_open():
+            clock.t += 0.01
+        buses[-1].send_errors = []
+        assert bus.send(can.Message(arbitration_id=0x80), budget_s=0.0)
+        assert "works, after 8 opens that failed at once" in caplog.records[-1].getMessage()
+        buses[-1].recv_errors = [errno.ENODEV]
+        lost_at = clock.t
+        assert bus.recv(0.0) is None and not bus.is_open
+        while not bus.ensure_open():
+            clock.t += 0.01
+        assert opened[-1] - lost_at == pytest.approx(FIRST_RETRY_S, abs=0.011)
+        assert caplog.records[-2].getMessage().endswith("receive failed: Failed to receive: No such device "
+                                                        "[Error Code 19] (no such device)")
+        assert caplog.records[-1].getMessage() == "CAN virtual unused open"
+    bus.close()
+
+
 def test_notifier_never_blocks_on_a_reader_that_does_not_read(notify_socket):
     path, sock = notify_socket
     n = Notifier({"NOTIFY_SOCKET": path})

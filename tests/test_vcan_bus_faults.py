@@ -90,6 +90,10 @@ def test_row2_deleted_interface_is_reopened_with_backoff_when_it_returns(scratch
                      opener=counting_open_bus)
     try:
         assert bus.ensure_open()
+        # a bus that works, then is lost (one lost before it ever worked counts as an open that failed)
+        with can.Bus(interface="socketcan", channel=scratch_vcan.name) as tx:
+            tx.send(frame(6))
+        assert bytes(recv_data(bus).data) == bytes(frame(6).data)
         scratch_vcan.delete()
         assert bus.recv(RECV_TIMEOUT_S) is None  # ENODEV: the socket is unbound, so the bus is closed
         assert not bus.is_open and bus.losses == 1
@@ -133,5 +137,32 @@ def test_row3_interface_missing_at_start_waits_and_starts_when_it_appears(scratc
         with can.Bus(interface="socketcan", channel=scratch_vcan.name) as tx:
             tx.send(frame(1))
             assert bytes(recv_data(bus).data) == bytes(frame(1).data)
+    finally:
+        bus.close()
+
+
+def test_a_bus_that_opens_and_fails_at_once_is_reopened_with_the_backoff_growing(caplog) -> None:
+    """A socket bound to no interface (can.channel '') opens, and each send fails with ENXIO: a bus
+    fault, so the bus is closed and reopened. The open reset the backoff, so that it was reopened
+    every 0.1 s for ever, with two log lines each time; only a bus that has worked resets it now."""
+    clock = ManualClock()
+    opened_s: list[float] = []
+
+    def counting_open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
+        opened_s.append(clock.now_s)
+        return open_bus(can_cfg, ids)
+
+    bus = ManagedBus(Can(channel="", reopen_max_s=0.4), CanIds(), clock=clock, opener=counting_open_bus)
+    try:
+        with caplog.at_level("INFO", logger="ipecd.bus"):
+            for _ in range(80):  # 4 s of manual time in 0.05 s steps
+                if bus.ensure_open():
+                    assert not bus.send(frame(1), budget_s=0.01)
+                clock.now_s += 0.05
+        gaps_s = [b - a for a, b in itertools.pairwise(opened_s)]
+        assert gaps_s == pytest.approx([0.1, 0.2] + [0.4] * (len(gaps_s) - 2), abs=0.05 + 1e-9)
+        assert 9 <= len(opened_s) <= 12 and bus.losses == len(opened_s)
+        said = [r.getMessage() for r in caplog.records if r.name == "ipecd.bus"]
+        assert len(said) == 2 and said[0] == "CAN socketcan  open" and "no such device" in said[1], said
     finally:
         bus.close()
