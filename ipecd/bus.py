@@ -4,7 +4,8 @@ python-can's errors are translated here into `BusIOError` (an `ipecd.errors.BusE
 errno where the kernel gave one, and the daemon only ever sees three situations:
 - the bus is open and working;
 - the link is down (ENETDOWN): a bound CAN_RAW socket stays bound and works again when the link
-  returns, so it is kept open and the state clears with the next frame received or sent;
+  returns, so it is kept open and the state clears with the next frame received or sent, or when
+  the interface's flags say it is up (`check_link`, from the daemon's housekeeping);
 - the bus is lost (ENODEV: the adapter went away, or any other failure): it is closed and reopened
   with exponential backoff up to `can.reopen_max_s`. A bus that cannot be opened at start is the
   same situation (status `waiting`), never an exit, unless the configuration itself is wrong. The
@@ -38,6 +39,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FIRST_RETRY_S = 0.1
+LINK_CHECK_S = 0.1  # while the link is down, its interface's flags are read this often (check_link)
 RETRY_SLEEP_S = 0.0002
 _MEANING = {
     errno_codes.ENETDOWN: "link down",
@@ -79,12 +81,18 @@ def _errno_of(exc: BaseException, interface: str) -> int | None:
     return code if isinstance(code, int) else None
 
 
-def interface_is_up(name: str) -> bool:
-    """IFF_UP of a network interface, from sysfs (Linux); True where sysfs does not say."""
+def interface_up(name: str) -> bool | None:
+    """IFF_UP of a network interface, from sysfs (Linux); None where sysfs does not say (no such
+    interface: udp_multicast's channel is a group address, a vendor's an adapter's name)."""
     try:
         return bool(int(Path("/sys/class/net", name, "flags").read_text(), 16) & 0x1)
     except (OSError, ValueError):
-        return True
+        return None
+
+
+def interface_is_up(name: str) -> bool:
+    """IFF_UP of a network interface, from sysfs (Linux); True where sysfs does not say."""
+    return interface_up(name) is not False
 
 
 def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
@@ -169,6 +177,7 @@ class ManagedBus:
         self._proven = False  # the bus open now has received a frame or sent one
         self._quiet_opens = 0  # opens not logged since the bus last worked (each lost before it worked)
         self._watch = False  # a frame received or sent has news: the open is unproven, or the link down
+        self._next_link_check = 0.0
         self.link_down = False
         self.last_error: str | None = None
         self.opens = 0
@@ -400,6 +409,19 @@ class ManagedBus:
                 bus.shutdown()
             except Exception as exc:  # closing a broken bus may fail again; nothing is left to save
                 log.debug("closing the bus: %s", exc)
+
+    def check_link(self) -> None:
+        """Housekeeping, never per frame: a link that is down is up again once its interface says so,
+        frame or not. A follower sends nothing, and with the SYNC master off too no frame would come to
+        say it: the status stayed "link down" for good. Only where sysfs knows the channel."""
+        if not self.link_down or self._bus is None:
+            return
+        now = self._clock()
+        if now < self._next_link_check:
+            return
+        self._next_link_check = now + LINK_CHECK_S
+        if interface_up(self._cfg.channel):
+            self._link_up()
 
     def _link_up(self) -> None:
         """The link works again: its error is over (the status's last_error is null once the bus works),

@@ -20,8 +20,9 @@ Behaviour the operator sees (README reliability section):
   with backoff; the loop, the status and the watchdog keep going. A silent bus is a status, never a
   watchdog failure. READY=1 is sent once the bus is open and Zenoh is up. A link that is down
   (ENETDOWN) keeps its socket; one SYNC every LINK_PROBE_S finds out when it is up again, and the
-  schedule restarts from there. SYNC production starts once Zenoh is up (at most
-  ZENOH_START_GRACE_S after start), so that every SYNC'd sample is published.
+  schedule restarts from there; a follower, which sends nothing, learns it from the interface's
+  flags (housekeeping). SYNC production starts once Zenoh is up (at most ZENOH_START_GRACE_S after
+  start), so that every SYNC'd sample is published.
 - Zenoh that cannot be opened (client mode without its router): estimation goes on, the status says
   why, the session is retried every ZENOH_RETRY_S in a helper thread; poses estimated meanwhile are
   counted as `unpublished`.
@@ -279,8 +280,9 @@ class Daemon:
         return ok
 
     def _housekeeping(self, now: float) -> None:
-        """What does not need doing per frame: requests, stale nodes, status, state file, READY."""
+        """What does not need doing per frame: requests, the link, stale nodes, status, state file, READY."""
         self._serve_requests()
+        self.bus.check_link()
         self._check_stale(now)
         if now >= self._next_status or self._state() != self._last_state:
             self._publish_status(now)

@@ -6,6 +6,7 @@ import json
 import math
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import can
@@ -80,6 +81,14 @@ class Nodes:
 def zenoh_keys(endpoint: str) -> dict[str, Any]:
     """The daemon's zenoh section: a peer listening on `endpoint`, no multicast scouting."""
     return {"mode": "peer", "listen": [endpoint], "connect": [], "multicast_scouting": False}
+
+
+def host_interface(up: bool) -> str | None:
+    """A network interface of this host that is up (or down), by its IFF_UP flag in sysfs; None if none is."""
+    for flags in sorted(Path("/sys/class/net").glob("*/flags")):
+        if bool(int(flags.read_text(), 16) & 0x1) == up:
+            return flags.parent.name
+    return None
 
 
 def wait_until(predicate, timeout_s: float = 10.0) -> bool:

@@ -11,10 +11,10 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import can
 import pytest
+from daemon_support import host_interface
 
 from ipecd import config, state_file
 from ipecd.bus import FIRST_RETRY_S, BusIOError, ManagedBus, can_filters, open_bus
@@ -406,24 +406,51 @@ def test_enetdown_keeps_the_socket_and_marks_the_link_down_until_a_frame_arrives
     assert bus.recv(0.01) is not None and bus.working
 
 
-def _down_interface() -> str | None:
-    for flags in Path("/sys/class/net").glob("*/flags"):
-        if not int(flags.read_text(), 16) & 0x1:  # IFF_UP clear
-            return flags.parent.name
-    return None
-
-
-@pytest.mark.skipif(_down_interface() is None, reason="no network interface here is down")
+@pytest.mark.skipif(host_interface(up=False) is None, reason="no network interface here is down")
 def test_frames_queued_before_the_link_went_down_do_not_end_the_link_down():
     """A daemon behind its bus when the link goes down gets ENETDOWN, then the frames its socket had
     queued before (seen in the VM under load: the status went `stale`, never `degraded`). The link
     is a real interface of this host that is down; the bus double only replays that order."""
     fake = FlakyBus(recv_errors=[errno.ENETDOWN])
-    bus = ManagedBus(virtual_cfg(_down_interface()), config.CanIds(), opener=lambda c, i: fake)
+    bus = ManagedBus(virtual_cfg(host_interface(up=False)), config.CanIds(), opener=lambda c, i: fake)
     assert bus.ensure_open()
     assert bus.recv(0.01) is None and bus.link_down
     assert bus.recv(0.01) is not None  # a frame from before the outage, delivered after the error
     assert bus.link_down and not bus.working
+
+
+class QuietAfterErrors(FlakyBus):
+    """FlakyBus whose receive, once its errors are out, hears nothing: a follower whose SYNC master is off."""
+
+    def recv(self, timeout=None):
+        if self.recv_errors:
+            return super().recv(timeout)
+        return None
+
+
+@pytest.mark.skipif(host_interface(up=True) is None, reason="no network interface here is up")
+def test_a_link_down_ends_when_its_interface_is_up_again_with_no_frame_and_nothing_sent():
+    """A follower sends nothing: after one ENETDOWN only a frame ended the link down, and with the SYNC
+    master off too none came, so the status said "link down" for good. The link is a real interface of
+    this host that is up; the bus double only gives the one ENETDOWN (no SocketCAN here)."""
+    fake = QuietAfterErrors(recv_errors=[errno.ENETDOWN])
+    clock = Clock()
+    bus = ManagedBus(virtual_cfg(host_interface(up=True)), config.CanIds(), clock=clock, opener=lambda c, i: fake)
+    assert bus.ensure_open()
+    assert bus.recv(0.0) is None and bus.recv(0.0) is None
+    assert bus.link_down and not bus.working
+    bus.check_link()
+    assert not bus.link_down and bus.working and bus.last_error is None and bus.opens == 1
+
+
+@pytest.mark.skipif(host_interface(up=False) is None, reason="no network interface here is down")
+def test_a_link_down_stays_down_while_its_interface_is_down_or_unknown():
+    for channel in (host_interface(up=False), "no-such-interface"):  # unknown: udp_multicast's group, a vendor's name
+        bus = ManagedBus(virtual_cfg(channel), config.CanIds(), clock=Clock(),
+                         opener=lambda c, i: QuietAfterErrors(recv_errors=[errno.ENETDOWN]))
+        assert bus.ensure_open() and bus.recv(0.0) is None
+        bus.check_link()
+        assert bus.link_down and "link down" in bus.last_error
 
 
 def test_enodev_closes_the_bus_and_it_is_reopened_after_the_backoff():

@@ -15,7 +15,7 @@ import time
 import can
 import pytest
 import yaml
-from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, wait_until, zenoh_keys
+from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, host_interface, wait_until, zenoh_keys
 
 from ipecd import config, state_file, zenoh_io
 from ipecd import daemon as daemon_module
@@ -685,6 +685,27 @@ def test_link_down_is_degraded_at_once_and_the_stream_resumes_by_itself(zenoh_en
             assert sub.statuses[-1]["bus"]["last_error"] is None  # docs/status.md: null once the bus works again
     finally:
         sub.close()
+
+
+@pytest.mark.skipif(host_interface(up=True) is None, reason="no network interface here is up")
+def test_a_follower_whose_link_is_up_again_is_not_link_down_without_a_frame(zenoh_endpoint, caplog):
+    """sync.produce false, no node and no master on the bus: after one ENETDOWN the status said "link
+    down" for good, since only a frame received or sent ended it. The link is a real interface of
+    this host, up; the stand-in bus only reports the one ENETDOWN (no SocketCAN here)."""
+    channel = host_interface(up=True)
+    cfg = make_cfg(channel, zenoh_endpoint, sync={"produce": False})
+    fake = LinkDownBus(channel)
+    bus = ManagedBus(cfg.can, cfg.can.ids, opener=lambda c, i: fake)
+    caplog.set_level("INFO", logger="ipecd.bus")
+    with running(Daemon(cfg, bus=bus)) as d:
+        assert wait_until(lambda: d.bus.is_open)
+        fake.report_down = True
+        assert wait_until(lambda: any("link down" in r.getMessage() for r in caplog.records))
+        assert wait_until(lambda: not d.status()["bus"]["link_down"])
+        status = d.status()
+    assert status["bus"]["last_error"] is None and status["state"] == "waiting"  # for a node, not the link
+    assert sum(status["frames_by_id"].values()) == 0 and d.sync_sent == 0 and d.bus.opens == 1
+    assert any(r.getMessage() == f"CAN {channel}: the link is up again" for r in caplog.records)
 
 
 def test_a_sync_due_exactly_now_is_sent_and_float_rounding_counts_no_negative_missed_slot(zenoh_endpoint):

@@ -78,6 +78,26 @@ def test_row1_link_down_then_up_keeps_the_socket_and_loses_nothing_after_it(scra
             bus.close()
 
 
+def test_row1_a_followers_link_down_ends_when_the_interface_is_up_with_no_frame(scratch_vcan) -> None:
+    """A follower sends nothing, and with no other node on the bus no frame comes once the link is
+    back: only the interface's flags say so (check_link, from the daemon's housekeeping)."""
+    clock = ManualClock()
+    bus = ManagedBus(Can(channel=scratch_vcan.name), CanIds(), clock=clock)
+    try:
+        assert bus.ensure_open()
+        scratch_vcan.down()
+        assert bus.recv(RECV_TIMEOUT_S) is None and bus.link_down  # the kernel's one ENETDOWN
+        bus.check_link()
+        assert bus.link_down  # the interface is still down
+        scratch_vcan.up()
+        clock.now_s += 1.0
+        assert bus.recv(0.2) is None  # nothing on the bus
+        bus.check_link()
+        assert not bus.link_down and bus.working and bus.last_error is None and bus.opens == 1
+    finally:
+        bus.close()
+
+
 def test_row2_deleted_interface_is_reopened_with_backoff_when_it_returns(scratch_vcan) -> None:
     clock = ManualClock()
     attempts_s: list[float] = []
