@@ -29,6 +29,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ipecd import rx
 from ipecd.config import Can, CanIds
 from ipecd.errors import BusError, ConfigError
 from ipecd.rx import PythonCanReader, SocketReader, reader_for
@@ -185,6 +186,8 @@ class ManagedBus:
         self.send_retries = 0
         self.send_dropped = 0
         self._undecodable_before = 0  # counted by readers of earlier opens
+        self.receive_buffer_bytes: int | None = None  # the socket's, as the kernel reports it (ipecd.rx)
+        self._short_buffer_said = False
 
     @property
     def is_open(self) -> bool:
@@ -224,9 +227,24 @@ class ManagedBus:
         else:
             self._quiet_opens += 1
             log.debug("CAN %s %s open again", self._cfg.interface, self._cfg.channel)
+        self._check_receive_buffer(self._reader)
         self._proven = False
         self._watch = True
         return True
+
+    def _check_receive_buffer(self, reader: SocketReader | PythonCanReader) -> None:
+        """What the kernel granted goes in the status; one short of what was asked (net.core.rmem_max
+        caps it, silently) is said once, not at each open, with the setting that would give it."""
+        self.receive_buffer_bytes = reader.receive_buffer_bytes
+        if not reader.receive_buffer_short or self._short_buffer_said:
+            return
+        self._short_buffer_said = True
+        cap = rx.rmem_max()
+        log.warning("CAN %s: the kernel set the socket's receive buffer to %d KiB of the %d KiB asked, capped by "
+                    "net.core.rmem_max (%s): a stall of the daemon longer than that holds loses frames. "
+                    "Raise it: sysctl -w net.core.rmem_max=%d", self._cfg.channel,
+                    (self.receive_buffer_bytes or 0) // 2048, rx.RECEIVE_BUFFER_BYTES // 1024,
+                    "unknown" if cap is None else cap, rx.RECEIVE_BUFFER_BYTES)
 
     def recv(self, timeout_s: float) -> Any:
         """One frame (a `can.Message` or an `ipecd.rx.Frame`), or None after `timeout_s` (at once if

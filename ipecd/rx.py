@@ -28,6 +28,7 @@ import select
 import socket
 import struct
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:
@@ -83,12 +84,14 @@ def parse_can_frame(raw: bytes, stamp: float) -> Frame:
 class SocketReader:
     """Reads a socket-based python-can bus through a duplicate of its descriptor, whose receive
     buffer it enlarges (RECEIVE_BUFFER_BYTES, capped by net.core.rmem_max): frames that arrive while
-    the daemon is not scheduled wait in the kernel instead of being dropped."""
+    the daemon is not scheduled wait in the kernel instead of being dropped. `receive_buffer_bytes`
+    is what the kernel granted (None if it would not say)."""
 
     def __init__(self, bus: can.BusABC, kind: str) -> None:
         self._sock = _dup_socket(bus.fileno())
         self._fd = self._sock.fileno()
-        _enlarge(self._sock, RECEIVE_BUFFER_BYTES)
+        self.receive_buffer_bytes = _enlarge(self._sock, RECEIVE_BUFFER_BYTES)
+        self.receive_buffer_short = short_receive_buffer(self.receive_buffer_bytes, RECEIVE_BUFFER_BYTES)
         self._kind = kind
         self._size = CANFD_MTU if kind == "socketcan" else DATAGRAM_MAX
         self.undecodable = 0
@@ -152,6 +155,8 @@ class PythonCanReader:
     """Any other python-can bus: one `bus.recv()` per frame, waiting only for the first."""
 
     undecodable = 0
+    receive_buffer_bytes: int | None = None  # python-can's business, unknown here
+    receive_buffer_short = False
 
     def __init__(self, bus: can.BusABC) -> None:
         self._recv = bus.recv
@@ -222,8 +227,30 @@ def _dup_socket(fd: int) -> socket.socket:
         raise
 
 
-def _enlarge(sock: socket.socket, size_bytes: int) -> None:
+def _enlarge(sock: socket.socket, size_bytes: int) -> int | None:
+    """Ask for `size_bytes`; what the kernel granted, as it reports it: Linux doubles what it sets, for
+    its bookkeeping, and sets at most net.core.rmem_max without CAP_NET_ADMIN (the units grant none),
+    silently. None if it will not say."""
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size_bytes)
     except OSError as exc:
         log.debug("cannot enlarge the receive buffer: %s", exc)
+    try:
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    except OSError as exc:
+        log.debug("cannot read the receive buffer's size: %s", exc)
+        return None
+
+
+def rmem_max() -> int | None:
+    """net.core.rmem_max: the most SO_RCVBUF sets without CAP_NET_ADMIN (Linux; None elsewhere)."""
+    try:
+        return int(Path("/proc/sys/net/core/rmem_max").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def short_receive_buffer(granted: int | None, asked: int) -> bool:
+    """The kernel granted less than was asked (it reports twice what it set: granted is 2 x asked
+    when it set all of it)."""
+    return granted is not None and granted < 2 * asked

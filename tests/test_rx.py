@@ -19,7 +19,7 @@ import pytest
 from can.interfaces.socketcan.socketcan import build_can_frame
 from can.interfaces.udp_multicast.utils import pack_message
 
-from ipecd import config
+from ipecd import config, rx
 from ipecd.bus import ManagedBus
 from ipecd.rx import RECEIVE_BUFFER_BYTES, Frame, PythonCanReader, SocketReader, parse_can_frame, reader_for
 
@@ -203,3 +203,48 @@ def test_packed_sends_on_udp_multicast_arrive_as_python_can_sent_them_in_order()
     finally:
         receiver.shutdown()
         bus.close()
+
+
+def udp_managed(udp: Any) -> ManagedBus:
+    cfg = config.Can(interface="udp_multicast", channel=udp.channel)
+    return ManagedBus(cfg, config.CanIds(), opener=lambda c, i: can.Bus(**udp.bus_kwargs))
+
+
+def test_the_granted_receive_buffer_is_in_the_status_and_a_short_one_is_said_once(
+        udp_multicast_channel: Any, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    """The kernel sets at most net.core.rmem_max (212992 on a stock kernel: 0.13 s of frames at 1 kHz),
+    silently: the size asked was never read back, nothing said it. Asked for more than rmem_max here,
+    as a stock kernel gives less than the 4 MiB the daemon asks (root would not change it: SO_RCVBUF
+    is capped for root too)."""
+    rmem_max = rx.rmem_max()
+    assert rmem_max is not None
+    monkeypatch.setattr(rx, "RECEIVE_BUFFER_BYTES", rmem_max + 65536)
+    managed = udp_managed(udp_multicast_channel)
+    try:
+        with caplog.at_level("WARNING", logger="ipecd.bus"):
+            assert managed.ensure_open()
+            managed.close()
+            assert managed.ensure_open()  # said once, not at every open
+        with socket.fromfd(managed._bus.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as bus_socket:  # a dup
+            assert managed.receive_buffer_bytes == bus_socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert managed.receive_buffer_bytes == 2 * rmem_max  # Linux reports twice what it set
+        (said,) = [r.getMessage() for r in caplog.records if r.name == "ipecd.bus"]
+        assert f"of the {(rmem_max + 65536) // 1024} KiB asked, capped by net.core.rmem_max ({rmem_max})" in said
+        assert f"sysctl -w net.core.rmem_max={rmem_max + 65536}" in said
+    finally:
+        managed.close()
+    caplog.clear()
+    monkeypatch.setattr(rx, "RECEIVE_BUFFER_BYTES", min(rmem_max, 65536))  # within the cap: nothing to say
+    managed = udp_managed(udp_multicast_channel)
+    try:
+        with caplog.at_level("WARNING", logger="ipecd.bus"):
+            assert managed.ensure_open()
+        assert managed.receive_buffer_bytes == 2 * min(rmem_max, 65536)
+        assert not [r for r in caplog.records if r.name == "ipecd.bus"]
+    finally:
+        managed.close()
+    virtual = ManagedBus(config.Can(interface="virtual", channel="rx-no-socket"), config.CanIds())
+    try:
+        assert virtual.ensure_open() and virtual.receive_buffer_bytes is None
+    finally:
+        virtual.close()

@@ -183,6 +183,7 @@ def test_a_bus_that_opens_and_fails_at_once_is_reopened_with_the_backoff_growing
         assert gaps_s == pytest.approx([0.1, 0.2] + [0.4] * (len(gaps_s) - 2), abs=0.05 + 1e-9)
         assert 9 <= len(opened_s) <= 12 and bus.losses == len(opened_s)
         said = [r.getMessage() for r in caplog.records if r.name == "ipecd.bus"]
+        said = [m for m in said if "receive buffer" not in m]  # the VM's stock net.core.rmem_max: said once
         assert len(said) == 2 and said[0] == "CAN socketcan  open" and "no such device" in said[1], said
     finally:
         bus.close()
