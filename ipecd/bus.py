@@ -242,7 +242,8 @@ class ManagedBus:
         cap = rx.rmem_max()
         log.warning("CAN %s: the kernel set the socket's receive buffer to %d KiB of the %d KiB asked, capped by "
                     "net.core.rmem_max (%s): a stall of the daemon longer than that holds loses frames. "
-                    "Raise it: sysctl -w net.core.rmem_max=%d", self._cfg.channel,
+                    "Raise it: sysctl -w net.core.rmem_max=%d, or install systemd/sysctl.d/60-ipecd.conf",
+                    self._cfg.channel,
                     (self.receive_buffer_bytes or 0) // 2048, rx.RECEIVE_BUFFER_BYTES // 1024,
                     "unknown" if cap is None else cap, rx.RECEIVE_BUFFER_BYTES)
 

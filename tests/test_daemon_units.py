@@ -62,6 +62,15 @@ def test_the_modules_the_units_cannot_load_are_loaded_at_boot():
     assert {"can", "can_raw", "can_bcm"} <= {line.strip() for line in lines if not line.startswith("#")}
 
 
+def test_the_sysctl_drop_in_lets_the_receive_buffer_be_what_the_daemon_asks_for():
+    """The units grant no CAP_NET_ADMIN: the kernel caps the socket's buffer at net.core.rmem_max."""
+    from ipecd.rx import RECEIVE_BUFFER_BYTES
+
+    lines = (SYSTEMD / "sysctl.d" / "60-ipecd.conf").read_text().splitlines()
+    settings = dict(line.replace(" ", "").split("=") for line in lines if line.strip() and not line.startswith("#"))
+    assert settings == {"net.core.rmem_max": str(RECEIVE_BUFFER_BYTES)}
+
+
 def test_the_network_example_sets_bitrate_and_bus_off_restart():
     net = unit("80-can.network")
     assert net["CAN"]["BitRate"] and net["CAN"]["RestartSec"]
