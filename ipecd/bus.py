@@ -186,6 +186,7 @@ class ManagedBus:
         self.send_retries = 0
         self.send_dropped = 0
         self._undecodable_before = 0  # counted by readers of earlier opens
+        self._rx_dropped_before: int | None = None  # the same, where the kernel counted them
         self.receive_buffer_bytes: int | None = None  # the socket's, as the kernel reports it (ipecd.rx)
         self._short_buffer_said = False
 
@@ -241,7 +242,8 @@ class ManagedBus:
         self._short_buffer_said = True
         cap = rx.rmem_max()
         log.warning("CAN %s: the kernel set the socket's receive buffer to %d KiB of the %d KiB asked, capped by "
-                    "net.core.rmem_max (%s): a stall of the daemon longer than that holds loses frames. "
+                    "net.core.rmem_max (%s): a stall of the daemon longer than that holds loses frames "
+                    "(bus.rx_dropped). "
                     "Raise it: sysctl -w net.core.rmem_max=%d, or install systemd/sysctl.d/60-ipecd.conf",
                     self._cfg.channel,
                     (self.receive_buffer_bytes or 0) // 2048, rx.RECEIVE_BUFFER_BYTES // 1024,
@@ -287,6 +289,15 @@ class ManagedBus:
                 self._quiet_opens = 0
         if self.link_down:
             self._link_up()
+
+    @property
+    def rx_dropped(self) -> int | None:
+        """Frames the kernel dropped from the socket's full receive queue, over every open; None where
+        it does not count them (no socket: virtual, vendor adapters)."""
+        now = self._reader.rx_dropped if self._reader is not None else None
+        if now is None:
+            return self._rx_dropped_before
+        return now + (self._rx_dropped_before or 0)
 
     @property
     def undecodable(self) -> int:
@@ -419,6 +430,7 @@ class ManagedBus:
         self.stop_cycle()
         if self._reader is not None:
             self._undecodable_before += self._reader.undecodable
+            self._rx_dropped_before = self.rx_dropped
             self._reader.close()
             self._reader = None
         self._packed_sender = None

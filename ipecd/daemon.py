@@ -168,6 +168,8 @@ class Daemon:
         self.stale_nodes: list[str] = []
         self._ready_sent = False
         self._ready_congestion_logged = False  # the notify socket's full queue is said once
+        self._rx_dropped_seen = 0  # bus.rx_dropped at the last status
+        self._rx_drop_seconds = 0  # statuses that found it higher
         self._last_watchdog = 0.0
         self._next_status = 0.0
         self._next_save = 0.0
@@ -500,7 +502,7 @@ class Daemon:
                     "open": self.bus.is_open, "link_down": self.bus.link_down, "last_error": self.bus.last_error,
                     "opens": self.bus.opens, "losses": self.bus.losses, "send_retries": self.bus.send_retries,
                     "send_dropped": self.bus.send_dropped, "undecodable": self.bus.undecodable,
-                    "receive_buffer_bytes": self.bus.receive_buffer_bytes},
+                    "receive_buffer_bytes": self.bus.receive_buffer_bytes, "rx_dropped": self.bus.rx_dropped},
             "rejected_deltas": health.rejected_deltas(counters["estimator"]),
             "corrections": counters.pop("corrections"),
             "latency_ms": self.latency.as_dict(),
@@ -530,6 +532,7 @@ class Daemon:
         self._update_fps(now)
         self._watch_reach(now)
         self._judge_age()
+        self._watch_drops()
         message = self.status(now)
         self._last_state = message["state"]
         self._next_status = now + STATUS_INTERVAL_S
@@ -549,6 +552,19 @@ class Daemon:
         elif was and not self.age.behind:
             log.info("caught up with the bus: %s", "no pose put in the last second" if self.age.median_s is None
                      else f"poses leave {1e3 * self.age.median_s:.1f} ms (median) after their frames")
+
+    def _watch_drops(self) -> None:
+        """Frames the kernel dropped from the socket's full receive queue (`bus.rx_dropped`), looked at
+        once a second: logged at the 1st, 2nd, 4th, 8th, ... second that finds more."""
+        dropped = self.bus.rx_dropped
+        if dropped is None or dropped <= self._rx_dropped_seen:
+            return
+        self._rx_drop_seconds += 1
+        if self._rx_drop_seconds & (self._rx_drop_seconds - 1) == 0:
+            log.warning("the kernel dropped %d frames: the bus socket's receive queue (%s bytes) was full, the "
+                        "daemon stalled longer than it holds (%d in all; logged at the 1st, 2nd, 4th, ... second "
+                        "with drops)", dropped - self._rx_dropped_seen, self.bus.receive_buffer_bytes, dropped)
+        self._rx_dropped_seen = dropped
 
     def _zenoh_failures(self) -> dict[str, int]:
         failures = getattr(self._link, "failures", None)  # the link is opened once and kept to the end

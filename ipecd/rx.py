@@ -18,6 +18,11 @@ the same frames):
   counted in `undecodable` and skipped, where python-can would raise out of `recv`.
 Other interfaces (virtual, vendor adapters) have no socket to read: `reader_for` returns a reader
 that calls `bus.recv()`, and the frames are `can.Message`s.
+
+Frames the kernel could not queue, the socket's receive buffer full while the daemon was not
+scheduled, are lost before this module sees them: SO_RXQ_OVFL has the kernel put its count of them
+(cumulative, the socket's sk_drops) in a control message of each frame queued after the first drop,
+and `rx_dropped` is the count the last frame of a read carried: read once per read, not per frame.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; not exported by the socket module
+SO_RXQ_OVFL = 40  # the same: the count of frames dropped from the receive queue, with each frame
 CANFD_MTU = 72
 CAN_EFF_FLAG = 0x80000000
 CAN_RTR_FLAG = 0x40000000
@@ -45,7 +51,8 @@ CAN_EFF_MASK = 0x1FFFFFFF
 CAN_SFF_MASK = 0x7FF
 _CAN_HEAD = struct.Struct("=IB")  # can_id, len (can_dlc)
 _TIMESPEC = struct.Struct("@ll")
-_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+_DROPS = struct.Struct("@I")
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_DROPS.size)
 DATAGRAM_MAX = 2048  # a msgpack'd CAN FD frame is ~250 bytes
 RECEIVE_BUFFER_BYTES = 4 << 20  # ~4000 frames: rides out a stall of a loaded machine at 1 kHz
 
@@ -73,6 +80,13 @@ def _stamp(ancillary: list[tuple[int, int, bytes]]) -> float | None:
     return None
 
 
+def _drops(ancillary: list[tuple[int, int, bytes]]) -> int | None:
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL:
+            return int(_DROPS.unpack_from(payload)[0])
+    return None
+
+
 def parse_can_frame(raw: bytes, stamp: float) -> Frame:
     """A `struct can_frame` or `struct canfd_frame` as SocketCAN delivers it."""
     can_id, length = _CAN_HEAD.unpack_from(raw)
@@ -85,13 +99,20 @@ class SocketReader:
     """Reads a socket-based python-can bus through a duplicate of its descriptor, whose receive
     buffer it enlarges (RECEIVE_BUFFER_BYTES, capped by net.core.rmem_max): frames that arrive while
     the daemon is not scheduled wait in the kernel instead of being dropped. `receive_buffer_bytes`
-    is what the kernel granted (None if it would not say)."""
+    is what the kernel granted (None if it would not say); `rx_dropped` the frames it dropped all the
+    same (None if it will not count them)."""
 
     def __init__(self, bus: can.BusABC, kind: str) -> None:
         self._sock = _dup_socket(bus.fileno())
         self._fd = self._sock.fileno()
         self.receive_buffer_bytes = _enlarge(self._sock, RECEIVE_BUFFER_BYTES)
         self.receive_buffer_short = short_receive_buffer(self.receive_buffer_bytes, RECEIVE_BUFFER_BYTES)
+        self.rx_dropped: int | None = None
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            self.rx_dropped = 0
+        except OSError as exc:  # not Linux, or a socket that does not count
+            log.debug("the kernel will not count the frames it drops: %s", exc)
         self._kind = kind
         self._size = CANFD_MTU if kind == "socketcan" else DATAGRAM_MAX
         self.undecodable = 0
@@ -108,6 +129,7 @@ class SocketReader:
         _raise_pending(self)
         recvmsg, size, flags = self._sock.recvmsg, self._size, socket.MSG_DONTWAIT
         out: list[Any] = []
+        ancillary: list[tuple[int, int, bytes]] = []
         while len(out) < limit:
             try:
                 raw, ancillary, _, _ = recvmsg(size, _ANCILLARY, flags)
@@ -127,6 +149,8 @@ class SocketReader:
             frame = self._frame(raw, ancillary)
             if frame is not None:
                 out.append(frame)
+        if len(ancillary) > 1:  # the last frame's: a drop count may have come with it (cumulative)
+            self.rx_dropped = _drops(ancillary) or self.rx_dropped
         return out
 
     def _frame(self, raw: bytes, ancillary: list[tuple[int, int, bytes]]) -> Frame | None:
@@ -157,6 +181,7 @@ class PythonCanReader:
     undecodable = 0
     receive_buffer_bytes: int | None = None  # python-can's business, unknown here
     receive_buffer_short = False
+    rx_dropped: int | None = None
 
     def __init__(self, bus: can.BusABC) -> None:
         self._recv = bus.recv

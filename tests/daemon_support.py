@@ -91,6 +91,32 @@ def host_interface(up: bool) -> str | None:
     return None
 
 
+def read_after_a_burst(managed: Any, send: Any, burst: list[can.Message], marker: can.Message,
+                       timeout_s: float = 2.0) -> tuple[int, int]:
+    """Send `burst` while nobody reads `managed` (an ipecd.bus.ManagedBus), then read everything,
+    sending `marker` frames until one is read back after every frame of the burst was queued or
+    dropped: the kernel's drop count comes with the next frame queued after the drops. (sent, received)."""
+    dropped_before = managed.rx_dropped or 0
+    for msg in burst:
+        send(msg)
+    sent = received = 0
+    for _ in range(20):  # what is queued, then a marker read back; again if the count does not add up yet
+        got = managed.recv_batch(0.0, 1000)
+        while got:  # room for the marker
+            received += len(got)
+            got = managed.recv_batch(0.0, 1000)
+        send(marker)
+        sent += 1
+        got = managed.recv_batch(timeout_s, 1000)
+        while got and got[-1].arbitration_id != marker.arbitration_id:
+            received += len(got)
+            got = managed.recv_batch(timeout_s, 1000)
+        received += len(got)
+        if received + (managed.rx_dropped or 0) - dropped_before == len(burst) + sent:
+            break
+    return len(burst) + sent, received
+
+
 def wait_until(predicate, timeout_s: float = 10.0) -> bool:
     """True as soon as `predicate()` is, False if it is not within `timeout_s`."""
     deadline = time.monotonic() + timeout_s

@@ -15,7 +15,16 @@ import time
 import can
 import pytest
 import yaml
-from daemon_support import M_PER_TICK, TICKS_PER_SAMPLE, Nodes, Subscriber, host_interface, wait_until, zenoh_keys
+from daemon_support import (
+    M_PER_TICK,
+    TICKS_PER_SAMPLE,
+    Nodes,
+    Subscriber,
+    host_interface,
+    read_after_a_burst,
+    wait_until,
+    zenoh_keys,
+)
 
 from ipecd import config, state_file, zenoh_io
 from ipecd import daemon as daemon_module
@@ -721,6 +730,34 @@ def test_a_sync_due_exactly_now_is_sent_and_float_rounding_counts_no_negative_mi
         assert (d.sync_sent, d.sync_missed_slots, d._sync_k) == (1, 0, k + 1)
     finally:
         d.bus.close()
+
+
+def test_frames_the_kernel_dropped_are_in_the_status_and_said_at_the_1st_2nd_4th_second_with_drops(
+        zenoh_endpoint, udp_multicast_channel, caplog):
+    """Frames lost to a full receive queue were counted nowhere. Real sockets (udp_multicast): the
+    daemon's receive buffer made as small as the kernel allows, then a burst before each of four
+    statuses, read for the daemon as its loop would."""
+    udp = udp_multicast_channel
+    cfg = make_cfg("unused", zenoh_endpoint, can={"interface": "udp_multicast", "channel": udp.channel},
+                   sync={"produce": False})
+    d = Daemon(cfg, bus=ManagedBus(cfg.can, cfg.can.ids, opener=lambda c, i: can.Bus(**udp.bus_kwargs)))
+    tx = can.Bus(**udp.bus_kwargs)
+    burst = [can.Message(arbitration_id=0x181, data=bytes([k]), is_extended_id=False) for k in range(64)]
+    try:
+        assert d.bus.ensure_open() and d.status()["bus"]["rx_dropped"] == 0
+        with socket.fromfd(d.bus._bus.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as bus_socket:  # a dup
+            bus_socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
+        with caplog.at_level("WARNING", logger="ipecd.daemon"):
+            for _ in range(4):
+                read_after_a_burst(d.bus, tx.send, burst, d._sync_frames[0])
+                d._publish_status(time.monotonic())
+        said = [r.getMessage() for r in caplog.records if "the kernel dropped" in r.getMessage()]
+        assert len(said) == 3, said  # at the 1st, 2nd and 4th second with drops
+        assert said[-1].endswith(f"({d.bus.rx_dropped} in all; logged at the 1st, 2nd, 4th, ... second with drops)")
+        assert d.status()["bus"]["rx_dropped"] == d.bus.rx_dropped > 3 * len(burst) // 2
+    finally:
+        d.bus.close()
+        tx.shutdown()
 
 
 def test_a_status_due_between_two_housekeepings_is_waited_for_not_spun_on(zenoh_endpoint):

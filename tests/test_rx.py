@@ -18,6 +18,7 @@ import msgpack
 import pytest
 from can.interfaces.socketcan.socketcan import build_can_frame
 from can.interfaces.udp_multicast.utils import pack_message
+from daemon_support import read_after_a_burst
 
 from ipecd import config, rx
 from ipecd.bus import ManagedBus
@@ -245,6 +246,27 @@ def test_the_granted_receive_buffer_is_in_the_status_and_a_short_one_is_said_onc
         managed.close()
     virtual = ManagedBus(config.Can(interface="virtual", channel="rx-no-socket"), config.CanIds())
     try:
-        assert virtual.ensure_open() and virtual.receive_buffer_bytes is None
+        assert virtual.ensure_open() and virtual.receive_buffer_bytes is None and virtual.rx_dropped is None
     finally:
         virtual.close()
+
+
+def test_frames_the_kernel_drops_from_a_full_receive_queue_are_counted(udp_multicast_channel: Any) -> None:
+    """SO_RXQ_OVFL: the kernel's count of datagrams it could not queue comes with the next one queued.
+    Real sockets: the receive buffer made as small as the kernel allows, a burst while nobody reads
+    (fewer than net.core.netdev_max_backlog, so that none is lost before the socket). A vcan test does
+    the same on SocketCAN (tests/test_vcan_bus_faults.py). They were counted nowhere."""
+    managed = udp_managed(udp_multicast_channel)
+    (tx,) = open_udp(udp_multicast_channel, 1)
+    try:
+        assert managed.ensure_open() and managed.rx_dropped == 0
+        with socket.fromfd(managed._bus.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as bus_socket:  # a dup
+            bus_socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
+        burst = [can.Message(arbitration_id=0x181, data=bytes([k]), is_extended_id=False) for k in range(64)]
+        sent, received = read_after_a_burst(managed, tx.send, burst, FRAMES[1])
+        assert managed.rx_dropped > 0 and received + managed.rx_dropped == sent, (received, managed.rx_dropped)
+        managed.close()  # closed: its count is kept, for the next open to add to
+        assert managed.rx_dropped == sent - received
+    finally:
+        managed.close()
+        tx.shutdown()

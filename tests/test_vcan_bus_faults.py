@@ -13,6 +13,7 @@ import itertools
 
 import can
 import pytest
+from daemon_support import read_after_a_burst
 
 from ipecd.bus import ManagedBus, open_bus
 from ipecd.config import Can, CanIds
@@ -185,5 +186,23 @@ def test_a_bus_that_opens_and_fails_at_once_is_reopened_with_the_backoff_growing
         said = [r.getMessage() for r in caplog.records if r.name == "ipecd.bus"]
         said = [m for m in said if "receive buffer" not in m]  # the VM's stock net.core.rmem_max: said once
         assert len(said) == 2 and said[0] == "CAN socketcan  open" and "no such device" in said[1], said
+    finally:
+        bus.close()
+
+
+def test_frames_the_kernel_drops_from_a_full_receive_queue_are_counted(scratch_vcan) -> None:
+    """A flood while the daemon's socket is not read: CAN_RAW drops what its receive buffer (as large
+    as net.core.rmem_max lets it be) cannot hold, and with SO_RXQ_OVFL says how many with the next
+    frame it queues (bus.rx_dropped). Before, such frames were counted nowhere."""
+    bus = ManagedBus(Can(channel=scratch_vcan.name), CanIds())
+    try:
+        assert bus.ensure_open() and bus.rx_dropped == 0 and bus.receive_buffer_bytes
+        with can.Bus(interface="socketcan", channel=scratch_vcan.name) as tx:
+            burst = [frame(k % 256) for k in range(5000)]  # far more than ~0.4 MiB holds
+            sent, received = read_after_a_burst(bus, functools.partial(tx.send, timeout=1.0), burst,
+                                                codec().encode_sync(7))
+        assert bus.rx_dropped > 0 and received > 0 and received + bus.rx_dropped == sent, (sent, received,
+                                                                                            bus.rx_dropped)
+        assert bus.working and bus.losses == 0  # a full queue is no bus fault
     finally:
         bus.close()
