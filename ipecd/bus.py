@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ipecd import rx
-from ipecd.config import Can, CanIds
+from ipecd.config import FIRST_RETRY_S, Can, CanIds
 from ipecd.errors import BusError, ConfigError
 from ipecd.rx import PythonCanReader, SocketReader, reader_for
 
@@ -39,7 +39,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FIRST_RETRY_S = 0.1
 LINK_CHECK_S = 0.1  # while the link is down, its interface's flags are read this often (check_link)
 RETRY_SLEEP_S = 0.0002
 _MEANING = {
@@ -171,7 +170,7 @@ class ManagedBus:
         self._retune_failed = False  # said once, until a retune works again
         self._cycle_error: str | None = None  # why the last start_cycle failed, while it is last_error
         self._send_error: str | None = None  # why the last send was dropped, until one succeeds
-        self._send_failures = 0  # sends dropped on a bus that was kept (logged at 1, 2, 4, ...)
+        self._send_failures = 0  # sends dropped in a row on a bus that was kept (logged at 1, 2, 4, ...)
         self._next_attempt = clock()
         self._backoff_s = FIRST_RETRY_S  # the next wait before an open: reset only by a bus that worked
         self._said: str | None = None  # the last open or bus error logged, not logged again until the bus works
@@ -340,20 +339,22 @@ class ManagedBus:
 
     def _send_failed(self, exc: Exception, code: int | None) -> None:
         """A frame dropped on a bus that is kept: `last_error` says why while sends fail, and the log at
-        the 1st, 2nd, 4th, 8th, ... such drop (a bus that refuses every SYNC would log each one)."""
+        the 1st, 2nd, 4th, 8th, ... drop in a row (a bus that refuses every SYNC would log each one);
+        a send that goes ends the row, so the next failure is said at once, days later too."""
         self._send_failures += 1
         detail = str(exc) if isinstance(exc, self._can_error) else repr(exc)
         error = BusIOError(f"CAN {self._cfg.channel}: send failed: {detail}", code)
         self.last_error = self._send_error = str(error)
         if self._send_failures & (self._send_failures - 1) == 0:
-            log.warning("%s; frame dropped (%d sends failed so far)", error, self._send_failures,
+            log.warning("%s; frame dropped (%d in a row)", error, self._send_failures,
                         exc_info=None if isinstance(exc, self._can_error) else exc)
 
     def _send_works(self) -> None:
-        """A send succeeded: the send failure in `last_error` is over."""
+        """A send succeeded: the send failure in `last_error` is over, and so is the row of drops."""
         if self.last_error == self._send_error:
             self.last_error = None
         self._send_error = None
+        self._send_failures = 0
 
     @property
     def cycling(self) -> bool:

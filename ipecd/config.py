@@ -35,8 +35,7 @@ def key(default: Any, doc: str, *, unit: str = "", gt: float | None = None, ge: 
     return field(default=default, metadata=meta)
 
 
-# ipecd.bus.FIRST_RETRY_S, the first wait before reopening a lost bus: can.reopen_max_s below it would
-# not be the longest wait. Not imported: ipecd.bus imports this module (a test keeps the two equal).
+# the first wait before ipecd.bus reopens a lost bus: can.reopen_max_s below it would not be the longest wait
 FIRST_RETRY_S = 0.1
 
 
@@ -161,26 +160,20 @@ def _expected(tp: Any) -> str:
     return _TYPE_NAMES.get(tp, getattr(tp, "__name__", str(tp)))
 
 
-_SCIENTIFIC = re.compile(r"([-+]?)(\d*)(?:\.(\d*))?[eE]([-+]?)(\d+)")
-
-
 def _number_hint(value: str, tp: Any) -> str:
     """How to write a number that YAML read as text. YAML 1.1 (PyYAML) takes an exponent only after a
-    '.' and with a sign: 5e-2 is the string '5e-2', refused with no word of why."""
+    '.' and with a sign: 5e-2 is the string '5e-2', refused with no word of why. The way to write it
+    is the one PyYAML itself writes, which it reads back as a number."""
     try:
         number = float(value)
     except ValueError:
         return ""
     if not math.isfinite(number) or tp is int and not number.is_integer():
         return ""
-    plain = str(int(number)) if tp is int else repr(number).removesuffix(".0")
-    plain = "" if "e" in plain else plain  # 1e-07 is text again
-    m = _SCIENTIFIC.fullmatch(value)
-    if m is None:
-        return f" (it is text: write {plain}, without quotes)" if plain else ""
-    sign, whole, fraction, exp_sign, exp = m.groups()
-    as_yaml = "" if tp is int else f"{sign}{whole or '0'}.{fraction or '0'}e{exp_sign or '+'}{exp}"
-    return f" (YAML reads {value} as text: write {' or '.join(w for w in (as_yaml, plain) if w)})"
+    written = yaml.safe_dump(int(number) if tp is int else number).split("\n")[0]
+    if isinstance(yaml.safe_load(value), str):  # the digits themselves read as text
+        return f" (YAML reads {value} as text: write {written})"
+    return f" (it is text: write {written}, without quotes)"
 
 
 def _coerce(path: str, value: Any, tp: Any) -> Any:

@@ -43,6 +43,7 @@ Behaviour the operator sees (README reliability section):
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import logging
 import queue
 import signal
@@ -75,6 +76,7 @@ ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, th
 # up, so that no request is applied after its querier was told it timed out. Each request waits in a
 # thread of its own (zenoh_io), from when it arrived, however many arrive within one stall of the loop
 SET_POSE_WAIT_S = 1.0
+RX_DROPS_QUIET_S = 60  # a minute without receive-queue drops ends an episode of them (logged anew)
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
@@ -169,7 +171,8 @@ class Daemon:
         self._ready_sent = False
         self._ready_congestion_logged = False  # the notify socket's full queue is said once
         self._rx_dropped_seen = 0  # bus.rx_dropped at the last status
-        self._rx_drop_seconds = 0  # statuses that found it higher
+        self._rx_drop_seconds = 0  # statuses that found it higher, in this episode of drops
+        self._rx_quiet_seconds = 0  # statuses since the last that did
         self._last_watchdog = 0.0
         self._next_status = 0.0
         self._next_save = 0.0
@@ -210,11 +213,18 @@ class Daemon:
         """Ask the loop to reload its configuration (what SIGHUP does)."""
         self._reload_requested = True
 
-    def set_pose(self, request: Mapping[str, float]) -> str:
-        """The `<p>/set_pose` handler, called on a Zenoh thread: the loop applies it and answers."""
+    def set_pose(self, request: Mapping[str, float]) -> Callable[[], str]:
+        """The `<p>/set_pose` handler, called in Zenoh's callback, in the order the requests came: the
+        request is queued for the loop now, and what is returned waits for the loop's answer (zenoh_io
+        runs it in a thread of its own)."""
         reply: queue.Queue[str | Exception] = queue.Queue(maxsize=1)
-        claim = threading.Lock()  # taken by the loop to apply it, or by this thread to give up: never both
+        claim = threading.Lock()  # taken by the loop to apply it, or by the waiting thread to give up: never both
         self._requests.append((Pose2D(request["x"], request["y"], request["theta"]), reply, claim))
+        return functools.partial(self._await_set_pose, reply, claim)
+
+    @staticmethod
+    def _await_set_pose(reply: queue.Queue[str | Exception], claim: threading.Lock) -> str:
+        """The loop's answer to one set_pose, or a ValueError after SET_POSE_WAIT_S: not applied, ever."""
         try:
             answer = reply.get(timeout=SET_POSE_WAIT_S)
         except queue.Empty:
@@ -555,10 +565,15 @@ class Daemon:
 
     def _watch_drops(self) -> None:
         """Frames the kernel dropped from the socket's full receive queue (`bus.rx_dropped`), looked at
-        once a second: logged at the 1st, 2nd, 4th, 8th, ... second that finds more."""
+        once a second: logged at the 1st, 2nd, 4th, 8th, ... second that finds more, counted again from
+        the 1st after RX_DROPS_QUIET_S without (a new episode days later is said at once)."""
         dropped = self.bus.rx_dropped
         if dropped is None or dropped <= self._rx_dropped_seen:
+            self._rx_quiet_seconds += 1
+            if self._rx_quiet_seconds >= RX_DROPS_QUIET_S:  # that episode is over: the next is said at once
+                self._rx_drop_seconds = 0
             return
+        self._rx_quiet_seconds = 0
         self._rx_drop_seconds += 1
         if self._rx_drop_seconds & (self._rx_drop_seconds - 1) == 0:
             log.warning("the kernel dropped %d frames: the bus socket's receive queue (%s bytes) was full, the "

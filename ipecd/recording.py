@@ -50,8 +50,10 @@ class SqliteLog(can.SqliteWriter):
         super().on_message_received(msg)
 
     def stop(self) -> None:
-        """The thread writes the batch it has taken before it ends, so an empty queue is a complete file."""
-        while not self.buffer.empty() and self._writer_thread.is_alive():
+        """The thread writes the batch it has taken before it ends, so an empty queue is a complete file.
+        (`buffer` and `_writer_thread` are python-can's own, as in 4.4 to 4.6: without them, a plain stop.)"""
+        buffer, thread = getattr(self, "buffer", None), getattr(self, "_writer_thread", None)
+        while buffer is not None and thread is not None and not buffer.empty() and thread.is_alive():
             time.sleep(DRAIN_POLL_S)
         super().stop()
         if self.error is not None:

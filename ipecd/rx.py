@@ -129,7 +129,7 @@ class SocketReader:
         _raise_pending(self)
         recvmsg, size, flags = self._sock.recvmsg, self._size, socket.MSG_DONTWAIT
         out: list[Any] = []
-        ancillary: list[tuple[int, int, bytes]] = []
+        ancillary: Any = ()
         while len(out) < limit:
             try:
                 raw, ancillary, _, _ = recvmsg(size, _ANCILLARY, flags)
@@ -149,8 +149,8 @@ class SocketReader:
             frame = self._frame(raw, ancillary)
             if frame is not None:
                 out.append(frame)
-        if len(ancillary) > 1:  # the last frame's: a drop count may have come with it (cumulative)
-            self.rx_dropped = _drops(ancillary) or self.rx_dropped
+        if len(ancillary) > 1 or ancillary and ancillary[0][1] == SO_RXQ_OVFL:  # the last frame's: a drop count
+            self.rx_dropped = _drops(ancillary) or self.rx_dropped  # (cumulative) came with it, beside its stamp
         return out
 
     def _frame(self, raw: bytes, ancillary: list[tuple[int, int, bytes]]) -> Frame | None:

@@ -205,6 +205,7 @@ class DaemonLink:
         self._queryables: list[Any] = []
         self._token = _declare(f"{prefix}/alive", lambda: session.liveliness().declare_token(f"{prefix}/alive"))
         self.queries_failed = 0
+        self._failures_lock = threading.Lock()
 
     @property
     def poses_sent(self) -> int:
@@ -237,68 +238,83 @@ class DaemonLink:
     def put_status(self, payload: str) -> None:
         self._status.put(payload)
 
-    def _serve(self, name: str, answer: Callable[[zenoh.Query], str], *, in_own_thread: bool = False) -> None:
-        """Answer `<p>/<name>` with `answer(query)`; its ValueError or IpecdError is an error reply.
+    def _serve(self, name: str, take: Callable[[zenoh.Query], Callable[[], str]], *,
+               wait_in_own_thread: bool = False) -> None:
+        """Answer `<p>/<name>`: `take(query)` runs in Zenoh's callback and must not block; what it returns
+        gives the answer text. A ValueError or IpecdError from either is an error reply.
 
-        Zenoh runs one callback at a time per queryable. An answer that waits (set_pose waits for the
-        daemon's loop) is therefore worked out in a thread of its own, `in_own_thread`, so that each
-        request's wait starts when it arrives, not when the one before it has been answered. At most
-        MAX_WAITING_QUERIES wait at once; a request beyond them is refused at once."""
+        Zenoh runs one callback at a time per queryable, in the order the queries came. An answer that
+        waits (set_pose waits for the daemon's loop) is therefore given by a thread of its own,
+        `wait_in_own_thread`: each request's wait starts when it arrives, not when the one before it has
+        been answered, and `take` still sees the requests in their order. At most MAX_WAITING_QUERIES
+        wait at once; a request beyond them is refused at once, before `take`."""
         key = f"{self.prefix}/{name}"
         waiting = threading.BoundedSemaphore(MAX_WAITING_QUERIES)
 
-        def respond(query: zenoh.Query, answer: Callable[[zenoh.Query], str]) -> None:
+        def respond(query: zenoh.Query, answer: Callable[[], str]) -> None:
             try:
                 try:
-                    _reply_json(query, key, answer(query))
+                    _reply_json(query, key, answer())
                 except (ValueError, IpecdError) as exc:
                     query.reply_err(str(exc))
             except zenoh.ZError:
-                self.queries_failed += 1  # the querier went away before the answer
+                with self._failures_lock:  # answers are given from several threads
+                    self.queries_failed += 1  # the querier went away before the answer
             finally:
                 query.drop()  # finalized now, not when Python collects it: the querier stops waiting
 
-        def respond_in_own_thread(query: zenoh.Query) -> None:
+        def respond_and_release(query: zenoh.Query, answer: Callable[[], str]) -> None:
             try:
                 respond(query, answer)
             finally:
                 waiting.release()
 
-        def busy(_query: zenoh.Query) -> str:
-            raise ValueError(f"{MAX_WAITING_QUERIES} {name} requests are waiting already; this one is not taken")
+        def refuse(exc: Exception) -> Callable[[], str]:
+            def answer() -> str:
+                raise exc
+            return answer
 
         def on_query(query: zenoh.Query) -> None:
-            if not in_own_thread:
+            if wait_in_own_thread and not waiting.acquire(blocking=False):
+                respond(query, refuse(ValueError(f"{MAX_WAITING_QUERIES} {name} requests are waiting already; "
+                                                 "this one is not taken")))
+                return
+            try:
+                answer = take(query)
+            except (ValueError, IpecdError) as exc:
+                answer = refuse(exc)
+            if not wait_in_own_thread:
                 respond(query, answer)
-            elif waiting.acquire(blocking=False):
-                threading.Thread(target=respond_in_own_thread, args=(query,), name=f"ipecd-{name}",
+                return
+            try:
+                threading.Thread(target=respond_and_release, args=(query, answer), name=f"ipecd-{name}",
                                  daemon=True).start()
-            else:
-                respond(query, busy)
+            except RuntimeError:  # no thread to be had: wait here, as a callback, rather than not answer
+                respond_and_release(query, answer)
 
         self._queryables.append(_declare(key, lambda: self._session.declare_queryable(key, on_query)))
 
     def serve_state(self, latest: Callable[[], str | None]) -> None:
         """`<p>/state` answers with `latest()`, the newest pose message, or an error before the first."""
 
-        def answer(_query: zenoh.Query) -> str:
+        def take(_query: zenoh.Query) -> Callable[[], str]:
             payload = latest()
             if payload is None:
                 raise ValueError("no pose yet: the daemon has not estimated a sample")
-            return payload
+            return lambda: payload
 
-        self._serve("state", answer)
+        self._serve("state", take)
 
-    def serve_set_pose(self, handler: Callable[[dict[str, float]], str]) -> None:
-        """`<p>/set_pose` takes {"x", "y", "theta"} (m, m, rad); `handler` answers with the new pose
-        message or raises ValueError, which the querier receives as an error reply. `handler` may wait:
-        it runs in a thread of its own per request."""
+    def serve_set_pose(self, submit: Callable[[dict[str, float]], Callable[[], str]]) -> None:
+        """`<p>/set_pose` takes {"x", "y", "theta"} (m, m, rad). `submit(request)` is called in the order
+        the requests came and must not block; it returns the wait for the answer (the new pose message,
+        or a ValueError the querier receives as an error reply), which runs in a thread of its own."""
 
-        def answer(query: zenoh.Query) -> str:
+        def take(query: zenoh.Query) -> Callable[[], str]:
             payload = query.payload
-            return handler(parse_pose_request(payload.to_bytes() if payload is not None else None))
+            return submit(parse_pose_request(payload.to_bytes() if payload is not None else None))
 
-        self._serve("set_pose", answer, in_own_thread=True)
+        self._serve("set_pose", take, wait_in_own_thread=True)
 
     def close(self) -> None:
         """Undeclare publishers and queryables first, the liveliness token last: when subscribers see

@@ -59,14 +59,24 @@ def _unavailable(problem: str) -> None:
     pytest.skip(problem + hint)
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
-    outcome = yield
-    report = outcome.get_result()  # type: ignore[attr-defined]
+def _no_skip(report: pytest.TestReport | pytest.CollectReport, what: str) -> None:
+    """Under IPECD_REQUIRE_ALL=1 a skip (of a test, or of a whole file at its collection) fails."""
     if report.skipped and os.environ.get("IPECD_REQUIRE_ALL", "") == "1" and not hasattr(report, "wasxfail"):
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
         report.outcome = "failed"
-        report.longrepr = f"IPECD_REQUIRE_ALL=1 (CI installs everything) but the test skipped: {reason}"
+        report.longrepr = f"IPECD_REQUIRE_ALL=1 (CI installs everything) but {what} skipped: {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    outcome = yield
+    _no_skip(outcome.get_result(), "the test")  # type: ignore[attr-defined]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector) -> Iterator[None]:
+    outcome = yield
+    _no_skip(outcome.get_result(), "the file")  # type: ignore[attr-defined]
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:

@@ -95,8 +95,12 @@ def read_after_a_burst(managed: Any, send: Any, burst: list[can.Message], marker
                        timeout_s: float = 2.0) -> tuple[int, int]:
     """Send `burst` while nobody reads `managed` (an ipecd.bus.ManagedBus), then read everything,
     sending `marker` frames until one is read back after every frame of the burst was queued or
-    dropped: the kernel's drop count comes with the next frame queued after the drops. (sent, received)."""
+    dropped: the kernel's drop count comes with the next frame queued after the drops. (sent, received):
+    `sent` counts what reached the socket. A burst can also overflow the kernel's input backlog
+    (net.core.netdev_max_backlog, on a loaded machine whose softirqs wait), which drops before any
+    socket sees the frame; /proc/net/softnet_stat counts those, and they are left out."""
     dropped_before = managed.rx_dropped or 0
+    backlog_before = backlog_drops()
     for msg in burst:
         send(msg)
     sent = received = 0
@@ -112,9 +116,17 @@ def read_after_a_burst(managed: Any, send: Any, burst: list[can.Message], marker
             received += len(got)
             got = managed.recv_batch(timeout_s, 1000)
         received += len(got)
-        if received + (managed.rx_dropped or 0) - dropped_before == len(burst) + sent:
+        reached = len(burst) + sent - (backlog_drops() - backlog_before)
+        if received + (managed.rx_dropped or 0) - dropped_before == reached:
             break
-    return len(burst) + sent, received
+    return reached, received
+
+
+def backlog_drops() -> int:
+    """Frames the kernel's per-CPU input backlogs dropped so far (the second column of
+    /proc/net/softnet_stat, hex, one line per CPU)."""
+    lines = Path("/proc/net/softnet_stat").read_text().splitlines()
+    return sum(int(line.split()[1], 16) for line in lines)
 
 
 def wait_until(predicate, timeout_s: float = 10.0) -> bool:

@@ -118,11 +118,13 @@ def test_channels_the_interface_can_open_are_kept(can):
 
 @pytest.mark.parametrize("text, said, written", [
     ("sync: {answer_window_s: 5e-2}", "sync.answer_window_s: '5e-2' is not a number (YAML reads 5e-2 as text: "
-                                      "write 5.0e-2 or 0.05)", ("5.0e-2", "0.05")),
-    ("sync: {rate_hz: 1E3}", "(YAML reads 1E3 as text: write 1.0e+3 or 1000)", ("1.0e+3", "1000")),
+                                      "write 0.05)", ("0.05",)),
+    ("sync: {answer_window_s: 1e-7}", "(YAML reads 1e-7 as text: write 1.0e-07)", ("1.0e-07",)),
+    ("sync: {rate_hz: 1E3}", "(YAML reads 1E3 as text: write 1000.0)", ("1000.0",)),
     ("robot: {ticks_per_rev: 8e3}", "robot.ticks_per_rev: '8e3' is not an integer (YAML reads 8e3 as text: "
                                     "write 8000)", ("8000",)),
-    ("sync: {rate_hz: '100'}", "sync.rate_hz: '100' is not a number (it is text: write 100, without quotes)", ("100",)),
+    ("sync: {rate_hz: '100'}", "sync.rate_hz: '100' is not a number (it is text: write 100.0, without quotes)",
+     ("100.0",)),
 ])
 def test_a_number_yaml_reads_as_text_is_refused_saying_how_to_write_it(tmp_path, text, said, written):
     """YAML 1.1 takes an exponent only after a '.' and with a sign: `5e-2` is the string '5e-2', and
@@ -150,7 +152,6 @@ def test_reopen_max_s_is_at_least_the_first_retry(tmp_path):
         config.load(f)
     f.write_text(f"can: {{reopen_max_s: {bus.FIRST_RETRY_S}}}\n")
     assert config.load(f).can.reopen_max_s == bus.FIRST_RETRY_S
-    assert config.FIRST_RETRY_S == bus.FIRST_RETRY_S  # config cannot import it: bus imports config
 
 
 def test_unreadable_and_invalid_yaml(tmp_path):

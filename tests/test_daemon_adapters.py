@@ -379,10 +379,14 @@ def test_send_failures_without_an_errno_are_logged_at_1_2_4_8_and_in_last_error_
     assert dropped == [False] * 100 and bus.send_dropped == 100 and bus.is_open and bus.losses == 0
     said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert len(said) == 7, said  # the 1st, 2nd, 4th, ..., 64th
-    assert said[-1] == "CAN unused: send failed: Transmit buffer full; frame dropped (64 sends failed so far)"
+    assert said[-1] == "CAN unused: send failed: Transmit buffer full; frame dropped (64 in a row)"
     assert bus.last_error == "CAN unused: send failed: Transmit buffer full"
     fake.refusal = None
     assert bus.send(can.Message(arbitration_id=0x80), budget_s=0.0) and bus.last_error is None
+    fake.refusal = can.CanOperationError("Transmit buffer full")  # a new row, said at once (not at the 128th)
+    with caplog.at_level(logging.INFO, logger="ipecd.bus"):
+        assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.0)
+    assert caplog.records[-1].getMessage().endswith("frame dropped (1 in a row)")
 
 
 def test_a_send_that_fails_with_an_error_python_can_does_not_raise_is_dropped_at_once_with_its_traceback(caplog):

@@ -111,7 +111,7 @@ def test_a_set_pose_that_timed_out_is_not_applied_later(zenoh_endpoint):
     apply it then (it did, so an operator who gave up or sent another got the pose he was told was not set)."""
     d = Daemon(make_cfg("loop-late-pose", zenoh_endpoint))  # no loop runs: nothing takes the request in time
     with pytest.raises(ValueError, match="did not apply set_pose within 1 s; it will not be applied"):
-        d.set_pose({"x": 5.0, "y": 0.0, "theta": 0.0})
+        d.set_pose({"x": 5.0, "y": 0.0, "theta": 0.0})()  # queued; waiting for the loop's answer
     d._serve_requests()
     assert d.latest_json is None and not d._requests
 
@@ -755,6 +755,13 @@ def test_frames_the_kernel_dropped_are_in_the_status_and_said_at_the_1st_2nd_4th
         assert len(said) == 3, said  # at the 1st, 2nd and 4th second with drops
         assert said[-1].endswith(f"({d.bus.rx_dropped} in all; logged at the 1st, 2nd, 4th, ... second with drops)")
         assert d.status()["bus"]["rx_dropped"] == d.bus.rx_dropped > 3 * len(burst) // 2
+        for _ in range(daemon_module.RX_DROPS_QUIET_S):  # a quiet minute ends the episode ...
+            d._publish_status(time.monotonic())
+        with caplog.at_level("WARNING", logger="ipecd.daemon"):
+            read_after_a_burst(d.bus, tx.send, burst, d._sync_frames[0])
+            d._publish_status(time.monotonic())
+        said = [r.getMessage() for r in caplog.records if "the kernel dropped" in r.getMessage()]
+        assert len(said) == 4, said  # ... and the next one is said at its 1st second (it waited for the 8th)
     finally:
         d.bus.close()
         tx.shutdown()

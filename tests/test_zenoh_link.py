@@ -8,6 +8,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 
 import pytest
 from zenoh_helpers import (
@@ -66,9 +67,9 @@ def test_set_pose_good_request(pair):
     link, user = pair
     seen: list[dict[str, float]] = []
 
-    def handler(pose: dict[str, float]) -> str:
+    def handler(pose: dict[str, float]) -> Callable[[], str]:
         seen.append(pose)
-        return json.dumps({"seq": 3, "robot": pose})
+        return lambda: json.dumps({"seq": 3, "robot": pose})
 
     link.serve_set_pose(handler)
     answer = json.loads(ask(user, "set_pose", '{"x": 1, "y": -2.5, "theta": 0.5}'))
@@ -90,7 +91,7 @@ def test_set_pose_good_request(pair):
 def test_set_pose_bad_requests_get_an_error_reply_and_never_reach_the_handler(pair, payload, said):
     link, user = pair
     seen: list[dict[str, float]] = []
-    link.serve_set_pose(lambda pose: seen.append(pose) or "{}")
+    link.serve_set_pose(lambda pose: seen.append(pose) or (lambda: "{}"))
     with pytest.raises(zenoh_io.QueryRefused) as err:
         ask(user, "set_pose", payload)
     assert str(err.value) == f"{PREFIX}/set_pose: {said}"
@@ -100,12 +101,19 @@ def test_set_pose_bad_requests_get_an_error_reply_and_never_reach_the_handler(pa
 def test_set_pose_handler_refusal_is_an_error_reply(pair):
     link, user = pair
 
-    def handler(pose: dict[str, float]) -> str:
-        raise ValueError(f"cannot set the pose before the first sample (asked x={pose['x']})")
+    def handler(pose: dict[str, float]) -> Callable[[], str]:
+        if pose["x"] > 5:  # refused at once, in Zenoh's callback
+            raise ValueError(f"x={pose['x']} is off the map")
+
+        def answer() -> str:  # refused after a wait, in the request's thread
+            raise ValueError(f"cannot set the pose before the first sample (asked x={pose['x']})")
+        return answer
 
     link.serve_set_pose(handler)
     with pytest.raises(zenoh_io.QueryRefused, match=r"before the first sample \(asked x=4.0\)"):
         ask(user, "set_pose", '{"x": 4, "y": 0, "theta": 0}')
+    with pytest.raises(zenoh_io.QueryRefused, match=r"x=6.0 is off the map"):
+        ask(user, "set_pose", '{"x": 6, "y": 0, "theta": 0}')
     # the queryable still serves the next request
     link.serve_state(lambda: '{"seq": 1}')
     assert ask(user, "state") == '{"seq": 1}'
@@ -120,10 +128,12 @@ def test_set_pose_requests_wait_side_by_side_and_those_beyond_the_limit_are_refu
     arrived = threading.Semaphore(0)
     go = threading.Event()
 
-    def handler(pose: dict[str, float]) -> str:
-        arrived.release()
-        assert go.wait(20)
-        return json.dumps({"robot": pose})
+    def handler(pose: dict[str, float]) -> Callable[[], str]:
+        def answer() -> str:
+            arrived.release()
+            assert go.wait(20)
+            return json.dumps({"robot": pose})
+        return answer
 
     link.serve_set_pose(handler)
     link.serve_state(lambda: '{"seq": 1}')
@@ -148,6 +158,33 @@ def test_set_pose_requests_wait_side_by_side_and_those_beyond_the_limit_are_refu
     for thread in waiting:
         thread.join(20)
     assert [json.loads(answers[x])["robot"]["x"] for x in range(limit)] == list(range(limit))
+
+
+def test_set_pose_requests_are_submitted_in_the_order_they_came(pair):
+    """The daemon applies set_poses in the order it was handed them: the last one asked is where the
+    robot ends. Submitting them from each request's own thread let a later one overtake: here the first
+    request's submission is slow, and the two behind it were submitted before it."""
+    link, user = pair
+    order: list[float] = []
+
+    def submit(pose: dict[str, float]) -> Callable[[], str]:
+        if pose["x"] == 0:
+            time.sleep(0.3)  # in Zenoh's callback: the requests behind it wait, as they must
+        order.append(pose["x"])
+        return lambda: json.dumps({"robot": pose})
+
+    link.serve_set_pose(submit)
+    link.serve_state(lambda: '{"seq": 1}')
+    assert ask(user, "state") == '{"seq": 1}'  # the queryables have reached the user's session
+    askers = []
+    for x in range(3):
+        askers.append(threading.Thread(target=zenoh_io.query, args=(user, PREFIX, "set_pose",
+                                                                    json.dumps({"x": x, "y": 0, "theta": 0}), 10)))
+        askers[-1].start()
+        time.sleep(0.05)  # sent in this order
+    for asker in askers:
+        asker.join(20)
+    assert order == [0.0, 1.0, 2.0]
 
 
 def test_query_without_a_daemon_says_so():
