@@ -65,20 +65,17 @@ def can_filters(ids: CanIds) -> list[dict[str, Any]]:
     return [{"can_id": value, "can_mask": 0x7FF, "extended": False} for value in asdict(ids).values()]
 
 
-ERRNO_INTERFACES = frozenset({"socketcan", "udp_multicast"})  # python-can's error_code is the kernel's errno
-
-
-def _errno_of(exc: BaseException, interface: str) -> int | None:
-    """The kernel's errno behind `exc`, or None. A CanError's error_code is one only when python-can
-    raised it from an OSError (its __cause__), or on socketcan and udp_multicast: other backends put
-    their own status codes there (kvaser's canlib -13, canERR_TXBUFOFL, is a full transmit buffer,
-    not EACCES), and a code taken for an errno closes and reopens a bus that only has to wait."""
+def _errno_of(exc: BaseException) -> int | None:
+    """The kernel's errno behind `exc`, or None. python-can raises a CanError that carries an errno
+    from the OSError (socketcan and udp_multicast in 4.4 to 4.6: `raise ... from error`), so that is
+    where it is read; a CanError's own error_code is not: other backends put their status codes there
+    (kvaser's canlib -13, canERR_TXBUFOFL, is a full transmit buffer, not EACCES), and a code taken for
+    an errno closes and reopens a bus that only has to wait."""
     if isinstance(exc, OSError):
         return exc.errno
     if isinstance(exc.__cause__, OSError):
         return exc.__cause__.errno
-    code = getattr(exc, "error_code", None) if interface in ERRNO_INTERFACES else None
-    return code if isinstance(code, int) else None
+    return None
 
 
 def interface_up(name: str) -> bool | None:
@@ -112,7 +109,7 @@ def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
                           f"here{module}: {exc}") from exc
     except (can.CanError, OSError, ValueError) as exc:
         raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc}",
-                         _errno_of(exc, can_cfg.interface)) from exc
+                         _errno_of(exc)) from exc
     except Exception as exc:  # backends raise what they like (socketcand without host and port: TypeError)
         raise BusIOError(f"cannot open CAN {can_cfg.interface} {can_cfg.channel}: {exc!r}") from exc
 
@@ -316,7 +313,7 @@ class ManagedBus:
                 else:
                     self._bus.send(msg, timeout=0)
             except Exception as exc:  # see recv
-                code = _errno_of(exc, self._cfg.interface)
+                code = _errno_of(exc)
                 if code not in (errno_codes.ENOBUFS, None):
                     self.send_dropped += 1
                     self._fault("send", exc)
@@ -379,7 +376,7 @@ class ManagedBus:
             self._cycle = self._bus.send_periodic(msgs, period_s, store_task=False)
         except Exception as exc:  # no can-bcm module, the interface gone meanwhile, ...
             error = BusIOError(f"CAN {self._cfg.channel}: the kernel's cyclic send (broadcast manager) "
-                               f"could not start: {exc}", _errno_of(exc, self._cfg.interface))
+                               f"could not start: {exc}", _errno_of(exc))
             if self.last_error != str(error):
                 log.warning("%s", error)
             self.last_error = self._cycle_error = str(error)
@@ -465,7 +462,7 @@ class ManagedBus:
     def _fault(self, what: str, exc: BaseException) -> None:
         """ENETDOWN: the link is down, the socket kept. Anything else: the bus is lost, closed and
         reopened after the backoff; one lost before it ever worked counts as an open that failed."""
-        code = _errno_of(exc, self._cfg.interface)
+        code = _errno_of(exc)
         error = BusIOError(f"CAN {self._cfg.channel}: {what} failed: {exc}", code)
         if self._said != str(error):
             log.warning("%s", error)

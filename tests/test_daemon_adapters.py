@@ -342,18 +342,18 @@ def test_a_vendor_status_code_is_no_errno_so_a_full_transmit_buffer_is_retried_a
     assert bus.is_open and not fake.shut and bus.losses == 0 and bus.opens == 1
 
 
-def test_error_codes_are_errnos_only_from_an_os_error_or_on_the_kernels_interfaces():
+def test_error_codes_are_errnos_only_from_an_os_error_behind_them():
     from ipecd.bus import _errno_of
 
     vendor = can.CanOperationError("Function canWrite failed - Transmit buffer overflow", -13)
-    assert _errno_of(vendor, "kvaser") is None and _errno_of(vendor, "usb2can") is None
-    socketcan = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
-    assert _errno_of(socketcan, "socketcan") == errno.ENOBUFS
-    try:
-        raise can.CanOperationError("failed to send via socket") from OSError(errno.ENETDOWN, "Network is down")
-    except can.CanOperationError as exc:  # udp_multicast's: no error_code, the OSError behind it
-        assert _errno_of(exc, "udp_multicast") == errno.ENETDOWN and _errno_of(exc, "pcan") == errno.ENETDOWN
-    assert _errno_of(OSError(errno.ENODEV, "No such device"), "serial") == errno.ENODEV
+    assert _errno_of(vendor) is None  # kvaser's canlib status, no errno
+    for message, code in (("Failed to transmit: No buffer space available", errno.ENOBUFS),  # socketcan's
+                          ("failed to send via socket", errno.ENETDOWN)):  # udp_multicast's
+        try:
+            raise can.CanOperationError(message) from OSError(code, "as python-can raises it")
+        except can.CanOperationError as exc:
+            assert _errno_of(exc) == code
+    assert _errno_of(OSError(errno.ENODEV, "No such device")) == errno.ENODEV
 
 
 class RefusingBus(FlakyBus):
