@@ -283,6 +283,11 @@ class DaemonLink:
                 answer = take(query)
             except (ValueError, IpecdError) as exc:
                 answer = refuse(exc)
+            except BaseException:  # a bug: Zenoh logs it; the permit and the query are not kept by it
+                if wait_in_own_thread:
+                    waiting.release()
+                query.drop()
+                raise
             if not wait_in_own_thread:
                 respond(query, answer)
                 return
