@@ -5,9 +5,10 @@ already queued, read straight from the socket by ipecd.rx; no can.Notifier, whos
 silently), SYNC production, the pipeline, publishing, status, state saving and the systemd
 watchdog. After its own SYNC the loop sleeps for a learnt hold (ipecd.coalesce) and takes what
 has arrived at once, instead of waking once per answer. Other threads only hand work to it:
-a thread per `set_pose` request (zenoh_io) puts it on a queue and waits briefly for the answer; the
-Zenoh session is opened in a helper thread so that a slow or absent router never holds the loop; the
-state file is written by a one-thread executor so that an fsync on slow storage never delays a frame.
+Zenoh's callback puts each `set_pose` request on a queue, in the order they came, and a thread of
+its own waits briefly for the answer (zenoh_io); the Zenoh session is opened in a helper thread
+so that a slow or absent router never holds the loop; the state file is written by a one-thread
+executor so that an fsync on slow storage never delays a frame.
 
 Behaviour the operator sees (README reliability section):
 - SYNC (sync.produce true) is sent at start + k * period on the monotonic clock: no drift. A slot the
