@@ -277,6 +277,10 @@ def link_down_then_up(rig: Rig, sub: Subscriber, vcan: Any) -> float:
     # the loop waits for the next probe SYNC while the link is down; it spun until then (a whole core)
     assert cpu_down_s < 0.5, f"the daemon used {cpu_down_s:.2f} s of CPU in the 1 s the link was down"
     rig.wait("poses after the link returned", lambda: last_seq(sub) > seq_down + 2 * RATE_HZ)
+    # a status made after them: the link's flags end `link_down` before the first SYNC is back, and a
+    # status `ok` made then counts none of the SYNCs after the outage, nor its counter gap
+    resumed_at = time.time()
+    rig.wait("a status after the poses resumed", lambda: rig.last_status()["stamp"] > resumed_at)
     rig.wait("state ok", rig.state_is("ok"))
     status = rig.last_status()
     assert status["bus"]["opens"] == 1 and status["bus"]["losses"] == 0  # the socket stayed bound
