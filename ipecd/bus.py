@@ -173,7 +173,9 @@ class ManagedBus:
         self._said: str | None = None  # the last open or bus error logged, not logged again until the bus works
         self._proven = False  # the bus open now has received a frame or sent one
         self._quiet_opens = 0  # opens not logged since the bus last worked (each lost before it worked)
-        self._watch = False  # a frame received or sent has news: the open is unproven, or the link down
+        # a frame received or sent has news: the open is unproven, the link down, or sends are failing;
+        # the one flag the per-frame paths look at
+        self._watch = False
         self._next_link_check = 0.0
         self.link_down = False
         self.last_error: str | None = None
@@ -274,7 +276,7 @@ class ManagedBus:
     def _works(self) -> None:
         """The bus carried a frame: the next loss starts the backoff from its first step again, and
         an error seen before is said again."""
-        self._watch = False
+        self._watch = self._send_error is not None  # only a send that goes ends a send failure
         if not self._proven:
             self._proven = True
             self._backoff_s = FIRST_RETRY_S
@@ -329,9 +331,9 @@ class ManagedBus:
                 self._send_failed(exc, code)
                 return False
             if self._watch:
+                if self._send_error is not None:
+                    self._send_works()
                 self._works()
-            if self._send_error is not None:
-                self._send_works()
             return True
 
     def _send_failed(self, exc: Exception, code: int | None) -> None:
@@ -342,6 +344,7 @@ class ManagedBus:
         detail = str(exc) if isinstance(exc, self._can_error) else repr(exc)
         error = BusIOError(f"CAN {self._cfg.channel}: send failed: {detail}", code)
         self.last_error = self._send_error = str(error)
+        self._watch = True
         if self._send_failures & (self._send_failures - 1) == 0:
             log.warning("%s; frame dropped (%d in a row)", error, self._send_failures,
                         exc_info=None if isinstance(exc, self._can_error) else exc)
