@@ -494,8 +494,9 @@ def test_kernel_timer_sigterm_exits_cleanly_and_leaves_no_sync_on_the_bus(
 
 
 def test_the_vm_runner_sees_the_environment_it_promises() -> None:
-    """Inside tests/vm/run-vcan-tests the interfaces exist and a missing one would fail, not skip."""
+    """Under IPECD_REQUIRE_VCAN=1 (the VM, or a native run under IPECD_REQUIRE_ALL=1) both interfaces of
+    the suite exist, and a missing one would fail, not skip."""
     if os.environ.get("IPECD_REQUIRE_VCAN") != "1":
         pytest.skip("only meaningful under IPECD_REQUIRE_VCAN=1 (tests/vm/run-vcan-tests)")
-    for name in ("vcan0", "vcanfd0"):
-        assert Path("/sys/class/net", name).exists()
+    for name in (os.environ.get("IPECD_TEST_CAN", "vcan0"), os.environ.get("IPECD_TEST_CANFD", "vcanfd0")):
+        assert Path("/sys/class/net", name).exists(), name

@@ -90,3 +90,18 @@ def test_a_run_where_every_vcan_test_skips_fails(tmp_path: Path) -> None:
     assert done.returncode == 1, done.stdout + done.stderr
     assert "'lo' is not a CAN interface" in done.stdout
     assert "run-vcan-tests: FAILED: no vcan test ran" in done.stdout
+
+
+def test_under_require_all_the_suite_runs_natively_only_where_it_can_run_whole(runner: ModuleType) -> None:
+    """IPECD_REQUIRE_ALL=1 fails every skip: a machine with vcan0 but no CAN FD interface (or not root)
+    would have failed .ci/run natively, where the VM passes. `lo` stands in for an interface that is up."""
+    base = {"IPECD_TEST_CAN": "lo", "IPECD_TEST_CANFD": "ipecd-none0"}
+    assert runner.where_to_run(base, vm=False) == ("native", "lo is up here")
+    assert runner.where_to_run(base, vm=True) == ("vm", "--vm")
+    gone = {**base, "IPECD_TEST_CAN": "ipecd-none0"}
+    assert runner.where_to_run(gone, vm=False) == ("vm", "ipecd-none0 is not up here")
+    strict = {**base, "IPECD_REQUIRE_ALL": "1"}
+    where, why = runner.where_to_run(strict, vm=False)
+    assert where == "vm" and "ipecd-none0 is not up" in why and "IPECD_REQUIRE_ALL=1" in why
+    where, why = runner.where_to_run({**strict, "IPECD_TEST_CANFD": "lo"}, vm=False)
+    assert where == "vm" and "lo is not CAN FD (mtu 65536, not 72)" in why
