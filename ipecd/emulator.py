@@ -27,8 +27,8 @@ from ipecd.core.types import Pose2D, Sample, Truth
 from ipecd.emulated_nodes import NodeFirmware
 from ipecd.errors import ConfigError
 from ipecd.pipeline import EXTENDED_KEY, frame_id_name
+from ipecd.sync_counter import COUNTER_MODULUS, JUMP, SyncCounter
 
-COUNTER_MODULUS = 256
 # python-can interfaces that carry a frame with is_error_frame=True to the other readers (docs/emulator.md)
 ERROR_FRAME_INTERFACES = frozenset({"socketcan", "virtual", "udp_multicast"})
 SEND_TIMEOUT_S = 0.001
@@ -159,7 +159,7 @@ class Emulator:
         self._pending: list[tuple[float, int, str, Any]] = []  # (due, order, kind, msg)
         self._order = 0
         self._node_due: dict[str, float] = {}
-        self._last_counter: int | None = None
+        self._sync_counter = SyncCounter(self.period_s)  # the follower's SYNCs, read as the sampler reads them
         self._seq = -1
         self._unstamped: deque[Truth] = deque()  # the truths of world steps whose SYNC has no time yet
 
@@ -289,13 +289,6 @@ class Emulator:
                 self._send_due(start + k * wall_period_s, stop, synthetic)
         self._send_due(math.inf, stop, synthetic)
 
-    def _steps_for(self, counter: int) -> int:
-        """How far the world moves on this SYNC: as the sampler numbers samples (ipecd/sampler.py)."""
-        if self._last_counter is None:
-            return 1
-        step = (counter - self._last_counter) % COUNTER_MODULUS
-        return 1 if step >= COUNTER_MODULUS // 2 else step
-
     def _run_follower(self, stop: threading.Event) -> None:
         import can
 
@@ -330,10 +323,11 @@ class Emulator:
     def _on_sync(self, counter: int, now: float, stamp: float) -> bool:
         """One received SYNC (at `now` on the monotonic clock, `stamp` its bus time): step the world,
         plan the answers; False at the scenario's end."""
-        if self._last_counter is None:
+        if self._sync_counter.last is None:
             self._seq = counter - 1  # the sampler numbers the first sample by the first counter it sees
-        steps = self._steps_for(counter)
-        self._last_counter = counter
+        steps = self._sync_counter.step(counter, stamp)  # how far the world moves: as the sampler numbers samples
+        if steps == JUMP:
+            steps = 1
         if steps == 0:  # a repeated SYNC: the nodes latch again and answer again
             item = self.world.last
         else:

@@ -4,10 +4,12 @@ Pure: no clock, no bus. The caller passes every SYNC (received in follow mode an
 daemon's own sent SYNC when it produces them) and every decoded node frame, each with its stamp.
 
 Rules (protocol v1):
-- `Sample.seq` is the 8-bit SYNC counter unwrapped by a running count. A forward step of d > 1 means
-  d - 1 SYNCs were lost (`counter_gaps`). A repeated counter is a duplicate SYNC and is ignored. A
-  step backwards (d >= 128 modulo 256: the SYNC master restarted) is counted as a `sync_jump`; seq
-  then advances by one so that it stays strictly increasing, and every open sample is closed.
+- `Sample.seq` is the 8-bit SYNC counter unwrapped by a running count, with the SYNCs' stamps to
+  settle what 8 bits cannot (ipecd/sync_counter.py: a silence long enough for the counter to wrap, a
+  step of more SYNCs than the time had room for). A forward step of d > 1 means d - 1 SYNCs were lost
+  (`counter_gaps`). A repeated counter is a duplicate SYNC and is ignored. A restart of the master (a
+  step backwards within a short silence) is counted as a `sync_jump`; seq then advances by one so
+  that it stays strictly increasing, and every open sample is closed.
 - A sample is emitted as soon as its three node frames are in. A sample still incomplete when a newer
   one completes, or older than `window_syncs` SYNCs, is emitted incomplete (missing node = None).
   Samples always leave in seq order.
@@ -26,9 +28,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from ipecd.core.types import JointReading, Sample, WheelReading
+from ipecd.sync_counter import COUNTER_MODULUS, JUMP, SyncCounter
 
 NODES = ("robot", "trailer", "joint")
-COUNTER_MODULUS = 256
 _BACKWARDS = COUNTER_MODULUS // 2
 _new = tuple.__new__  # builds a Sample without the NamedTuple constructor's keyword handling (once per sample)
 
@@ -108,13 +110,13 @@ class Sampler:
     """Frames in, samples out. `window_syncs`: how many SYNCs a sample waits for its late frames;
     `recent_syncs`: how far back a frame counts as `late` rather than `orphan`."""
 
-    def __init__(self, window_syncs: int = 3, recent_syncs: int = 32) -> None:
+    def __init__(self, window_syncs: int = 3, recent_syncs: int = 32, period_s: float | None = None) -> None:
         if not 1 <= window_syncs < recent_syncs < _BACKWARDS:
             raise ValueError(f"need 1 <= window_syncs < recent_syncs < {_BACKWARDS}")
         self.window_syncs = window_syncs
         self.recent_syncs = recent_syncs
         self.stats = SamplerStats()
-        self._last_counter: int | None = None
+        self._counter = SyncCounter(period_s)
         self._last_seq = -1
         self._last_stamp = 0.0
         self._open: OrderedDict[int, _Open] = OrderedDict()  # by counter, oldest first
@@ -130,46 +132,47 @@ class Sampler:
         Rounded up, so that the window is never shorter than `window_s` below the cap (100 SYNCs: still
         20 ms at the highest rate, 5 kHz)."""
         window = window_syncs(rate_hz, window_s)
-        return cls(window_syncs=window, recent_syncs=min(_BACKWARDS - 1, max(32, 2 * window)))
+        return cls(window_syncs=window, recent_syncs=min(_BACKWARDS - 1, max(32, 2 * window)), period_s=1.0 / rate_hz)
 
     @property
     def last_counter(self) -> int | None:
         """The counter of the last SYNC taken (None before the first)."""
-        return self._last_counter
+        return self._counter.last
 
     @property
     def last_sync(self) -> tuple[int, float] | None:
         """(seq, stamp) of the last SYNC taken (None before the first): how fast SYNCs come."""
-        return None if self._last_counter is None else (self._last_seq, self._last_stamp)
+        return None if self._counter.last is None else (self._last_seq, self._last_stamp)
 
     def on_sync(self, counter: int, stamp: float) -> list[Sample]:
         """A SYNC with this 8-bit counter: opens a sample; returns the samples it closes."""
         counter &= COUNTER_MODULUS - 1
         self.stats.syncs += 1
         out: list[Sample] = []
-        if self._last_counter is None:
+        first = self._counter.last is None
+        step = self._counter.step(counter, stamp)
+        if first:
             seq = counter
+        elif step == 0:
+            self.stats.sync_duplicates += 1
+            return out
+        elif step == JUMP:
+            self.stats.sync_jumps += 1
+            out.extend(self._close_all())
+            self._emitted.clear()
+            seq = self._last_seq + 1
         else:
-            step = (counter - self._last_counter) % COUNTER_MODULUS
-            if step == 0:
-                self.stats.sync_duplicates += 1
-                return out
-            if step >= _BACKWARDS:
-                self.stats.sync_jumps += 1
-                out.extend(self._close_all())
-                self._emitted.clear()
-                seq = self._last_seq + 1
-            else:
-                self.stats.counter_gaps += step - 1
-                seq = self._last_seq + step
-        self._last_counter = counter
+            self.stats.counter_gaps += step - 1
+            seq = self._last_seq + step
         self._last_seq = seq
         self._last_stamp = stamp
         self._emitted.pop(counter, None)
-        self._open[counter] = _Open(seq, counter, stamp)
-        # only the sample just opened: the common case when every answer came in time
-        while len(self._open) > 1 and next(iter(self._open.values())).seq <= seq - self.window_syncs:
-            out.append(self._emit(self._open.popitem(last=False)[1]))
+        # the samples this one ends the window of leave first: after a silence of 256 SYNCs one of them
+        # may hold this very counter, and must not be overwritten unseen
+        opened = self._open
+        while opened and next(iter(opened.values())).seq <= seq - self.window_syncs:
+            out.append(self._emit(opened.popitem(last=False)[1]))
+        opened[counter] = _Open(seq, counter, stamp)
         return out
 
     def on_node(self, frame: NodeFrameLike, stamp: float) -> list[Sample]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,33 @@ class Frames(can.Listener):
                                      dlc=msg.dlc))
 
 
+class Following:
+    """The emulator following a test's SYNC master, on a thread: `sync(counter)` sends one SYNC and
+    returns the three answers, decoded."""
+
+    def __init__(self, emulator: Emulator, master: can.BusABC) -> None:
+        self.master = master
+        self.stop = threading.Event()
+        self.worker = threading.Thread(target=emulator.run, args=(self.stop,))
+
+    def __enter__(self) -> Following:
+        self.worker.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.worker.join(5.0)
+
+    def sync(self, counter: int) -> list[Any]:
+        self.master.send(CODEC.encode_sync(counter))
+        got = []
+        while len(got) < 3:
+            msg = self.master.recv(5.0)
+            assert msg is not None, f"no answer to SYNC {counter}"
+            got.append(CODEC.decode(msg))
+        return got
+
+
 def drain(bus: can.BusABC) -> list[can.Message]:
     out = []
     while (msg := bus.recv(0)) is not None:
@@ -80,26 +108,12 @@ def test_follower_answers_each_received_sync_and_a_counter_gap_moves_the_world_b
     sc = scenario(tmp_path)
     expected = [s for s, _ in WorldSim(sc, CFG)]
     truths: list[Truth] = []
-    stop = threading.Event()
     counters = [250, 251, 252, 255, 0, 1]  # 253 and 254 lost: the world moves 3 periods at 255
     with can.Bus(interface="virtual", channel="h6-follow") as bus, \
             can.Bus(interface="virtual", channel="h6-follow") as master:
         emulator = Emulator(CFG, sc, bus, truth_sink=truths.append)
-        worker = threading.Thread(target=emulator.run, args=(stop,))
-        worker.start()
-        answers = []
-        try:
-            for counter in counters:
-                master.send(CODEC.encode_sync(counter))
-                got = []
-                while len(got) < 3:
-                    msg = master.recv(5.0)
-                    assert msg is not None, f"no answer to SYNC {counter}"
-                    got.append(CODEC.decode(msg))
-                answers.append(got)
-        finally:
-            stop.set()
-            worker.join(5.0)
+        with Following(emulator, master) as following:
+            answers = [following.sync(counter) for counter in counters]
     steps = [0, 1, 2, 5, 6, 7]
     for counter, step, got in zip(counters, steps, answers, strict=True):
         assert [f.counter for f in got] == [counter] * 3
@@ -110,6 +124,24 @@ def test_follower_answers_each_received_sync_and_a_counter_gap_moves_the_world_b
     assert emulator.summary.syncs == 6 and emulator.summary.steps == 8
 
 
+def test_after_an_outage_of_200_syncs_the_follower_moves_the_world_as_the_sampler_numbers_it(tmp_path: Path) -> None:
+    """A step back of 201 after a silence with room for it is 200 lost SYNCs, not a restart of the master
+    (ipecd/sync_counter.py, shared with the sampler): the world moves 201 periods, the truth's seq with it."""
+    cfg = config.load(None, {"sync.rate_hz": 1000})
+    path = tmp_path / "fast.yaml"
+    path.write_text(STRAIGHT.replace("rate_hz: 100", "rate_hz: 1000").replace("1.0}]", "5.0}]"))
+    truths: list[Truth] = []
+    with can.Bus(interface="virtual", channel="h6-outage") as bus, \
+            can.Bus(interface="virtual", channel="h6-outage") as master:
+        emulator = Emulator(cfg, load_scenario(path, cfg), bus, truth_sink=truths.append)
+        with Following(emulator, master) as following:
+            for counter in (10, 11, 12):
+                following.sync(counter)
+            time.sleep(0.25)  # 250 periods of silence: room for the 201 steps
+            following.sync(213)
+    assert emulator.summary.steps == 204 and truths[-1].seq == 213
+
+
 def test_a_followers_log_names_the_configured_channel_for_the_syncs_received_and_the_answers_sent(
         tmp_path: Path) -> None:
     # the answers went out without a channel (candump's writer named them vcan0) while the received
@@ -118,20 +150,14 @@ def test_a_followers_log_names_the_configured_channel_for_the_syncs_received_and
     data["can"].update(interface="virtual", channel="can7")
     cfg = config.from_mapping(data)
     log = tmp_path / "follow.log"
-    stop = threading.Event()
     recorder = can.Logger(str(log))
     with can.Bus(interface="virtual", channel="can7") as bus, can.Bus(interface="virtual", channel="can7") as master:
         emulator = Emulator(cfg, scenario(tmp_path), bus, recorder=recorder)
-        worker = threading.Thread(target=emulator.run, args=(stop,))
-        worker.start()
         try:
-            for counter in range(5):
-                master.send(CODEC.encode_sync(counter))
-                for _ in range(3):
-                    assert master.recv(5.0) is not None, f"no answer to SYNC {counter}"
+            with Following(emulator, master) as following:
+                for counter in range(5):
+                    following.sync(counter)
         finally:
-            stop.set()
-            worker.join(5.0)
             recorder.stop()
     lines = log.read_text().splitlines()
     assert len(lines) == 5 * 4
