@@ -92,6 +92,17 @@ def interface_is_up(name: str) -> bool:
     return interface_up(name) is not False
 
 
+# interfaces that never hand a bus object the frames it sent itself: open_bus passes no
+# receive_own_messages, and python-can's default is False (socketcan: CAN_RAW_RECV_OWN_MSGS off)
+_NO_OWN_ECHO = frozenset({"socketcan", "virtual"})
+
+
+def echoes_own_frames(interface: str) -> bool:
+    """Whether the daemon may receive its own sends back: udp_multicast does (the group is looped back to
+    the sender), socketcan and virtual never do; of a vendor's interface it is not known, so assumed."""
+    return interface not in _NO_OWN_ECHO
+
+
 def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
     """Open the configured python-can bus; BusIOError if it cannot be opened now, ConfigError if never.
     Every exception of the backend is one of the two: one that escaped would fail every pass of the

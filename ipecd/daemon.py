@@ -57,7 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from ipecd import config, health, hot_reload, pose, signals, state_file
-from ipecd.bus import ManagedBus
+from ipecd.bus import ManagedBus, echoes_own_frames
 from ipecd.coalesce import AnswerCoalescer
 from ipecd.config import Config
 from ipecd.core.geometry import trailer_from_robot, wrap_angle
@@ -115,7 +115,8 @@ class Daemon:
         # sync.timer kernel: the kernel sends the SYNCs and loops them back; they are used as received
         self._kernel_timer = cfg.sync.produce and cfg.sync.timer == "kernel"
         self._own_timer = cfg.sync.produce and not self._kernel_timer
-        self.pipeline = Pipeline.from_config(cfg, self.estimator, own_sync=self._own_timer)
+        self.pipeline = Pipeline.from_config(cfg, self.estimator, own_sync=self._own_timer,
+                                             own_echo=echoes_own_frames(cfg.can.interface))
         # the 256 SYNC frames never change: built once, not per send (a can.Message costs ~25 µs of CPU
         # cold at 100 Hz, a quarter of the send; docs/performance.md)
         self._sync_frames = [self.pipeline.codec.encode_sync(k) for k in range(256)]

@@ -11,16 +11,19 @@ through this class. Nothing here reads a clock: every frame comes with its stamp
 SYNC frames: in follow mode and replay they come from the bus and open samples. When the daemon
 produces SYNC itself it calls `on_own_sync` at send time (socketcan does not deliver a socket's own
 frames back to it, and counting on `receive_own_messages` would tie correctness to a bus option);
-SYNCs then received from the bus are not used: those that carry a counter the daemon just sent are
-its own echo (udp_multicast loops sends back), the others are another master's and counted as
-`foreign_syncs` (two masters on one bus is a configuration error worth seeing in the status).
+SYNCs then received from the bus are not used. Where the bus loops the daemon's sends back
+(udp_multicast; `own_echo`), a received SYNC is its own echo when it carries the counter of a send
+not yet echoed and its stamp is within `echo_window_s` of that send's: each send is echoed at most
+once. Every other SYNC is another master's, counted as `foreign_syncs` (two masters on one bus is a
+configuration error worth seeing in the status). Where the bus never gives a sender its own frames
+(socketcan, virtual: `own_echo=False`), every SYNC received is foreign.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections import Counter, deque
+from collections import Counter
 from typing import TYPE_CHECKING, Any, Protocol
 
 from ipecd.core.types import Estimate, Sample
@@ -42,7 +45,9 @@ CAN_ERR_CRTL_TX_OVERFLOW = 0x02
 CAN_ERR_CRTL_WARNING = 0x04 | 0x08
 CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
-_OWN_SYNC_MEMORY = 100  # own SYNCs echoed back this late (in SYNCs) are still known; < 128
+# an own SYNC's echo carries a stamp this close to its send's (in SYNC periods): the receive stamp is the
+# kernel's, taken as the datagram is looped back during the send, however late the loop reads it
+ECHO_WINDOW_SYNCS = 8
 # identifiers counted one by one (the protocol's own always): a bus with thousands (J1939, a fuzzer)
 # must not grow the status, its JSON and the loop's time with them; the frames of the rest are counted together
 MAX_COUNTED_IDS = 64
@@ -132,11 +137,13 @@ def _finite(est: Estimate) -> bool:
 class Pipeline:
     """One frame at a time: `on_frame(msg)` returns the estimates that frame completed, in seq order."""
 
-    def __init__(self, codec: Any, estimator: Estimator, *, own_sync: bool = False,
-                 sampler: Sampler | None = None) -> None:
+    def __init__(self, codec: Any, estimator: Estimator, *, own_sync: bool = False, own_echo: bool = True,
+                 echo_window_s: float = ECHO_WINDOW_SYNCS / 100.0, sampler: Sampler | None = None) -> None:
         self.codec = codec
         self.estimator = estimator
         self.own_sync = own_sync
+        self.own_echo = own_echo  # the bus may hand the daemon's own SYNCs back to it
+        self.echo_window_s = echo_window_s  # from_config: ECHO_WINDOW_SYNCS periods of sync.rate_hz (here 100 Hz)
         self.sampler = sampler or Sampler()
         self.bus_state = BusStateMonitor()
         self.corrections = CorrectionStats()
@@ -150,16 +157,19 @@ class Pipeline:
         self.own_sync_echoes = 0
         self.foreign_syncs = 0
         self.estimates = 0
-        self._own_counters: deque[int] = deque(maxlen=_OWN_SYNC_MEMORY)
+        # counter -> stamp of its last own send not yet echoed (-inf: none): one list, no allocation per SYNC
+        self._sent_at = [-math.inf] * 256
         self._decode = codec.decode  # bound once: the per-frame path looks them up 300 000 times a minute
         self._on_node = self.sampler.on_node
 
     @classmethod
-    def from_config(cls, cfg: Config, estimator: Estimator, *, own_sync: bool = False) -> Pipeline:
+    def from_config(cls, cfg: Config, estimator: Estimator, *, own_sync: bool = False,
+                    own_echo: bool = True) -> Pipeline:
         """The pipeline the daemon, replay and the demo all build, so that they give the same poses."""
         from ipecd.protocol import Codec
 
-        return cls(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=own_sync,
+        return cls(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=own_sync, own_echo=own_echo,
+                   echo_window_s=ECHO_WINDOW_SYNCS / cfg.sync.rate_hz,
                    sampler=Sampler.for_rate(cfg.sync.rate_hz, cfg.sync.answer_window_s))
 
     def on_frame(self, msg: can.Message, stamp: float | None = None) -> list[Estimate]:
@@ -185,7 +195,8 @@ class Pipeline:
         when = msg.timestamp if stamp is None else stamp
         if isinstance(frame, SyncFrame):
             if self.own_sync:
-                if frame.counter in self._own_counters:
+                if abs(when - self._sent_at[frame.counter]) <= self.echo_window_s:
+                    self._sent_at[frame.counter] = -math.inf  # a send is echoed once: the next is foreign
                     self.own_sync_echoes += 1
                 else:
                     self.foreign_syncs += 1
@@ -207,8 +218,10 @@ class Pipeline:
         return self.sampler.stats.used_by_node
 
     def on_own_sync(self, counter: int, stamp: float) -> list[Estimate]:
-        """The daemon sent this SYNC: it opens a sample exactly as a received one would."""
-        self._own_counters.append(counter)
+        """The daemon sent this SYNC (counter 0..255, `stamp` on the clock of the bus's receive stamps): it
+        opens a sample exactly as a received one would. Remembered for its echo only where one comes."""
+        if self.own_echo:
+            self._sent_at[counter] = stamp
         return self._estimate(self.sampler.on_sync(counter, stamp))
 
     def flush(self) -> list[Estimate]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import can
 import pytest
@@ -10,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ipecd import config
+from ipecd.bus import echoes_own_frames
 from ipecd.core import make_estimator
 from ipecd.core.types import JointReading, WheelReading
 from ipecd.pipeline import Pipeline
@@ -122,6 +124,58 @@ def test_own_sync_opens_samples_and_echoes_or_foreign_syncs_are_not_used():
     out += p.on_frame(codec.encode_sync(200), 2000.0)  # another master
     assert [e.seq for e in out] == [0, 1, 2, 3, 4]
     assert p.own_sync_echoes == 5 and p.foreign_syncs == 1 and p.sampler.stats.syncs == 5
+
+
+def own_sync_pipeline(interface: str) -> Pipeline:
+    return Pipeline.from_config(CFG, make_estimator(CFG), own_sync=True, own_echo=echoes_own_frames(interface))
+
+
+def drain(bus: can.BusABC, p: Pipeline, n: int) -> None:
+    """Feed the pipeline the next n frames the bus receives, with the bus's own receive stamps."""
+    for _ in range(n):
+        msg = bus.recv(timeout=2.0)
+        assert msg is not None, "a frame sent was not received"
+        p.on_frame(msg)
+
+
+def test_a_second_master_s_syncs_are_all_foreign_where_the_bus_never_echoes_a_send():
+    """virtual (as socketcan) never gives a bus its own sends: a second master's SYNCs, here in lockstep
+    with ours (the same counters, a moment later), must all be counted, none taken for an echo."""
+    p = own_sync_pipeline("virtual")
+    codec = p.codec
+    with can.Bus(interface="virtual", channel="pipeline-foreign") as ours, \
+            can.Bus(interface="virtual", channel="pipeline-foreign") as other:
+        for k in range(300):
+            ours.send(codec.encode_sync(k % 256))
+            p.on_own_sync(k % 256, time.time())
+            other.send(codec.encode_sync(k % 256))
+            drain(ours, p, 1)
+        assert ours.recv(timeout=0.05) is None  # nothing of ours came back
+    assert (p.foreign_syncs, p.own_sync_echoes, p.sampler.stats.syncs) == (300, 0, 300)
+
+
+def test_each_own_sync_is_echoed_once_and_a_second_master_s_are_foreign_where_the_bus_echoes(udp_multicast_channel):
+    """udp_multicast loops our sends back: each is one echo; a second master's SYNC carrying a counter we
+    sent (the same one just after, or one of three SYNCs ago) is foreign."""
+    p = own_sync_pipeline("udp_multicast")
+    codec = p.codec
+    with can.Bus(**udp_multicast_channel.bus_kwargs) as ours, can.Bus(**udp_multicast_channel.bus_kwargs) as other:
+        for k in range(300):
+            ours.send(codec.encode_sync(k % 256))
+            p.on_own_sync(k % 256, time.time())
+            other.send(codec.encode_sync(k % 256))
+            other.send(codec.encode_sync((k - 3) % 256))
+            drain(ours, p, 3)
+    assert (p.own_sync_echoes, p.foreign_syncs, p.sampler.stats.syncs) == (300, 600, 300)
+
+
+def test_a_sync_with_an_own_counter_long_after_its_send_is_foreign():
+    p = own_sync_pipeline("udp_multicast")
+    p.on_own_sync(5, 100.0)
+    p.on_frame(p.codec.encode_sync(5), 100.0 + 2.0)  # 2 s later: 200 periods, no echo is that late
+    p.on_own_sync(6, 100.01)
+    p.on_frame(p.codec.encode_sync(6), 100.0099)  # its echo: the kernel stamps it during the send
+    assert (p.own_sync_echoes, p.foreign_syncs) == (1, 1)
 
 
 def test_a_sample_no_node_answered_gives_no_estimate():
