@@ -8,7 +8,8 @@ and a few shifts: no cantools call and no dict per frame.
 The DBC gives each status flag its own 1-bit signal (`left_fault`, `restarted`, ...); the readings
 carry them as one `status` byte whose bit positions are the constants of `ipecd.core.types`, and the
 Codec refuses a DBC that disagrees with them. Bits that no signal covers are reserved: a frame with
-one set is rejected. `angle_raw` keeps only its low `joint_bits` bits; the others are ignored.
+one set is rejected. `angle_raw` keeps only its low `joint_bits` bits; the others are ignored (a DBC
+whose `angle_raw` has fewer bits than `joint_bits` is refused: the reading would be scaled wrongly).
 """
 
 from __future__ import annotations
@@ -259,6 +260,10 @@ class Codec:
         db = _load_dbc(path)
         by_role = _check_ids(ids)
         self.layouts: dict[str, Layout] = {role: _layout(path, db, role, fid) for role, fid in by_role.items()}
+        angle_bits = self.layouts["joint"].fields["angle_raw"].mask.bit_length()
+        if angle_bits < joint_bits:  # masked to its width, angle_raw would be scaled by 2^joint.bits all the same
+            raise ConfigError(f"{path}: JOINT_ANGLE.angle_raw has {angle_bits} bits, joint.bits {joint_bits} "
+                              f"needs at least {joint_bits}")
         self.ids: frozenset[int] = frozenset(by_role.values())
         self.joint_bits = joint_bits
         builders: dict[str, Callable[[int], SyncFrame | NodeFrame]] = {

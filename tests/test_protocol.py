@@ -281,6 +281,15 @@ def test_a_dbc_whose_widths_the_core_cannot_use_is_refused(tmp_path):
         Codec(dbc_path=path)
 
 
+def test_a_dbc_whose_angle_raw_is_narrower_than_joint_bits_is_refused(tmp_path):
+    """Masked to 12 bits but scaled by 2^14, every hitch angle would be a quarter of the truth."""
+    path = broken_dbc(tmp_path, " SG_ angle_raw : 0|16@1+ (1,0) [0|65535]", " SG_ angle_raw : 0|12@1+ (1,0) [0|4095]")
+    with pytest.raises(ConfigError, match=r"JOINT_ANGLE.angle_raw has 12 bits, joint.bits 14 needs at least 14"):
+        Codec(joint_bits=14, dbc_path=path)
+    narrow = Codec(joint_bits=12, dbc_path=path)  # as wide as the encoder: the reading is whole
+    assert narrow.decode(frame(0x183, bytes.fromhex("ff0f0000"))).reading.angle_raw == 0xFFF
+
+
 # --- through a real python-can bus --------------------------------------------------------------
 
 def test_round_trip_through_a_virtual_bus(codec):
