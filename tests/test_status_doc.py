@@ -16,7 +16,7 @@ from ipecd.daemon import Daemon
 DOC = Path(__file__).resolve().parent.parent / "docs" / "status.md"
 # what a <placeholder> of the table stands for
 PLACEHOLDERS = {"<id>": r"0x[0-9A-F]{3}|0x[0-9A-F]{8}", "<node>": r"robot|trailer|joint",
-                "<kind>": r"wrong_dlc|unknown_id|rtr|extended|fd|reserved_bits|error_frame"}
+                "<kind>": r"wrong_dlc|unknown_id|rtr|extended|fd|reserved_bits"}  # error frames: never decoded
 TYPES = {"integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
          "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
          "string": lambda v: isinstance(v, str), "boolean": lambda v: isinstance(v, bool),
