@@ -48,6 +48,7 @@ CAN_ERR_CRTL_ACTIVE = 0x40
 # an own SYNC's echo carries a stamp this close to its send's (in SYNC periods): the receive stamp is the
 # kernel's, taken as the datagram is looped back during the send, however late the loop reads it
 ECHO_WINDOW_SYNCS = 8
+ECHO_WINDOW_MIN_S = 0.05  # and at least this: the send's own stamp is taken after it returns, and a stall there
 # identifiers counted one by one (the protocol's own always): a bus with thousands (J1939, a fuzzer)
 # must not grow the status, its JSON and the loop's time with them; the frames of the rest are counted together
 MAX_COUNTED_IDS = 64
@@ -169,7 +170,7 @@ class Pipeline:
         from ipecd.protocol import Codec
 
         return cls(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=own_sync, own_echo=own_echo,
-                   echo_window_s=ECHO_WINDOW_SYNCS / cfg.sync.rate_hz,
+                   echo_window_s=max(ECHO_WINDOW_SYNCS / cfg.sync.rate_hz, ECHO_WINDOW_MIN_S),
                    sampler=Sampler.for_rate(cfg.sync.rate_hz, cfg.sync.answer_window_s))
 
     def on_frame(self, msg: can.Message, stamp: float | None = None) -> list[Estimate]:

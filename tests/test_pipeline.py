@@ -126,8 +126,9 @@ def test_own_sync_opens_samples_and_echoes_or_foreign_syncs_are_not_used():
     assert p.own_sync_echoes == 5 and p.foreign_syncs == 1 and p.sampler.stats.syncs == 5
 
 
-def own_sync_pipeline(interface: str) -> Pipeline:
-    return Pipeline.from_config(CFG, make_estimator(CFG), own_sync=True, own_echo=echoes_own_frames(interface))
+def own_sync_pipeline(interface: str, rate_hz: float | None = None) -> Pipeline:
+    cfg = CFG if rate_hz is None else config.load(None, {"sync.rate_hz": rate_hz})
+    return Pipeline.from_config(cfg, make_estimator(cfg), own_sync=True, own_echo=echoes_own_frames(interface))
 
 
 def drain(bus: can.BusABC, p: Pipeline, n: int) -> None:
@@ -176,6 +177,15 @@ def test_a_sync_with_an_own_counter_long_after_its_send_is_foreign():
     p.on_own_sync(6, 100.01)
     p.on_frame(p.codec.encode_sync(6), 100.0099)  # its echo: the kernel stamps it during the send
     assert (p.own_sync_echoes, p.foreign_syncs) == (1, 1)
+
+
+def test_an_echo_stamped_a_stall_before_its_sends_own_stamp_is_still_an_echo_at_a_high_rate():
+    """The send's stamp is taken after the send returns: at 1 kHz a 30 ms stall there is 30 periods, past
+    8 periods but within the 50 ms floor. Counted as foreign, it would look like a second master."""
+    p = own_sync_pipeline("udp_multicast", rate_hz=1000.0)
+    p.on_own_sync(5, 100.030)
+    p.on_frame(p.codec.encode_sync(5), 100.0)
+    assert (p.own_sync_echoes, p.foreign_syncs) == (1, 0)
 
 
 def test_a_sample_no_node_answered_gives_no_estimate():
