@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Container
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -120,10 +119,11 @@ class Sampler:
         self._last_seq = -1
         self._last_stamp = 0.0
         self._open: OrderedDict[int, _Open] = OrderedDict()  # by counter, oldest first
-        # counter -> (seq, the nodes that answered: the emitted sample's readings, never changed again).
-        # One entry per 8-bit counter at most; one older than recent_syncs is ignored where it is looked
-        # up (a rare late, duplicate or orphan frame) rather than removed on every SYNC.
-        self._emitted: dict[int, tuple[int, Container[str]]] = {}
+        # counter -> (seq, the nodes heard: the emitted sample's readings, then the late ones as None, so
+        # that a copy of a late frame is a duplicate). One entry per 8-bit counter at most; one older than
+        # recent_syncs is ignored where it is looked up (a rare late, duplicate or orphan frame) rather
+        # than removed on every SYNC.
+        self._emitted: dict[int, tuple[int, dict[str, Any]]] = {}
 
     @classmethod
     def for_rate(cls, rate_hz: float, window_s: float = 0.05) -> Sampler:
@@ -190,6 +190,7 @@ class Sampler:
                 stats.duplicates_by_node[frame.node] += 1
             else:
                 stats.late_by_node[frame.node] += 1
+                emitted[1][frame.node] = None  # heard: its copy is a duplicate
             return []
         if frame.node in pending.readings:
             self.stats.duplicates_by_node[frame.node] += 1
@@ -228,5 +229,5 @@ class Sampler:
             for node in NODES:
                 if node not in readings:
                     stats.incomplete[node] += 1
-        self._emitted[s.counter] = (s.seq, readings)  # s has left _open: nothing adds to readings now
+        self._emitted[s.counter] = (s.seq, readings)  # s has left _open: only late frames' names are added
         return _new(Sample, (s.seq, s.stamp, readings.get("robot"), readings.get("trailer"), readings.get("joint")))

@@ -108,6 +108,18 @@ def test_late_frame_for_an_emitted_sample_is_counted_not_used():
     assert s.stats.late == 1 and s.stats.used == 5
 
 
+def test_a_copy_of_a_late_frame_is_a_duplicate_not_a_second_late_frame():
+    """Review K: the emitted sample's record never learnt of its late frame, so the frame's copy (a
+    retransmission) was counted late again: `duplicates` (docs/status.md) missed it."""
+    s = Sampler()
+    s.on_sync(1, 0.0)
+    answer(s, 1, ("robot", "trailer"))
+    s.on_sync(2, 0.01)
+    answer(s, 2)
+    answer(s, 1, ("joint", "joint"))
+    assert (s.stats.late, s.stats.duplicates, s.stats.used) == (1, 1, 5)
+
+
 def test_sample_older_than_the_window_is_emitted_incomplete_by_a_sync():
     s = Sampler(window_syncs=3)
     s.on_sync(10, 0.0)
