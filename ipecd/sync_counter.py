@@ -20,6 +20,10 @@ counter allows that the time had room for.
 - An outage of 256 SYNCs or more still reads modulo 256 (300 lost: 43): the counter cannot tell it
   from a master that paused, and the paused reading loses nothing (the wheel counts are cumulative).
 
+A SYNC delivered again after a later one (a stale copy) is not looked for: on CAN one master's frames
+cannot overtake each other, and reading a step back as stale would, after a real restart to a recent
+counter, drop every SYNC until the counter passed the old one. It reads as a restart.
+
 The time is `stamp - last stamp` over the master's period: the median of the last one-step intervals
 (its own rate, whatever the configuration says), the configured one until LEARN_SYNCS have come.
 Stamps that are missing, equal or going back (a log without stamps, a step of the clock backwards)
