@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 
 from ipecd.core.types import JointReading, WheelReading
+from ipecd.protocol import NodeFrame
 from ipecd.sampler import NODES, Sampler
 from ipecd.sync_counter import JUMP, LEARN_SYNCS, SyncCounter
-from tests.test_sampler import Frame
 
 P = 0.01  # 100 Hz
 
@@ -70,8 +70,8 @@ def test_the_period_is_the_masters_own_learnt_from_its_syncs_not_the_configured_
     assert c.step((LEARN_SYNCS + 201) % 256, last + 0.201) == 201
 
 
-def frame(node: str, counter: int) -> Frame:
-    return Frame(node, counter, JointReading(0) if node == "joint" else WheelReading(0, 0))
+def frame(node: str, counter: int) -> NodeFrame:
+    return NodeFrame(node, counter, JointReading(0) if node == "joint" else WheelReading(0, 0))
 
 
 def test_the_sampler_keeps_the_first_sample_after_an_outage_of_exactly_256_syncs() -> None:
