@@ -321,3 +321,51 @@ def test_the_distance_driven_through_a_15_s_outage_is_kept(method):
         e = est.step(Sample(k, t, WheelReading(ticks, ticks), WheelReading(ticks, ticks), JointReading(CFG.joint.zero)))
     assert est.stats.rejected_deltas == 0
     assert e.robot.x == pytest.approx(x - 0.5 * 0.01, abs=1e-3)  # from the first sample, which sets the baselines
+
+
+def _spin(angle_deg: float):
+    """0.5 m straight, a turn in place, 0.5 m straight; and the samples of the turn itself."""
+    from ipecd.world.scenario import from_mapping
+
+    sc = from_mapping({"path": [{"straight": 0.5}, {"arc": {"radius_m": 0, "angle_deg": angle_deg}}, {"straight": 0.5}],
+                       "speed": {"cruise_mps": 0.5, "accel_mps2": 0.5}}, CFG)
+    data = list(WorldSim(sc, CFG))
+    spin = [i for i in range(1, len(data)) if abs(data[i][1].robot.theta - data[i - 1][1].robot.theta) > 1e-4
+            and math.dist(data[i][1].robot[:2], data[i - 1][1].robot[:2]) < 1e-6]
+    return [s for s, _ in data], [t for _, t in data], range(spin[0], spin[-1] + 1)
+
+
+@pytest.mark.parametrize("angle_deg", [90, 180])
+def test_ipec_keeps_the_heading_of_a_turn_in_place_through_which_the_hitch_angle_was_lost(angle_deg):
+    """Review L: the gap was measured by the centre's travel, ~0 in a turn in place, so a spin of any
+    size was 'bridged' by the kinematics at one mid-gap phi (7.2 deg off after 90, 32.6 after 180), and
+    the heading's variance, grown per metre of that travel, said all was well."""
+    data, truth, spin = _spin(angle_deg)
+    data = [s._replace(joint=None) if i in spin else s for i, s in enumerate(data)]
+    est = make_estimator(CFG, "ipec", start=truth[0].robot)
+    pairs = [(est.step(s), t) for s, t in zip(data, truth, strict=True)]
+    err = metrics.final_error(pairs)
+    assert err.distance_m < 0.01 and abs(math.degrees(err.dtheta_rad)) < 0.5
+    sigma_deg = math.degrees(math.sqrt(pairs[spin[-1]][0].covariance[8]))
+    assert sigma_deg > 0.2  # a quarter turn on wheels alone: no longer the hitch encoder's 0.04 deg
+
+
+def test_set_pose_in_a_hitch_angle_gap_does_not_bridge_the_turn_from_before_it():
+    """Review L: set_pose kept the gap's sums, and the bridge at the next phi added the turn driven
+    before the new pose to a trailer heading rebuilt from it: a no-op set_pose mid-gap on a 1 m
+    circle put the heading 2.9 deg off."""
+    from ipecd.world.scenario import from_mapping
+
+    sc = from_mapping({"path": [{"straight": 0.3}, {"arc": {"radius_m": 1.0, "angle_deg": 90}}],
+                       "speed": {"cruise_mps": 0.5, "accel_mps2": 0.5}}, CFG)
+    data = list(WorldSim(sc, CFG))
+    gap = range(len(data) - 30, len(data) - 16)  # 14 samples in the circle: ~7 cm, a short gap
+    headings = []
+    for reset in (False, True):
+        est = make_estimator(CFG, "ipec", start=data[0][1].robot)
+        for i, (s, _) in enumerate(data):
+            out = est.step(s._replace(joint=None) if i in gap else s)
+            if reset and i == gap[7]:
+                est.set_pose(out.robot)
+        headings.append(out.robot.theta)
+    assert abs(headings[1] - headings[0]) < 1e-3 and abs(headings[0] - data[-1][1].robot.theta) < 1e-3

@@ -45,7 +45,8 @@ if TYPE_CHECKING:  # only annotations: the core imports no I/O (ipecd.config rea
 
 _new = tuple.__new__  # a Pose2D per sample, without the NamedTuple constructor's Python frame
 
-BRIDGE_M = 0.1  # a hitch-angle gap shorter than this (robot travel) is bridged by the kinematics
+BRIDGE_M = 0.1  # a hitch-angle gap shorter than this (wheel travel) is bridged by the kinematics ...
+BRIDGE_RAD = 0.2  # ... if the robot turned less than this in it: one mid-gap phi holds only over a small swing
 ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance per metre, random walk
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
 _PI = math.pi
@@ -67,7 +68,8 @@ class Ipec(EstimatorBase):
         self._q_heading = (0.5 * lsb / (self._L + self._d)) ** 2  # rad^2 per metre
         self._r_heading = lsb * lsb / 12.0  # the absolute encoder's own quantisation, rad^2
         self._p = [0.0] * 6  # xx, xy, yy, xt, yt, tt
-        self._gap_ds = self._gap_m = 0.0  # robot distance (signed, absolute) since the hitch angle was lost
+        # since the hitch angle was lost: the robot's distance (signed), its wheels' travel and its turn
+        self._gap_ds = self._gap_m = self._gap_rad = 0.0
 
     @property
     def learned_systematic(self) -> tuple[float, float]:
@@ -76,9 +78,13 @@ class Ipec(EstimatorBase):
         return self._bumps.alpha, self._bumps.beta
 
     def set_pose(self, pose: Pose2D) -> None:
+        """Also ends a hitch-angle gap in progress: bridged afterwards, it would add the turn driven before
+        the new pose to a trailer heading rebuilt from it. The next hitch angle re-places the trailer."""
         self._x, self._y, self._thr = pose
         self._tht = self._thr - self._phi_out
         self._p = [0.0] * 6
+        self._phi_prev = None
+        self._gap_ds = self._gap_m = self._gap_rad = 0.0
 
     def step(self, sample: Sample) -> Estimate:
         t = self._clock(sample)
@@ -95,7 +101,7 @@ class Ipec(EstimatorBase):
         alpha, beta = self._bumps.alpha, self._bumps.beta
         phi_prev = self._phi_prev
         lever = 0.0
-        if phi is not None and phi_prev is not None and self._gap_m <= BRIDGE_M:
+        if phi is not None and phi_prev is not None and self._gap_m <= BRIDGE_M and self._gap_rad <= BRIDGE_RAD:
             dphi = wrap_angle(phi - phi_prev)
             pm = phi_prev + 0.5 * dphi
             c, s = math.cos(pm), math.sin(pm)
@@ -116,14 +122,16 @@ class Ipec(EstimatorBase):
                 dthr, ds = 0.0, self._distance(dl, dr, None, None, 0.0, 0.0)
             self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
             self._thr += dthr
-            self._propagate(ds, abs(ds) * ODOMETRY_HEADING_RAD2_PER_M)
+            travel = abs(ds) + 0.5 * self._b_r * abs(dthr)  # the wheels': a turn in place is travel too
+            self._propagate(ds, travel * ODOMETRY_HEADING_RAD2_PER_M)
             if phi is None and phi_prev is not None:
                 self._gap_ds += ds
-                self._gap_m += abs(ds)
+                self._gap_m += travel
+                self._gap_rad += abs(dthr)
             else:  # the start, or the end of a long gap: the trailer is placed behind the robot
                 self._tht = self._thr - (self._phi_out if phi is None else phi)
                 self._phi_prev = phi
-                self._gap_ds = self._gap_m = 0.0
+                self._gap_ds = self._gap_m = self._gap_rad = 0.0
             return self._output(sample, phi)
 
         gain = s / lever
@@ -137,7 +145,7 @@ class Ipec(EstimatorBase):
             ds = self._solve_distance(dl, dr, tl, tr, 0.0 if self._gap_m > 0.0 else dphi, c, s, lever)
         if self._gap_m > 0.0:  # the end of a short gap: the kinematics over all of it, from its start
             dtht = (self._gap_ds + ds) * gain - link_turn
-            self._gap_ds = self._gap_m = 0.0
+            self._gap_ds = self._gap_m = self._gap_rad = 0.0
         else:
             dtht = ds * gain - link_turn
         self._tht += dtht
