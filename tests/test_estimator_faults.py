@@ -353,7 +353,7 @@ def test_ipec_keeps_the_heading_of_a_turn_in_place_through_which_the_hitch_angle
 def test_set_pose_in_a_hitch_angle_gap_does_not_bridge_the_turn_from_before_it():
     """Review L: set_pose kept the gap's sums, and the bridge at the next phi added the turn driven
     before the new pose to a trailer heading rebuilt from it: a no-op set_pose mid-gap on a 1 m
-    circle put the heading 2.9 deg off."""
+    circle put the heading 0.58 deg off by the end of the quarter turn."""
     from ipecd.world.scenario import from_mapping
 
     sc = from_mapping({"path": [{"straight": 0.3}, {"arc": {"radius_m": 1.0, "angle_deg": 90}}],

@@ -252,3 +252,16 @@ def test_the_core_imports_nothing_beyond_the_standard_library():
             "('yaml', 'can', 'cantools', 'zenoh', 'orjson', 'numpy') or m == 'ipecd.config'))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert done.stdout.strip() == "[]"
+
+
+def test_bump_episodes_that_the_detector_distrusts_remove_no_distance():
+    """Episodes opening back to back mean the calibration is off, not bumps (docs/estimator.md): the
+    detector learns through them, and (review L) no longer takes half their residual off the distance
+    as if a wheel had over-counted. Here the right wheel is 2 % larger from the first metre."""
+    from ipecd.core.bump_detector import SUSPECT_STREAK, BumpDetector
+
+    bd = BumpDetector(0.34, M_PER_COUNT, LSB14)
+    corrections = [(bd.episodes, bd.update(0.005, 0.005 * 1.02, 0.0)) for _ in range(2000)]  # 10 m straight
+    assert bd.episodes > SUSPECT_STREAK and bd.alpha == pytest.approx(0.02, rel=0.02)
+    assert any(c for n, c in corrections if n <= SUSPECT_STREAK)  # the first ones looked like bumps
+    assert [c for n, c in corrections if n > SUSPECT_STREAK] == [0.0] * sum(n > SUSPECT_STREAK for n, _ in corrections)

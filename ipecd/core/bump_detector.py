@@ -36,7 +36,7 @@ NOISE_SIGMAS = 4.0  # the threshold stays above this many RMS of one sample's re
 NOISE_GAIN = 0.005  # that RMS is averaged over about 200 samples
 BETA_SIGMA = 0.02  # prior uncertainty of the wheelbase ratio E_b (2 %), shrinking as turns teach it
 BACK_TO_BACK_M = 0.12  # an episode opening this soon after the previous one is suspect ...
-SUSPECT_STREAK = 3  # ... and after this many in a row the calibration is off: it learns through them
+SUSPECT_STREAK = 3  # ... and after this many in a row the calibration is off: it learns through them, corrects nothing
 
 
 class BumpDetector:
@@ -90,6 +90,8 @@ class BumpDetector:
                 return 0.0
             due = abs(self._episode_sum) - self._applied
             self._applied += due
+            if self._streak >= SUSPECT_STREAK:
+                return 0.0  # the calibration is off, not a bump: the centre over-counted nothing
             return -0.5 * self._owner * due
         self._gap_m += travel
         self._noise_m2 += NOISE_GAIN * (min(e * e, self._threshold_m ** 2) - self._noise_m2)
@@ -108,6 +110,8 @@ class BumpDetector:
             # the bumped wheel's excess is in its direction of motion, so the centre over-counted by half
             # of it whichever wheel it was (forward: right if the residual is positive, else left)
             self._owner = math.copysign(1.0, ds)
+            if self._streak >= SUSPECT_STREAK:
+                return 0.0
             return -0.5 * self._owner * self._applied
         self._block(ds, bth, raw, travel)
         return 0.0
