@@ -78,13 +78,16 @@ def test_lost_robot_frames_lose_no_distance(square, method):
 
 
 @pytest.mark.parametrize("node", ["robot", "trailer"])
-@pytest.mark.parametrize(("at", "max_m", "max_deg"), [(1000, 0.01, 0.2), (600, 0.12, 1.0)], ids=["straight", "corner"])
+@pytest.mark.parametrize(("at", "max_m", "max_deg"), [(1000, 0.01, 0.2), (600, 0.12, 1.5)], ids=["straight", "corner"])
 def test_ipec_1994_corrects_nothing_against_a_vehicle_that_did_not_advance(square, node, at, max_m, max_deg):
     # one node silent for a second. The other's dead reckoning must not be pulled to a psi computed from
     # a pose that stopped: the lagging one catches up with its next delta, and only then is psi compared.
     # Before, a silent robot on the straight ended 221 cm / 41 deg from the clean run, in the corner
-    # 113 cm / 14 deg; a silent trailer 7.1 cm / 1.0 deg and 80 cm / 7.0 deg. Now: 0.13 cm / 0.04 deg,
+    # 113 cm / 14 deg; a silent trailer 7.1 cm / 1.0 deg and 80 cm / 7.0 deg. Then: 0.13 cm / 0.04 deg,
     # 9.2 cm / 0.70 deg (the corner's second is then integrated as one arc), 0.11 cm, 9.0 cm / 0.65 deg.
+    # With the link held (the clean run now 1.9 cm / 0.49 deg from the truth, was 26.3 cm / 5.95 deg):
+    # 0.14 cm / 0.03 deg, 5.0 cm / 1.09 deg, 0.15 cm / 0.003 deg, 5.1 cm / 1.10 deg; the corner's lossy
+    # runs end 4.9 cm / 0.60 deg from the truth, the heading gap is the one-arc second's, on the other side
     samples, truth = split(square)
     lossy = [s._replace(**{node: None}) if at <= s.seq < at + 100 else s for s in samples]
     _, clean_pairs, _ = drive("ipec-1994", samples, truth)

@@ -54,6 +54,55 @@ def test_paper_square(results):
     assert abs(r["ipec"].dtheta_rad) < abs(r["ipec-1994"].dtheta_rad)
 
 
+def _drive(method, data, cfg=CFG):
+    from ipecd.core import make_estimator
+
+    est = make_estimator(cfg, method, start=data[0][1].robot)
+    return est, [(est.step(sample), truth) for sample, truth in data]
+
+
+def test_ipec_1994_holds_the_link_and_comes_near_the_papers_fig5():
+    # the paper's two axles are "kinematically related ... so that the dead-reckoning information from
+    # one axle could be used to compute the position of the other": the dead-reckoned trailer axle stays
+    # L behind the hitch (within the d x one code the robot's heading may lag psi + phi). Without that,
+    # the odometers' along-track difference (33 uncorrected over-counts of the left wheel) tilted psi in
+    # every corner and the corrections forced it onto both headings: 26.3 cm / 5.95 deg, the link up to
+    # 2.4 cm too long; the paper's Fig. 5 has 4.2, 4.8 cm / 1.0 deg, the link held gives 1.9 cm / 0.49 deg
+    from ipecd.core.geometry import hitch_point
+
+    _, pairs = _drive("ipec-1994", list(WorldSim(load_scenario("paper-square", CFG), CFG)))
+    link = [math.dist(hitch_point(e.robot, CFG.hitch.offset_m), e.trailer[:2]) for e, _ in pairs]
+    assert max(abs(n - CFG.hitch.link_length_m) for n in link) < 1e-3
+    err = metrics.final_error(pairs)
+    assert err.distance_m < 0.06 and abs(err.dtheta_rad) < math.radians(1.5)
+
+
+def test_ipec_1994_does_not_turn_a_robot_scale_error_into_a_heading_error():
+    # paper-square without bumps, the robot's wheels 0.5 % small: dead reckoning ends 7.6 cm / 1.8 deg off
+    # (the distance error only). The two odometers then disagree along the track by 0.5 % of the distance,
+    # which, unheld, tilted psi by delta sin(phi) / L in every corner: 53.8 cm / 12.0 deg. Held: 5.1 cm
+    raw = yaml.safe_load(resolve("paper-square").read_text())
+    raw = {**{k: v for k, v in raw.items() if k != "bumps"}, "robot": {"wheel_radius_m": 0.075 * 0.995}}
+    data = list(WorldSim(from_mapping(raw, CFG), CFG))
+    dr = metrics.final_error(_drive("dead-reckoning", data)[1])
+    held = metrics.final_error(_drive("ipec-1994", data)[1])
+    assert dr.distance_m > 0.05  # the scale error is there
+    assert held.distance_m < dr.distance_m and abs(held.dtheta_rad) < abs(dr.dtheta_rad)
+
+
+def test_ipec_1994_takes_psi_from_the_centres_so_a_robot_bump_never_corrects_the_trailer():
+    # d = 0.3: the hitch point computed from the robot's heading moves with that heading's error, so a psi
+    # taken from it turned by -(d/L) x the robot's error, and the trailer was corrected by that: 8 spurious
+    # trailer corrections after one 10 mm bump under the robot on a straight. psi from the two centres and
+    # phi does not use the robot's heading
+    sc = from_mapping({"path": [{"straight": 6.0}],
+                       "bumps": {"robot_left": [{"every_m": 100.0, "start_m": 1.0, "height_m": 0.010}]}}, CFG)
+    est, pairs = _drive("ipec-1994", list(WorldSim(sc, CFG)))
+    assert est.stats.corrections > 0  # the robot's heading was corrected
+    assert all(e.correction_trailer == 0.0 for e, _ in pairs)
+    assert max(abs(math.remainder(e.trailer.theta - t.trailer.theta, math.tau)) for e, t in pairs) < 1e-9
+
+
 def test_repeat_drives_the_square_again_dead_reckoning_drifts_with_every_lap_ipec_does_not():
     data = yaml.safe_load(resolve("paper-square").read_text())
     for laps in (1, 2, 3):
@@ -118,7 +167,10 @@ def test_random_50m_with_bumps_on_all_four_wheels(results):
     dr, old, new = r["dead-reckoning"], r["ipec-1994"], r["ipec"]
     assert dr.rms_m > 10 * new.rms_m
     assert abs(dr.dtheta_rad) > 20 * abs(new.dtheta_rad)
-    assert new.rms_m <= old.rms_m and new.distance_m <= old.distance_m
+    # ipec-1994 with its link held ends nearer than ipec here (2.65 cm against 3.86 cm; before the link
+    # was held 64.1 cm), so the final position is no longer compared; RMS (1.69 against 1.77 cm) and
+    # heading (0.051 against 0.189 deg) still are
+    assert new.rms_m <= old.rms_m
     assert abs(new.dtheta_rad) <= abs(old.dtheta_rad)
 
 

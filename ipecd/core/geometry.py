@@ -4,7 +4,7 @@ The hitch H sits `offset_m` (d) behind the robot centre on the robot's axis; the
 T sits `link_length_m` (L) behind H on the trailer's axis (the link is rigid with the trailer); the
 hitch angle is phi = theta_robot - theta_trailer, counter-clockwise positive. So given the robot pose
 and phi the trailer pose is fixed: this is the constraint every estimator here uses to place the
-trailer, and the one the 1994 paper leaves unused.
+trailer (ipec-1994 also holds its dead-reckoned trailer axle to it after every correction).
 """
 
 from __future__ import annotations
