@@ -80,6 +80,23 @@ def test_a_name_or_a_file(tmp_path):
         load_scenario("no-such-thing", CFG)
 
 
+def test_a_bare_name_is_the_shipped_scenario_whatever_the_current_directory_holds(tmp_path, monkeypatch):
+    """Review M: a directory or file named like a shipped scenario in the current directory was taken
+    instead of it (docs/scenarios.md: a bare name is config/scenarios/<name>.yaml)."""
+    (tmp_path / "umbmark").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("umbmark", CFG).name == "umbmark"
+
+
+def test_the_runs_of_one_count_share_their_name_and_no_two_runs_share_a_seed():
+    """Review M: the k-th of a `count` was named after the running index (run0-1, run1-2, run2-3), and
+    an explicit seed equal to a derived one made two runs one draw."""
+    sc = from_mapping({"path": PATH, "seed": 1, "runs": [{"count": 3}, {"name": "x"}]}, CFG)
+    assert [r.name for r in sc.runs] == ["run0-1", "run0-2", "run0-3", "x"]
+    with pytest.raises(ConfigError, match=r"^runs: run0 and run1 have the same seed 1000"):
+        from_mapping({"path": PATH, "seed": 1, "runs": [{}, {"seed": 1000}]}, CFG)
+
+
 @pytest.mark.parametrize("data,message", [
     ({"path": PATH, "sped": {}}, r"^sped: unknown key"),
     ({"path": PATH, "speed": {"cruise_mps": "fast"}}, r"^speed.cruise_mps: 'fast' is not a number"),

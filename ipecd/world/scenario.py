@@ -340,12 +340,18 @@ def _override(nominal: Any, override: Any) -> Any:
 def _runs(specs: list[RunSpec], seed: int) -> tuple[Run, ...]:
     runs: list[Run] = []
     for spec in specs or [RunSpec()]:
+        base = spec.name or f"run{len(runs)}"  # one name for the spec's `count` runs: run0-1, run0-2, ...
         for k in range(spec.count):
             index = len(runs)
-            base = spec.name or f"run{index}"
             name = f"{base}-{k + 1}" if spec.count > 1 else base
             run_seed = (spec.seed + k) if spec.seed is not None else seed * 1000 + index
             runs.append(Run(index, name, spec.mirror, spec.bump_side, run_seed))
+    first: dict[int, Run] = {}
+    for run in runs:  # a seed given twice would make two runs one draw of bumps, jitter and noise
+        if run.seed in first:
+            raise ConfigError(f"runs: {first[run.seed].name} and {run.name} have the same seed {run.seed}: "
+                              "their bumps, jitter and noise would be one draw; give each its own seed")
+        first[run.seed] = run
     return tuple(runs)
 
 
@@ -397,9 +403,10 @@ def available() -> list[str]:
 
 
 def resolve(name_or_path: str | Path) -> Path:
-    """A bare name is a shipped scenario (config/scenarios/<name>.yaml); anything else is a file path."""
+    """A bare name is a shipped scenario (config/scenarios/<name>.yaml), whatever the current directory
+    holds; a name with a `/` or a .yaml/.yml suffix is a file path."""
     text = str(name_or_path)
-    if text.endswith((".yaml", ".yml")) or "/" in text or Path(text).exists():
+    if text.endswith((".yaml", ".yml")) or "/" in text:
         return Path(text)
     path = scenarios_dir() / f"{text}.yaml"
     if not path.exists():
