@@ -1,7 +1,7 @@
 """The comparison against the paper on the shipped scenarios, through `ipecd simulate`'s own code.
 
 Loose safety bounds only; the benchmark figures (docs/estimator.md) are tighter: paper-square ipec
-0.4 cm / 0.08 deg, rectangle-7x4 worst 0.3 cm / 0.05 deg average, UMBmark 480-fold, random-50m 3.9 cm.
+0.4 cm / 0.08 deg, rectangle-7x4 worst 0.3 cm / 0.05 deg average, UMBmark 640-fold, random-50m 3.6 cm.
 """
 
 from __future__ import annotations
@@ -136,6 +136,16 @@ def test_simulate_can_make_the_true_link_longer_and_the_joint_noisy(capsys):
         imperfect(sc, -0.6, None)
     with pytest.raises(ConfigError, match=r"^--joint-noise-rad: -1 is not in"):
         imperfect(sc, None, -1.0)
+
+
+def test_simulate_says_how_far_the_true_hitch_angle_swung_and_warns_past_a_right_angle(capsys):
+    """Review M: the world follows the link past any angle a real trailer reaches (umbmark's turns in
+    place take it to 111 deg), and nothing said so."""
+    assert main(["simulate", "--scenario", "umbmark", "--estimator", "dead-reckoning"]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    assert re.fullmatch(r"true hitch angle up to 11\d\.\d deg \(run cw-1\): beyond 90 deg .*", line), line
+    assert main(["simulate", "--scenario", "paper-square", "--estimator", "dead-reckoning"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "true hitch angle up to 59.6 deg (run run0)"
 
 
 def test_rectangle_return_errors(results):

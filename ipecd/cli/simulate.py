@@ -50,6 +50,7 @@ class RunResult:
     rms_m: float
     sense: str  # "cw", "ccw" or "none": which way the run turns overall (UMBmark groups by it)
     path: list[tuple[float, float]] = field(default_factory=list)
+    max_abs_phi_rad: float = 0.0  # of the true hitch angle: the world does not stop a jackknife
 
     @property
     def distance_m(self) -> float:
@@ -66,6 +67,7 @@ def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = Fal
     truths: list[list[tuple[float, float]]] = []
     for index, run in enumerate(scenario.runs):
         data = list(WorldSim(scenario, cfg, run=index))
+        max_phi = max(abs(truth.phi) for _, truth in data)
         if keep_paths and index == 0:
             truths.append([(t.robot.x, t.robot.y) for _, t in data])
         for method in methods:
@@ -74,7 +76,8 @@ def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = Fal
             err = metrics.final_error(pairs)
             path = [(e.robot.x, e.robot.y) for e, _ in pairs] if keep_paths and index == 0 else []
             results[method].append(RunResult(run.name, err.dx_m, err.dy_m, err.dtheta_rad,
-                                             metrics.rms_position_error(pairs), scenario.rotation_sense(index), path))
+                                             metrics.rms_position_error(pairs), scenario.rotation_sense(index), path,
+                                             max_phi))
     return results, truths
 
 
@@ -199,6 +202,16 @@ def _plot(path: str, scenario: Any, results: dict[str, list[RunResult]], truth: 
     plt.close(fig)
 
 
+def hitch_angle_line(runs: list[RunResult]) -> str:
+    """How far the true hitch angle swung: the world follows the link's kinematics past any angle a
+    real trailer could reach (a turn in place of more than 66 deg takes the default geometry past 90)."""
+    widest = max(runs, key=lambda r: r.max_abs_phi_rad)
+    line = f"true hitch angle up to {math.degrees(widest.max_abs_phi_rad):.1f} deg (run {widest.name})"
+    if widest.max_abs_phi_rad > math.pi / 2:
+        line += ": beyond 90 deg the link swings past the robot's rear; check that the hardware can"
+    return line
+
+
 def run(args: argparse.Namespace) -> int:
     from ipecd.world import load_scenario
 
@@ -217,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
               f"{cfg.hitch.link_length_m:g} m), joint noise {scenario.joint.noise_rad:g} rad")
     for line in REPORTS.get(scenario.report, report_final)(scenario, results):
         print(line)
+    print(hitch_angle_line(next(iter(results.values()))))
     if args.plot:
         _plot(args.plot, scenario, results, truths[0])
         print(f"plot written to {args.plot}")

@@ -2,7 +2,8 @@
 
 Every function takes the run as a sequence of (estimate, truth) pairs, where the estimate is an
 `Estimate` (its robot pose is used, or the trailer's with part="trailer") or a bare `Pose2D`. Errors
-are estimate minus truth ("perceived minus actual"), headings wrapped to (-pi, pi].
+are estimate minus truth ("perceived minus actual"), headings wrapped to (-pi, pi]: the opposite sign of
+the paper's and UMBmark's epsilon (absolute minus perceived); the magnitudes are the same.
 """
 
 from __future__ import annotations
