@@ -148,6 +148,20 @@ def test_simulate_says_how_far_the_true_hitch_angle_swung_and_warns_past_a_right
     assert capsys.readouterr().out.splitlines()[-1] == "true hitch angle up to 59.6 deg (run run0)"
 
 
+def test_simulate_can_mount_the_true_hitch_encoder_off_its_zero(capsys):
+    """The encoder's zero is the reference of every heading the kinematics give: a bias of one code
+    turns the trailer by bias x distance / L and costs far more than a code of noise (docs/estimator.md)."""
+    assert main(["simulate", "--scenario", "random-50m", "--estimator", "ipec", "--joint-bias-rad", "0.0017"]) == 0
+    out = capsys.readouterr().out
+    assert "joint noise 0 rad, joint bias 0.0017 rad" in out
+    final_m = float(re.search(r"^ipec .* ([-\d.]+) cm .* deg", out, re.M).group(1)) / 100
+    assert final_m > 0.5  # 1.8 m on 2026-12-18, where the exact zero gives 3.6 cm
+    sc = load_scenario("paper-square", CFG)
+    assert imperfect(sc, None, None, -0.001).joint.bias_rad == -0.001
+    with pytest.raises(ConfigError, match=r"^--joint-bias-rad: 0.2 is not in \[-0.1, 0.1\]"):
+        imperfect(sc, None, None, 0.2)
+
+
 def test_rectangle_return_errors(results):
     runs = results("rectangle-7x4")
     assert len(runs["ipec"]) == 20

@@ -49,6 +49,7 @@ def test_joint_quantisation_zero_and_direction():
     assert enc.raw(0.0) == 1000
     assert JointEncoder(14, 0, 1, 0.0, random.Random(0)).raw(-0.1) == 16384 - 261
     assert JointEncoder(12, 0, 1, 0.0, random.Random(0)).raw(math.pi / 2) == 1024
+    assert JointEncoder(12, 0, 1, 0.0, random.Random(0), bias_rad=2 * math.pi / 4096).raw(math.pi / 2) == 1025
 
 
 def test_joint_reading_decodes_to_the_true_angle_within_half_a_code():

@@ -35,6 +35,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         "estimator keeping the nominal one: what an error in the measured link costs")
     parser.add_argument("--joint-noise-rad", type=float, metavar="S",
                         help="Gaussian noise of S rad on the hitch encoder, instead of the scenario's joint.noise_rad")
+    parser.add_argument("--joint-bias-rad", type=float, metavar="B",
+                        help="mount the TRUE hitch encoder B rad off the joint.zero the estimator is given: what "
+                        "a zero set that far off costs (instead of the scenario's joint.bias_rad)")
     common.add_config_option(parser)
     return parser
 
@@ -81,9 +84,11 @@ def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = Fal
     return results, truths
 
 
-def imperfect(scenario: Any, link_error_m: float | None, joint_noise_rad: float | None) -> Any:
-    """`scenario` with its true link `link_error_m` longer and its joint noise `joint_noise_rad`
-    (None: as declared): the shipped scenarios take both as exact (docs/estimator.md, Sensitivity)."""
+def imperfect(scenario: Any, link_error_m: float | None, joint_noise_rad: float | None,
+              joint_bias_rad: float | None = None) -> Any:
+    """`scenario` with its true link `link_error_m` longer, its joint noise `joint_noise_rad` and its
+    encoder `joint_bias_rad` off its zero (None: as declared): the shipped scenarios take all three as
+    exact (docs/estimator.md, Sensitivity)."""
     if link_error_m is not None:
         link_m = scenario.hitch.link_length_m + link_error_m
         if not 0 < link_m <= 10:
@@ -93,6 +98,10 @@ def imperfect(scenario: Any, link_error_m: float | None, joint_noise_rad: float 
         if not 0 <= joint_noise_rad <= 1:
             raise ConfigError(f"--joint-noise-rad: {joint_noise_rad:g} is not in [0, 1]")
         scenario = dataclasses.replace(scenario, joint=dataclasses.replace(scenario.joint, noise_rad=joint_noise_rad))
+    if joint_bias_rad is not None:
+        if not -0.1 <= joint_bias_rad <= 0.1:
+            raise ConfigError(f"--joint-bias-rad: {joint_bias_rad:g} is not in [-0.1, 0.1]")
+        scenario = dataclasses.replace(scenario, joint=dataclasses.replace(scenario.joint, bias_rad=joint_bias_rad))
     return scenario
 
 
@@ -221,13 +230,15 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             raise IpecdError("--plot needs matplotlib, which is not installed (pip install matplotlib)") from None
     cfg = common.load_config(args)
-    scenario = imperfect(load_scenario(args.scenario, cfg), args.link_error_m, args.joint_noise_rad)
+    scenario = imperfect(load_scenario(args.scenario, cfg), args.link_error_m, args.joint_noise_rad,
+                         args.joint_bias_rad)
     methods = list(dict.fromkeys(args.methods)) if args.methods else list(common.METHODS[::-1])
     results, truths = simulate(scenario, cfg, methods, keep_paths=bool(args.plot))
     print(f"scenario {scenario.name}: {scenario.description} ({len(scenario.runs)} run(s))")
-    if args.link_error_m is not None or args.joint_noise_rad is not None:
+    if args.link_error_m is not None or args.joint_noise_rad is not None or args.joint_bias_rad is not None:
         print(f"imperfect: true link {scenario.hitch.link_length_m:g} m (the estimator's "
-              f"{cfg.hitch.link_length_m:g} m), joint noise {scenario.joint.noise_rad:g} rad")
+              f"{cfg.hitch.link_length_m:g} m), joint noise {scenario.joint.noise_rad:g} rad, "
+              f"joint bias {scenario.joint.bias_rad:g} rad")
     for line in REPORTS.get(scenario.report, report_final)(scenario, results):
         print(line)
     print(hitch_angle_line(next(iter(results.values()))))

@@ -119,6 +119,8 @@ class Bumps:
 class JointSim:
     noise_rad: float = key(0.0, "standard deviation of Gaussian noise on the true hitch angle", unit="rad",
                            ge=0, le=1)
+    bias_rad: float = key(0.0, "the encoder mounted this far off the joint.zero the estimator is given: "
+                          "a constant added to the true hitch angle", unit="rad", ge=-0.1, le=0.1)
 
 
 @dataclass(frozen=True)

@@ -54,16 +54,20 @@ class WheelEncoder:
 
 class JointEncoder:
     """The absolute hitch encoder: phi = wrap(direction * (angle_raw - zero) * 2 pi / 2^bits) inverted,
-    rounded to the nearest code (the code is centred on its angle), with optional Gaussian noise."""
+    rounded to the nearest code (the code is centred on its angle), with optional Gaussian noise and a
+    constant bias (an encoder mounted off the zero the estimator is given)."""
 
-    def __init__(self, bits: int, zero: int, direction: int, noise_rad: float, rng: random.Random) -> None:
+    def __init__(self, bits: int, zero: int, direction: int, noise_rad: float, rng: random.Random,
+                 bias_rad: float = 0.0) -> None:
         self._codes = 1 << bits
         self._zero = zero
         self._direction = direction
         self._noise_rad = noise_rad
         self._rng = rng
+        self._bias_rad = bias_rad
 
     def raw(self, phi_rad: float) -> int:
+        phi_rad += self._bias_rad
         if self._noise_rad > 0.0:
             phi_rad += self._rng.gauss(0.0, self._noise_rad)
         code = round(phi_rad * self._codes / (2 * math.pi))

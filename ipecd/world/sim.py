@@ -74,7 +74,7 @@ class WorldSim:
                                            getattr(counts, wheel), track, rolled_m)
         self.wheels: dict[str, WheelEncoder] = encoders
         self._joint = JointEncoder(cfg.joint.bits, cfg.joint.zero, cfg.joint.direction, scenario.joint.noise_rad,
-                                   random.Random(f"{seed}:joint"))
+                                   random.Random(f"{seed}:joint"), scenario.joint.bias_rad)
         self._seq = 0
         self._u = 0.0
         self._seg_i = 0
