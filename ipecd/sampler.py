@@ -5,11 +5,11 @@ daemon's own sent SYNC when it produces them) and every decoded node frame, each
 
 Rules (protocol v1):
 - `Sample.seq` is the 8-bit SYNC counter unwrapped by a running count, with the SYNCs' stamps to
-  settle what 8 bits cannot (ipecd/sync_counter.py: a silence long enough for the counter to wrap, a
-  step of more SYNCs than the time had room for). A forward step of d > 1 means d - 1 SYNCs were lost
+  settle what 8 bits cannot (ipecd/sync_counter.py: a step back, or the same counter, after a silence
+  with room for that many SYNCs, is lost SYNCs). A forward step of d > 1 means d - 1 SYNCs were lost
   (`counter_gaps`). A repeated counter is a duplicate SYNC and is ignored. A restart of the master (a
-  step backwards within a short silence) is counted as a `sync_jump`; seq then advances by one so
-  that it stays strictly increasing, and every open sample is closed.
+  step backwards the silence before it had no room for) is counted as a `sync_jump`; seq then
+  advances by one so that it stays strictly increasing, and every open sample is closed.
 - A sample is emitted as soon as its three node frames are in. A sample still incomplete when a newer
   one completes, or older than `window_syncs` SYNCs, is emitted incomplete (missing node = None).
   Samples always leave in seq order.

@@ -17,7 +17,7 @@ counter allows that the time had room for.
   least WRAP_SAFE_PERIODS periods came first: then it is 255 lost SYNCs if the time had room for
   256, else a restart. Read as a duplicate, the first SYNC after an outage of exactly 256 was
   dropped, and the three answers to it with it.
-- An outage of 256 SYNCs or more still reads modulo 256 (300 lost: 43): the counter cannot tell it
+- An outage of 256 SYNCs or more still reads modulo 256 (300 lost read as 44): the counter cannot tell it
   from a master that paused, and the paused reading loses nothing (the wheel counts are cumulative).
 
 A SYNC delivered again after a later one (a stale copy) is not looked for: on CAN one master's frames
