@@ -127,12 +127,18 @@ class CorrectionStats:
 
 
 def _finite(est: Estimate) -> bool:
-    """Both poses finite. One sum is one call; a NaN or inf makes the sum non-finite, and only then (or
-    when finite values overflow) are the six values looked at one by one."""
-    r, t = est.robot, est.trailer
-    if math.isfinite(r[0] + r[1] + r[2] + t[0] + t[1] + t[2]):
+    """Every number the pose message carries finite but phi (NaN there is "no hitch angle", null): the
+    poses, the corrections and the covariance. A NaN correction with finite poses made every pose line
+    and, kept in CorrectionStats, every later status fail to serialise. One sum is one call; a NaN or
+    inf makes it non-finite, and only then (or when finite values overflow) are the values looked at
+    one by one."""
+    r, t, cov = est.robot, est.trailer, est.covariance
+    total = r[0] + r[1] + r[2] + t[0] + t[1] + t[2] + est.correction_robot + est.correction_trailer
+    if cov is not None:
+        total += sum(cov)
+    if math.isfinite(total):
         return True
-    return all(math.isfinite(v) for v in (*r, *t))
+    return all(math.isfinite(v) for v in (*r, *t, est.correction_robot, est.correction_trailer, *(cov or ())))
 
 
 class Pipeline:

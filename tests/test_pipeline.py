@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -350,6 +351,32 @@ def test_fuzz_well_formed_frames_with_any_contents_never_give_a_nan_pose(method,
     ests += p.flush()
     assert p.nonfinite_estimates == 0
     assert p.estimates == len(ests) == sum(1 for _, r, tr, j in periods if (r, tr, j) != (None, None, None))
+
+
+class NanCorrection:
+    """An estimator whose poses are finite but whose correction (or covariance) is not: a fake, as no
+    input makes the shipped ones do that; what the pipeline must drop if one ever does."""
+
+    def __init__(self, field: str) -> None:
+        cfg = config.from_mapping({"estimator": {"method": "ipec"}})
+        self.inner, self.field = make_estimator(cfg), field
+        self.method, self.stats = "ipec", self.inner.stats
+
+    def step(self, sample):
+        est = self.inner.step(sample)
+        if sample.seq != 3:
+            return est
+        return est._replace(**{self.field: math.nan if self.field != "covariance" else (math.inf,) * 9})
+
+
+@pytest.mark.parametrize("field", ["correction_robot", "correction_trailer", "covariance"])
+def test_an_estimate_with_a_non_finite_correction_or_covariance_is_dropped_and_the_counters_stay_json(field):
+    """Review N: only the poses were checked. A NaN correction with finite poses failed its pose line
+    (pose.dumps refuses NaN), and kept in the correction sums it failed every later status for good."""
+    p = Pipeline(Codec(CFG.can.ids, CFG.joint.bits), NanCorrection(field))
+    ests = run(p, frames(6))
+    assert [e.seq for e in ests] == [0, 1, 2, 4, 5] and p.nonfinite_estimates == 1
+    json.dumps(p.counters(), allow_nan=False)  # the status: no NaN in it
 
 
 def test_a_29_bit_frame_is_counted_apart_from_the_11_bit_id_it_resembles() -> None:
