@@ -265,7 +265,7 @@ class Daemon:
                 time.sleep(min(self._hold_until - now, wait))
                 now, wait = time.monotonic(), 0.0
             if self.bus.is_open:
-                ok = self._receive(wait, now + wait)
+                self._receive(wait, now + wait)
             else:
                 self._stop.wait(wait)
             now = time.monotonic()
@@ -279,19 +279,17 @@ class Daemon:
             return False
         return ok
 
-    def _receive(self, wait_s: float, until: float) -> bool:
+    def _receive(self, wait_s: float, until: float) -> None:
         """Wait up to `wait_s` for frames, then take every frame already queued until `until` (the
         next SYNC): a backlog is worked off before the next SYNC opens another sample. Frames come
         in batches of RECV_BATCH, so that a deep backlog is checked against `until` often."""
-        ok = True
         frames = self.bus.recv_batch(wait_s, RECV_BATCH)
         while frames:
             for msg in frames:
-                ok = self._on_frame(msg) and ok
+                self._on_frame(msg)
             if len(frames) < RECV_BATCH or time.monotonic() >= until:
                 break
             frames = self.bus.recv_batch(0.0, RECV_BATCH)
-        return ok
 
     def _housekeeping(self, now: float) -> None:
         """What does not need doing per frame: requests, the link, stale nodes, status, state file, READY."""
@@ -394,20 +392,22 @@ class Daemon:
         if abs(interval - self._kernel_interval_s) >= 0.5e-6 and self.bus.retune_cycle(interval):
             self._kernel_interval_s = interval
 
-    def _on_frame(self, msg: Any) -> bool:
+    def _on_frame(self, msg: Any) -> None:
+        """One frame through the pipeline, its poses published. An error on the way (a bug the frame
+        hits) is counted and logged at 1, 2, 4, 8, ... occurrences, and the loop goes on at full pace:
+        the rest of the batch is worked, the SYNC kept on time and the watchdog fed (it had slowed the
+        loop to 20..40 Hz, one 50 ms back-off a pass, and thinned the pings, for a bad input)."""
         t0 = time.perf_counter()
         try:
             estimates = self.pipeline.on_frame(msg)
-        except Exception:  # never let one frame stop the loop: counted, logged at 1, 2, 4, 8, ... occurrences
+            if estimates:
+                self._publish_all(estimates, t0, msg.timestamp)
+                if self._own_timer:
+                    self._coalescer.add(msg.timestamp - estimates[-1].stamp)
+        except Exception:
             self.internal_errors += 1
             if self.internal_errors & (self.internal_errors - 1) == 0:
                 log.exception("internal error on frame %s (%d so far)", msg, self.internal_errors)
-            return False
-        if estimates:
-            self._publish_all(estimates, t0, msg.timestamp)
-            if self._own_timer:
-                self._coalescer.add(msg.timestamp - estimates[-1].stamp)
-        return True
 
     def _publish_all(self, estimates: list[Estimate], t0: float, stamp: float) -> None:
         """Publish what one frame (or own SYNC) completed; `t0` is when it was taken, `stamp` its bus stamp
@@ -641,9 +641,8 @@ class Daemon:
         if interval is None or not good_iteration:
             return
         now = time.monotonic()
-        if now - self._last_watchdog >= interval:
-            self._last_watchdog = now
-            self.notifier.watchdog_ping()
+        if now - self._last_watchdog >= interval and self.notifier.watchdog_ping():
+            self._last_watchdog = now  # only a ping that went: one a full notify socket dropped goes next pass
 
     # --- Zenoh -----------------------------------------------------------------------------------
 

@@ -524,6 +524,68 @@ def test_a_notify_socket_that_refuses_ready_is_said_once_and_not_tried_again(zen
     assert len(refused) == 1 and "No such file or directory" in refused[0], refused
 
 
+class FailingEstimator:
+    """An estimator with a bug every sample triggers: a fake, as no input makes the shipped ones raise."""
+
+    method = "failing"
+
+    def __init__(self, cfg: config.Config) -> None:
+        self.stats = make_estimator(cfg).stats
+
+    def step(self, sample):
+        raise ZeroDivisionError("a bug this sample triggers")
+
+    def set_pose(self, p):
+        pass
+
+
+def test_an_error_on_every_frame_is_counted_and_the_sync_kept_on_time(zenoh_endpoint):
+    """Review N: a caught per-frame error made the whole pass 'not ok', and the loop then backed off
+    50 ms (meant for a persistent fault) and skipped the watchdog: 237 of 300 slots were missed in 3 s
+    at 100 Hz with every sample failing. Bad input is counted; the good keeps its pace."""
+    daemon = Daemon(make_cfg("loop-frame-errors", zenoh_endpoint), estimator_factory=FailingEstimator)
+    with Nodes({"interface": "virtual", "channel": "loop-frame-errors"}), running(daemon):
+        assert wait_until(lambda: daemon.ready and daemon.sync_sent > 10, 30)
+        sent0, missed0 = daemon.sync_sent, daemon.sync_missed_slots
+        time.sleep(2.0)
+        sent, missed = daemon.sync_sent - sent0, daemon.sync_missed_slots - missed0
+    assert daemon.internal_errors >= sent / 2 and daemon.poses == 0
+    assert missed < sent, (sent, missed)  # the old loop missed four slots in five
+
+
+class DroppingNotifier(Notifier):
+    """A notify socket whose queue is full for the first WATCHDOG=1: a stand-in for the queue only, as
+    CongestedNotifier is; the attempts are timed on the monotonic clock."""
+
+    def __init__(self, path: str, watchdog_usec: int) -> None:
+        super().__init__({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": str(watchdog_usec)})
+        self.attempts: list[float] = []
+
+    def watchdog_ping(self) -> bool:
+        self.attempts.append(time.monotonic())
+        if len(self.attempts) == 1:
+            self.last_error = BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
+            return False
+        return super().watchdog_ping()
+
+
+def test_a_watchdog_ping_the_notify_socket_did_not_take_is_sent_again_at_the_next_pass(zenoh_endpoint, tmp_path):
+    """Review N: the ping's time was taken before it was sent and its result ignored, so one dropped
+    ping left systemd a whole WatchdogSec without one, and it killed the unit. Here the interval is
+    5 s: the old code tried again 5 s later, the loop now at its next pass."""
+    path = tmp_path / "notify"
+    manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    manager.bind(str(path))
+    notifier = DroppingNotifier(str(path), watchdog_usec=10_000_000)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-ping-again"}), \
+                running(Daemon(make_cfg("loop-ping-again", zenoh_endpoint), notifier=notifier)):
+            assert wait_until(lambda: len(notifier.attempts) >= 2, 4.0), notifier.attempts
+    finally:
+        manager.close()
+    assert notifier.attempts[1] - notifier.attempts[0] < 2.5  # well under the 5 s interval
+
+
 class FullQueueBus(can.BusABC):
     """A bus whose transmit queue is always full (ENOBUFS), as a saturated SocketCAN queue would be;
     not producible here without a real CAN controller. Raised as python-can's socketcan raises it."""
