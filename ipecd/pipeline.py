@@ -48,7 +48,7 @@ CAN_ERR_CRTL_ACTIVE = 0x40
 # an own SYNC's echo carries a stamp this close to its send's (in SYNC periods): the receive stamp is the
 # kernel's, taken as the datagram is looped back during the send, however late the loop reads it
 ECHO_WINDOW_SYNCS = 8
-ECHO_WINDOW_MIN_S = 0.05  # and at least this: the send's own stamp is taken after it returns, and a stall there
+ECHO_WINDOW_MIN_S = 0.05  # and at least this: the send's own stamp, taken after it returns, is late by any stall
 # identifiers counted one by one (the protocol's own always): a bus with thousands (J1939, a fuzzer)
 # must not grow the status, its JSON and the loop's time with them; the frames of the rest are counted together
 MAX_COUNTED_IDS = 64
@@ -150,7 +150,7 @@ class Pipeline:
         self.estimator = estimator
         self.own_sync = own_sync
         self.own_echo = own_echo  # the bus may hand the daemon's own SYNCs back to it
-        self.echo_window_s = echo_window_s  # from_config: ECHO_WINDOW_SYNCS periods of sync.rate_hz (here 100 Hz)
+        self.echo_window_s = echo_window_s  # from_config: ECHO_WINDOW_SYNCS periods, at least ECHO_WINDOW_MIN_S
         self.sampler = sampler or Sampler()
         self.bus_state = BusStateMonitor()
         self._bus_off = False  # bus_state.state == "bus-off", kept apart for the per-frame test
@@ -186,8 +186,10 @@ class Pipeline:
             self.bus_state.on_error_frame(msg)
             self._bus_off = self.bus_state.state == "bus-off"
             return []
-        if self._bus_off:  # a controller in bus-off receives nothing: a frame says it is back (no
-            self._bus_off = False  # CAN_ERR_RESTARTED comes when `ip link` restarted it, and it stayed degraded)
+        if self._bus_off:
+            # a controller in bus-off receives nothing: a frame says it is back (`ip link set down/up`
+            # restarts it without a CAN_ERR_RESTARTED frame, and the status stayed degraded)
+            self._bus_off = False
             self.bus_state.state = "error-active"
         by_id, ident = self.frames_by_id, msg.arbitration_id
         if msg.is_extended_id:
