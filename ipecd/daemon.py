@@ -714,13 +714,22 @@ class Daemon:
             log.warning("resume: true but no state_file (and no $STATE_DIRECTORY): starting at the origin")
             return
         try:
-            saved = state_file.load(self.state_path)
+            found = state_file.read(self.state_path)
         except state_file.StateFileError as exc:
             log.error("%s; starting at the origin", exc)
             return
-        if saved is None:
+        if found is None:
             log.info("resume: no saved pose at %s yet: starting at the origin", self.state_path)
             return
+        saved, identity = found
+        if identity is not None:  # None: written by an ipecd that saved no identity, resumed as before
+            ours = self._identity()
+            differ = [f"{key} {identity.get(key)!r} (this daemon: {mine!r})" for key, mine in ours.items()
+                      if identity.get(key) != mine]
+            if differ:
+                log.error("resume: %s was saved by another daemon: %s; not resumed, starting at the origin "
+                          "(give each daemon its own state_file)", self.state_path, ", ".join(differ))
+                return
         robot = state_file.robot_pose(saved)
         self.estimator.set_pose(robot)
         self.resumed_from = saved
@@ -728,6 +737,10 @@ class Daemon:
         self.latest_json = pose.dumps(saved)  # what `<p>/state` answers until the first pose
         log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f (seq %s, %s)", self.state_path, *robot,
                  saved.get("seq"), _saved_when(saved.get("stamp")))
+
+    def _identity(self) -> dict[str, str]:
+        """Who saves the state file: a file another daemon saved is not resumed (ipecd.state_file)."""
+        return {"name": self.cfg.name, "channel": self.cfg.can.channel}
 
     def _save_state(self, wait: bool) -> None:
         msg = self._latest_msg
@@ -747,7 +760,7 @@ class Daemon:
         for it sees the count. A failure is logged when its reason changes, and never raised (the
         shutdown waits for saves)."""
         try:
-            state_file.save(path, msg)
+            state_file.save(path, msg, self._identity())
         except Exception as exc:  # OSError mostly (a full disk, a read-only directory); ValueError: a NaN
             error = exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc)
             self.save_failures += 1

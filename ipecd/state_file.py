@@ -2,6 +2,11 @@
 
 Written atomically: a temporary file in the same directory, fsync, rename over the old one, fsync of
 the directory. A crash at any moment leaves either the old file or the new one, never a torn one.
+
+The file is a contract others may read: `{"version": 1, "pose": {...}, "identity": {"name": ...,
+"channel": ...}}`, the pose an ipecd.pose message and the identity the daemon's `name` and
+`can.channel` that wrote it (a file without it, from an older ipecd, is still read).
+Fields are added, never removed; another `version` is refused.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import os
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ipecd.core.types import Pose2D
 from ipecd.errors import IpecdError
@@ -33,9 +38,19 @@ def default_path(configured: str | None, environ: Mapping[str, str] | None = Non
     return Path(state_dir) / "pose.json" if state_dir else None
 
 
-def save(path: Path, message: dict[str, Any]) -> None:
-    """Save a pose message (ipecd.pose schema) atomically."""
-    payload = {"version": FORMAT_VERSION, "pose": message}
+class Saved(NamedTuple):
+    """What a state file holds: the pose message, and who wrote it (None: an older ipecd said not)."""
+
+    message: dict[str, Any]
+    identity: dict[str, Any] | None
+
+
+def save(path: Path, message: dict[str, Any], identity: Mapping[str, Any] | None = None) -> None:
+    """Save a pose message (ipecd.pose schema) atomically, with the identity of the daemon that saves it
+    (`name`, `channel`: see `read`)."""
+    payload: dict[str, Any] = {"version": FORMAT_VERSION, "pose": message}
+    if identity is not None:
+        payload["identity"] = dict(identity)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
@@ -56,6 +71,14 @@ def save(path: Path, message: dict[str, Any]) -> None:
 
 def load(path: Path) -> dict[str, Any] | None:
     """The saved pose message, or None if there is no file; StateFileError if it is unusable."""
+    saved = read(path)
+    return None if saved is None else saved.message
+
+
+def read(path: Path) -> Saved | None:
+    """The saved pose message and identity, or None if there is no file; StateFileError if it is
+    unusable: not JSON (however broken: a RecursionError too), a `version` other than this one, no
+    finite robot pose, an identity that is not an object."""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -66,11 +89,27 @@ def load(path: Path) -> dict[str, Any] | None:
         # bytes: json finds the encoding, and bytes that are no text are a ValueError; so is a number
         # that is not finite (NaN, Infinity, 1e999), which ipecd never writes
         payload = json.loads(raw, parse_constant=_no_constant, parse_float=_finite)
+    except (ValueError, RecursionError) as exc:  # RecursionError: '[' nested deeper than the parser goes
+        raise StateFileError(f"{path}: not a saved ipecd pose ({_short(exc)})") from exc
+    version = payload.get("version") if isinstance(payload, dict) else None
+    if isinstance(payload, dict) and "version" in payload and (version != FORMAT_VERSION or isinstance(version, bool)):
+        raise StateFileError(f"{path}: a state file of version {version!r}, which this ipecd cannot read "
+                             f"(it reads version {FORMAT_VERSION})")
+    try:
         message = payload["pose"]
         robot_pose(message)
-    except (ValueError, KeyError, TypeError, OverflowError) as exc:  # OverflowError: an integer no float holds
-        raise StateFileError(f"{path}: not a saved ipecd pose ({exc!r})") from exc
-    return message
+        identity = payload.get("identity")
+        if identity is not None and not isinstance(identity, dict):
+            raise TypeError(f"identity {identity!r} is not an object")
+    except (ValueError, KeyError, TypeError, AttributeError, OverflowError) as exc:
+        # OverflowError: an integer no float holds; AttributeError: a payload that is not an object
+        raise StateFileError(f"{path}: not a saved ipecd pose ({_short(exc)})") from exc
+    return Saved(message, identity)
+
+
+def _short(exc: BaseException) -> str:
+    text = repr(exc)
+    return text if len(text) <= 200 else text[:200] + "..."
 
 
 def _no_constant(name: str) -> float:

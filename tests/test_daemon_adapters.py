@@ -116,6 +116,35 @@ def test_state_file_missing_is_none_and_corrupt_is_a_clear_error(tmp_path):
         state_file.load(bad)  # an integer no float holds: an OverflowError, which crashed the resume too
 
 
+def test_a_state_file_nested_too_deep_an_unknown_version_or_no_object_is_a_clear_error(tmp_path):
+    """'[' x 100000 made json.loads raise RecursionError, which escaped: the daemon died at every start
+    (into systemd's start limit) instead of starting at the origin. Version 9 was read as if 1."""
+    bad = tmp_path / "bad.json"
+    bad.write_text("[" * 100000)
+    with pytest.raises(state_file.StateFileError, match="bad.json: not a saved ipecd pose .*RecursionError"):
+        state_file.load(bad)
+    bad.write_text(json.dumps({"version": 9, "pose": MSG}))
+    with pytest.raises(state_file.StateFileError, match="bad.json: a state file of version 9, which this ipecd "
+                                                        r"cannot read \(it reads version 1\)"):
+        state_file.load(bad)
+    for payload in ([1, 2], "pose", {"version": 1, "pose": MSG, "identity": "robot1"}):
+        bad.write_text(json.dumps(payload))
+        with pytest.raises(state_file.StateFileError, match="bad.json: not a saved ipecd pose"):
+            state_file.load(bad)
+
+
+def test_the_state_file_keeps_its_fields_and_adds_the_identity(tmp_path):
+    """A contract others may read: version and pose as before, the identity beside them; a file
+    without identity (an older ipecd's) is still read."""
+    path = tmp_path / "pose.json"
+    state_file.save(path, MSG, {"name": "robot1", "channel": "can0"})
+    assert json.loads(path.read_text()) == {"version": 1, "pose": MSG,
+                                            "identity": {"name": "robot1", "channel": "can0"}}
+    assert state_file.read(path) == (MSG, {"name": "robot1", "channel": "can0"})
+    path.write_text(json.dumps({"version": 1, "pose": MSG}))
+    assert state_file.read(path) == (MSG, None) and state_file.load(path) == MSG
+
+
 def test_state_file_refuses_nan(tmp_path):
     path = tmp_path / "p.json"
     path.write_text(json.dumps({"version": 1, "pose": {**MSG, "robot": {"x": 1e400, "y": 0, "theta": 0}}}))

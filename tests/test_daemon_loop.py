@@ -348,6 +348,46 @@ def test_state_is_saved_on_stop_and_resumed(zenoh_endpoint, tmp_path):
     assert json.loads(third.latest_json) == state_file.load(path)
 
 
+def test_a_state_file_saved_by_another_daemon_is_not_resumed_and_an_older_ipecds_still_is(zenoh_endpoint,
+                                                                                           tmp_path, caplog):
+    """ipecd@can0 and ipecd@can1 sharing a config that names one state_file each resumed the other's
+    pose, and a renamed robot its old one: the file now says who saved it."""
+    path = tmp_path / "pose.json"
+    saver = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True))
+    saver._latest_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}
+    saver._save_state(wait=True)
+    assert state_file.read(path).identity == {"name": "robot1", "channel": "resume-can0"}
+
+    same = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True))
+    same._resume()
+    assert same.resumed_from == saver._latest_msg
+
+    other_bus = Daemon(make_cfg("resume-can1", zenoh_endpoint, state_file=str(path), resume=True))
+    renamed = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True, name="robot2"))
+    for d, differ in ((other_bus, "channel 'resume-can0' (this daemon: 'resume-can1')"),
+                      (renamed, "name 'robot1' (this daemon: 'robot2')")):
+        caplog.clear()
+        d._resume()
+        assert d.resumed_from is None and d.latest_json is None
+        said = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+        assert said == [f"resume: {path} was saved by another daemon: {differ}; not resumed, starting at the "
+                        "origin (give each daemon its own state_file)"]
+
+    path.write_text(json.dumps({"version": 1, "pose": saver._latest_msg}))  # an older ipecd's: no identity
+    other_bus._resume()
+    assert other_bus.resumed_from == saver._latest_msg
+
+
+def test_a_state_file_of_another_version_or_nested_too_deep_is_a_start_at_the_origin(zenoh_endpoint, tmp_path):
+    """Version 9 was resumed as if 1; '[' x 100000 raised RecursionError out of the start."""
+    path = tmp_path / "pose.json"
+    d = Daemon(make_cfg("resume-bad", zenoh_endpoint, state_file=str(path), resume=True))
+    for text in (json.dumps({"version": 9, "pose": {"robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}}), "[" * 100000):
+        path.write_text(text)
+        d._resume()
+        assert d.resumed_from is None and d.latest_json is None
+
+
 def test_saves_that_fail_are_in_the_status_and_the_daemon_still_stops_cleanly(zenoh_endpoint, tmp_path):
     """A state file under a regular file cannot be written (its directory cannot be made: EEXIST, for real). The failure
     was only an error line in the log, with no path; the status now counts it."""
@@ -382,12 +422,12 @@ def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(ze
     real_save = state_file.save
     calls = []
 
-    def first_slow_and_failing(where, msg) -> None:
+    def first_slow_and_failing(where, msg, *identity) -> None:
         calls.append(msg["seq"])
         if len(calls) == 1:
             time.sleep(0.3)
             raise OSError(errno.ENOSPC, "No space left on device")
-        real_save(where, msg)
+        real_save(where, msg, *identity)
 
     monkeypatch.setattr(state_file, "save", first_slow_and_failing)
     info = daemon_module.log.info
