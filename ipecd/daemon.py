@@ -186,7 +186,7 @@ class Daemon:
     # --- public ----------------------------------------------------------------------------------
 
     def run(self) -> int:
-        """Run until stop(); returns 0 after a clean shutdown."""
+        """Run until stop(); returns 0 after a clean shutdown, 1 if a step of it failed (logged)."""
         self._install_signals()
         self._resume()
         self._started = time.monotonic()
@@ -199,8 +199,8 @@ class Daemon:
                 if not ok:
                     self._stop.wait(MAX_WAIT_S)  # a persistent fault must not spin the CPU
         finally:
-            self._shutdown()
-        return 0
+            clean = self._shutdown()
+        return 0 if clean else 1
 
     @property
     def ready(self) -> bool:
@@ -533,7 +533,8 @@ class Daemon:
             "unpublished": self.unpublished,
             "internal_errors": self.internal_errors,
             "state_file": {"path": None if self.state_path is None else str(self.state_path), "saves": self.saves,
-                           "save_failures": self.save_failures, "last_error": self.save_error},
+                           "save_failures": self.save_failures, "last_error": self.save_error,
+                           "overdue_s": self._save_overdue_s(now)},
             "method": self.cfg.estimator.method,
             **counters,
         }
@@ -743,17 +744,48 @@ class Daemon:
         return {"name": self.cfg.name, "channel": self.cfg.can.channel}
 
     def _save_state(self, wait: bool) -> None:
+        """Save the last pose if it is new, on a thread of its own. `wait` (the stop): wait for a save
+        still running, then for this one, SAVE_STOP_WAIT_S at most in all; one not done by then is
+        logged and left (its thread never holds the exit). Not waiting: a save still running is left
+        to run, and once overdue (SAVE_OVERDUE_S) it is said, once, and shown in the status."""
+        deadline = time.monotonic() + SAVE_STOP_WAIT_S
+        running = self._save_future
+        if running is not None and not running.done():
+            if not wait:
+                self._say_overdue(running)
+                return
+            if not self._wait_for_save(running, deadline):
+                return
         msg = self._latest_msg
         if self.state_path is None or msg is None or msg is self._saved_msg:
             return
-        if self._save_future is not None and not self._save_future.done():
-            if not wait:
-                return
-            concurrent.futures.wait([self._save_future])
         self._saved_msg = msg
-        self._save_future = self._saver.submit(self._save, self.state_path, msg)
+        self._save_future = _Save(functools.partial(self._save, self.state_path, msg))
         if wait:
-            concurrent.futures.wait([self._save_future])
+            self._wait_for_save(self._save_future, deadline)
+
+    def _wait_for_save(self, save: concurrent.futures.Future[None], deadline: float) -> bool:
+        done, _ = concurrent.futures.wait([save], timeout=max(0.0, deadline - time.monotonic()))
+        if done:
+            return True
+        log.error("the save of the pose to %s has not finished after %s: not waited for, the stop goes on "
+                  "(a disk or card that hangs in fsync?); a restart with resume: true would start from the "
+                  "last pose saved", self.state_path, _running_for(save))
+        return False
+
+    def _say_overdue(self, save: concurrent.futures.Future[None]) -> None:
+        if isinstance(save, _Save) and not save.overdue_said and self._save_overdue_s() is not None:
+            save.overdue_said = True
+            log.error("the save of the pose to %s has not finished after %s: no pose is saved until it does "
+                      "(a disk or card that hangs in fsync?)", self.state_path, _running_for(save))
+
+    def _save_overdue_s(self, now: float | None = None) -> float | None:
+        """How long the save in progress has run, once longer than SAVE_OVERDUE_S; else None."""
+        save = self._save_future
+        if not isinstance(save, _Save) or save.done():
+            return None
+        running_s = (time.monotonic() if now is None else now) - save.started
+        return round(running_s, 1) if running_s > SAVE_OVERDUE_S else None
 
     def _save(self, path: Path, msg: dict[str, Any]) -> None:
         """One save, on the saver's thread; counted there, before the job ends, so that whoever waited
@@ -779,9 +811,39 @@ class Daemon:
             return  # embedded (tests, demo): the owner calls stop() / request_reload()
         signals.handle({signal.SIGTERM: self.stop, signal.SIGINT: self.stop, signal.SIGHUP: self.request_reload})
 
-    def _shutdown(self) -> None:
-        self.notifier.stopping("stopping")
-        self.bus.stop_cycle()
+    def _shutdown(self) -> bool:
+        """Stop: the answers on their way, the last samples, the save, the final status, Zenoh, the bus.
+        Each step on its own: one that fails (a bug) is logged and counted in internal_errors, and the
+        others are still done. False if one failed."""
+        step = self._shutdown_step
+        ok = step("telling systemd it stops", lambda: self.notifier.stopping("stopping"))
+        ok &= step("ending the kernel's SYNC cycle", self.bus.stop_cycle)
+        ok &= step("taking the answers already on their way", self._drain)
+        ok &= step("estimating the samples still open", self._flush_samples)
+        ok &= step("saving the pose", lambda: self._save_state(wait=True))
+        if self._link_thread is not None:
+            link_thread = self._link_thread
+            ok &= step("waiting for the Zenoh session being opened", lambda: link_thread.join(timeout=0.5))
+        if self._link is not None:
+            ok &= step("sending the final status", self._put_final_status)
+            link, self._link = self._link, None
+            ok &= step("closing Zenoh", link.close)
+        ok &= step("closing the bus", self.bus.close)
+        ok &= step("closing the systemd notify socket", self.notifier.close)
+        log.info("stopped: %d samples, %d poses%s", self.pipeline.sampler.stats.samples, self.poses,
+                 "" if ok else " (a step of the stop failed, see above)")
+        return ok
+
+    def _shutdown_step(self, what: str, action: Callable[[], object]) -> bool:
+        try:
+            action()
+        except Exception:
+            self.internal_errors += 1
+            log.exception("stop: %s failed; the stop goes on", what)
+            return False
+        return True
+
+    def _drain(self) -> None:
         # No more SYNCs; the answers to those already sent are still on their way: wait for them a
         # little (never longer than the answer window), so the last samples are used complete.
         deadline = time.monotonic() + min(self.cfg.sync.answer_window_s, DRAIN_WAIT_S)
@@ -793,22 +855,44 @@ class Daemon:
             if msg is None:
                 break
             self._on_frame(msg)
+
+    def _flush_samples(self) -> None:
         estimates = self.pipeline.flush()
         if estimates:
             self._publish_all(estimates, time.perf_counter(), time.time())  # closed now, by the shutdown
-        self._save_state(wait=True)
-        self._saver.shutdown(wait=True)
-        if self._link_thread is not None:
-            self._link_thread.join(timeout=0.5)
-        if self._link is not None:
-            final = self.status()
-            final["final"] = True
-            self._link.put_status(pose.dumps(final))
-            link, self._link = self._link, None
-            link.close()
-        self.bus.close()
-        self.notifier.close()
-        log.info("stopped: %d samples, %d poses", self.pipeline.sampler.stats.samples, self.poses)
+
+    def _put_final_status(self) -> None:
+        final = self.status()
+        final["final"] = True
+        self._link.put_status(pose.dumps(final))
+
+
+SAVE_STOP_WAIT_S = 2.0  # at the stop, the longest wait for the saves (the units' TimeoutStopSec is 5 s)
+SAVE_OVERDUE_S = 2.0  # a save running longer is said and shown in the status (state_file.overdue_s)
+
+
+class _Save(concurrent.futures.Future[None]):
+    """One save of the pose, run on a daemon thread of its own: a save that hangs (an fsync stuck on a
+    failing card) is left behind at the stop, where a pool's thread would be joined at the exit."""
+
+    def __init__(self, job: Callable[[], None]) -> None:
+        super().__init__()
+        self.started = time.monotonic()
+        self.overdue_said = False
+        threading.Thread(target=self._run, args=(job,), name="ipecd-state", daemon=True).start()
+
+    def _run(self, job: Callable[[], None]) -> None:
+        self.set_running_or_notify_cancel()
+        try:
+            job()
+        except BaseException as exc:  # _save raises nothing; whatever escapes is the waiter's to see
+            self.set_exception(exc)
+        else:
+            self.set_result(None)
+
+
+def _running_for(save: concurrent.futures.Future[None]) -> str:
+    return f"{time.monotonic() - save.started:.1f} s" if isinstance(save, _Save) else "the wait"
 
 
 def _saved_when(stamp: Any) -> str:

@@ -448,6 +448,107 @@ def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(ze
     assert real_save is not state_file.save and state_file.load(path)["seq"] == 4
 
 
+class FailingEstimator:
+    """The real estimator, failing on every sample once told to (a bug in it): a stand-in, since no
+    real estimator fails on purpose."""
+
+    def __init__(self, cfg: config.Config) -> None:
+        self.inner = make_estimator(cfg)
+        self.method = self.inner.method
+        self.stats = self.inner.stats
+        self.failing = False
+
+    def step(self, sample):
+        if self.failing:
+            raise ZeroDivisionError("a bug in the estimator")
+        return self.inner.step(sample)
+
+    def set_pose(self, p):
+        self.inner.set_pose(p)
+
+
+def test_a_step_of_the_stop_that_fails_is_logged_and_the_others_are_still_done(zenoh_endpoint, tmp_path, caplog):
+    """Samples still open at the stop (the joint silent, a long answer window) go through the estimator
+    in the shutdown, outside the loop's guard: an estimator failing there raised out of run(), with no
+    save (the state file never written), no final status, Zenoh and the bus left open."""
+    path = tmp_path / "pose.json"
+    cfg = make_cfg("stop-step-fails", zenoh_endpoint, state_file=str(path), state_save_interval_s=3600,
+                   sync={"answer_window_s": 1.0, "stale_after_s": 1.5})
+    estimators: list[FailingEstimator] = []
+    d = Daemon(cfg, estimator_factory=lambda c: estimators.append(FailingEstimator(c)) or estimators[-1])
+    sub = Subscriber(zenoh_endpoint)
+    returned: list[int] = []
+    thread = threading.Thread(target=lambda: returned.append(d.run()))
+    try:
+        with Nodes({"interface": "virtual", "channel": "stop-step-fails"}) as nodes:
+            thread.start()
+            assert wait_until(lambda: d.poses >= 20 and sub.statuses)
+            nodes.silent = {"joint"}  # the samples from now wait for it: open at the stop
+            assert wait_until(lambda: d.pipeline.sampler.pending >= 5)
+            estimators[0].failing = True
+            d.stop()
+            thread.join(10)
+        assert not thread.is_alive() and returned == [1]  # a stop a step of which failed is not clean
+        assert sub.wait_for(lambda: sub.statuses[-1].get("final") is True)
+    finally:
+        sub.close()
+    assert not d.bus.is_open and d._link is None
+    assert state_file.load(path) == d._latest_msg and d.saves == 1
+    assert sub.statuses[-1]["internal_errors"] == d.internal_errors >= 1
+    failed = [r for r in caplog.records if r.getMessage().startswith("stop: ")]
+    assert [r.getMessage() for r in failed] == ["stop: estimating the samples still open failed; the stop goes on"]
+    assert "ZeroDivisionError" in caplog.text
+
+
+@pytest.mark.parametrize("hangs", ["while running", "at the stop"])
+def test_a_save_that_hangs_is_overdue_in_the_status_and_the_stop_waits_for_it_2_s_at_most(zenoh_endpoint, tmp_path,
+                                                                                        monkeypatch, caplog, hangs):
+    """While an fsync hung, saves stopped with nothing said (save_failures 0, last_error null), and the
+    stop waited for it without limit: SIGKILL at TimeoutStopSec=5 with no final status, the bus open.
+    "at the stop": the stop's own save is the one that hangs. The hanging save is a stand-in for
+    state_file.save (an fsync that never returns cannot be made on purpose)."""
+    path = tmp_path / "pose.json"
+    gate, entered = threading.Event(), threading.Event()
+
+    def hanging(where, msg, *identity) -> None:
+        entered.set()
+        gate.wait(60)
+
+    monkeypatch.setattr(state_file, "save", hanging)
+    channel = f"save-hangs-{hangs.replace(' ', '-')}"
+    d = Daemon(make_cfg(channel, zenoh_endpoint, state_file=str(path),
+                        state_save_interval_s=0.1 if hangs == "while running" else 3600))
+    sub = Subscriber(zenoh_endpoint)
+    returned: list[int] = []
+    thread = threading.Thread(target=lambda: returned.append(d.run()))
+    try:
+        with Nodes({"interface": "virtual", "channel": channel}):
+            thread.start()
+            if hangs == "while running":
+                assert entered.wait(10)
+                assert sub.wait_for(lambda: any(s["state_file"].get("overdue_s") for s in sub.statuses))
+                assert wait_until(lambda: "no pose is saved until it does" in caplog.text)  # at the next save due
+            else:
+                assert wait_until(lambda: d.poses >= 10) and not entered.is_set()
+            d.stop()
+            thread.join(10)  # the stop waits SAVE_STOP_WAIT_S (2 s) for the save
+            stopped, saves = not thread.is_alive(), d.saves
+        assert stopped and returned == [0] and saves == 0  # a save that failed or hung leaves the stop clean
+        assert sub.wait_for(lambda: sub.statuses and sub.statuses[-1].get("final") is True)
+    finally:
+        gate.set()  # the old code's stop waited here for ever
+        thread.join(10)
+        sub.close()
+    final = sub.statuses[-1]["state_file"]
+    assert final["save_failures"] == 0 and final["last_error"] is None
+    if hangs == "while running":
+        assert final["overdue_s"] >= 2.0
+    said = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert any(m.startswith(f"the save of the pose to {path} has not finished after ") and
+               "not waited for, the stop goes on" in m for m in said)
+    assert not d.bus.is_open
+
+
 class GatedEstimator:
     """The real estimator behind a gate: closing the gate hangs the loop inside `step`, the one way
     to make a real loop hang on purpose."""
