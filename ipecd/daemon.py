@@ -81,6 +81,8 @@ RX_DROPS_QUIET_S = 60  # a minute without receive-queue drops ends an episode of
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
+SAVE_STOP_WAIT_S = 2.0  # at the stop, the longest wait for the saves (the units' TimeoutStopSec is 5 s)
+SAVE_OVERDUE_S = 2.0  # a save running longer is said and shown in the status (state_file.overdue_s)
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
@@ -133,9 +135,8 @@ class Daemon:
         self._zenoh_reach: dict[str, int] | None = None  # routers and peers at the last status
         self._zenoh_lost_at: float | None = None  # when the last router or peer went away
         self._next_link_attempt = 0.0
-        self._saver = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ipecd-state")
         self._save_future: concurrent.futures.Future[None] | None = None
-        self.saves = self.save_failures = 0  # written by the saver's thread, read by the status
+        self.saves = self.save_failures = 0  # written by the save threads, read by the status
         self.save_error: str | None = None
 
         self.latest_json: str | None = None
@@ -788,7 +789,7 @@ class Daemon:
         return round(running_s, 1) if running_s > SAVE_OVERDUE_S else None
 
     def _save(self, path: Path, msg: dict[str, Any]) -> None:
-        """One save, on the saver's thread; counted there, before the job ends, so that whoever waited
+        """One save, on its own thread; counted there, before the job ends, so that whoever waited
         for it sees the count. A failure is logged when its reason changes, and never raised (the
         shutdown waits for saves)."""
         try:
@@ -866,9 +867,6 @@ class Daemon:
         final["final"] = True
         self._link.put_status(pose.dumps(final))
 
-
-SAVE_STOP_WAIT_S = 2.0  # at the stop, the longest wait for the saves (the units' TimeoutStopSec is 5 s)
-SAVE_OVERDUE_S = 2.0  # a save running longer is said and shown in the status (state_file.overdue_s)
 
 
 class _Save(concurrent.futures.Future[None]):

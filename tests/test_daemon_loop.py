@@ -665,26 +665,16 @@ def test_a_notify_socket_that_refuses_ready_is_said_once_and_not_tried_again(zen
     assert len(refused) == 1 and "No such file or directory" in refused[0], refused
 
 
-class FailingEstimator:
-    """An estimator with a bug every sample triggers: a fake, as no input makes the shipped ones raise."""
-
-    method = "failing"
-
-    def __init__(self, cfg: config.Config) -> None:
-        self.stats = make_estimator(cfg).stats
-
-    def step(self, sample):
-        raise ZeroDivisionError("a bug this sample triggers")
-
-    def set_pose(self, p):
-        pass
-
-
 def test_an_error_on_every_frame_is_counted_and_the_sync_kept_on_time(zenoh_endpoint):
     """Review N: a caught per-frame error made the whole pass 'not ok', and the loop then backed off
     50 ms (meant for a persistent fault) and skipped the watchdog: 237 of 300 slots were missed in 3 s
     at 100 Hz with every sample failing. Bad input is counted; the good keeps its pace."""
-    daemon = Daemon(make_cfg("loop-frame-errors", zenoh_endpoint), estimator_factory=FailingEstimator)
+    def failing(cfg: config.Config) -> FailingEstimator:
+        estimator = FailingEstimator(cfg)
+        estimator.failing = True
+        return estimator
+
+    daemon = Daemon(make_cfg("loop-frame-errors", zenoh_endpoint), estimator_factory=failing)
     with Nodes({"interface": "virtual", "channel": "loop-frame-errors"}), running(daemon):
         assert wait_until(lambda: daemon.ready and daemon.sync_sent > 10, 30)
         sent0, missed0 = daemon.sync_sent, daemon.sync_missed_slots
