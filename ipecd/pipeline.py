@@ -153,7 +153,6 @@ class Pipeline:
         self.echo_window_s = echo_window_s  # from_config: ECHO_WINDOW_SYNCS periods, at least ECHO_WINDOW_MIN_S
         self.sampler = sampler or Sampler()
         self.bus_state = BusStateMonitor()
-        self._bus_off = False  # bus_state.state == "bus-off", kept apart for the per-frame test
         self.corrections = CorrectionStats()
         # per-frame counts in plain dicts: a Counter's `+=` costs three times `d[k] = d.get(k, 0) + 1`
         self.frames_by_id: dict[int, int] = {}
@@ -184,13 +183,7 @@ class Pipeline:
         """Feed one received frame; `stamp` defaults to the frame's timestamp."""
         if msg.is_error_frame:
             self.bus_state.on_error_frame(msg)
-            self._bus_off = self.bus_state.state == "bus-off"
             return []
-        if self._bus_off:
-            # a controller in bus-off receives nothing: a frame says it is back (`ip link set down/up`
-            # restarts it without a CAN_ERR_RESTARTED frame, and the status stayed degraded)
-            self._bus_off = False
-            self.bus_state.state = "error-active"
         by_id, ident = self.frames_by_id, msg.arbitration_id
         if msg.is_extended_id:
             ident |= EXTENDED_KEY

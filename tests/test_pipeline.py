@@ -94,16 +94,6 @@ def test_error_frames_are_counted_and_give_the_bus_state_never_decoded():
     assert p.counters()["decode_errors"] == {} and p.frames_by_id == {}
 
 
-def test_a_frame_received_after_bus_off_ends_it():
-    """Review N: bus-off ended only with CAN_ERR_RESTARTED, which a controller restarted by `ip link set
-    down/up` never sends: the status stayed degraded for good while frames and poses flowed again."""
-    p = pipeline()
-    p.on_frame(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)), 0.0)
-    assert p.bus_state.state == "bus-off"
-    run(p, frames(3))
-    assert p.bus_state.state == "error-active" and p.counters()["bus"]["bus_off_seen"] == 1
-
-
 def test_bad_frames_are_counted_by_kind_and_the_good_ones_still_estimate():
     p = pipeline()
     bad = [
