@@ -135,7 +135,7 @@ class Daemon:
         self._zenoh_reach: dict[str, int] | None = None  # routers and peers at the last status
         self._zenoh_lost_at: float | None = None  # when the last router or peer went away
         self._next_link_attempt = 0.0
-        self._save_future: concurrent.futures.Future[None] | None = None
+        self._save_future: _Save | None = None
         self.saves = self.save_failures = 0  # written by the save threads, read by the status
         self.save_error: str | None = None
 
@@ -246,7 +246,6 @@ class Daemon:
 
     def _iterate(self) -> bool:
         """One pass; False if something went wrong inside (the watchdog is then not fed)."""
-        ok = True
         try:
             if self._reload_requested:
                 self._reload_requested = False
@@ -278,7 +277,7 @@ class Daemon:
             if self.internal_errors & (self.internal_errors - 1) == 0:
                 log.exception("internal error in the main loop (%d so far)", self.internal_errors)
             return False
-        return ok
+        return True
 
     def _receive(self, wait_s: float, until: float) -> None:
         """Wait up to `wait_s` for frames, then take every frame already queued until `until` (the
@@ -765,7 +764,7 @@ class Daemon:
         if wait:
             self._wait_for_save(self._save_future, deadline)
 
-    def _wait_for_save(self, save: concurrent.futures.Future[None], deadline: float) -> bool:
+    def _wait_for_save(self, save: _Save, deadline: float) -> bool:
         done, _ = concurrent.futures.wait([save], timeout=max(0.0, deadline - time.monotonic()))
         if done:
             return True
@@ -774,8 +773,8 @@ class Daemon:
                   "last pose saved", self.state_path, _running_for(save))
         return False
 
-    def _say_overdue(self, save: concurrent.futures.Future[None]) -> None:
-        if isinstance(save, _Save) and not save.overdue_said and self._save_overdue_s() is not None:
+    def _say_overdue(self, save: _Save) -> None:
+        if not save.overdue_said and self._save_overdue_s() is not None:
             save.overdue_said = True
             log.error("the save of the pose to %s has not finished after %s: no pose is saved until it does "
                       "(a disk or card that hangs in fsync?)", self.state_path, _running_for(save))
@@ -783,7 +782,7 @@ class Daemon:
     def _save_overdue_s(self, now: float | None = None) -> float | None:
         """How long the save in progress has run, once longer than SAVE_OVERDUE_S; else None."""
         save = self._save_future
-        if not isinstance(save, _Save) or save.done():
+        if save is None or save.done():
             return None
         running_s = (time.monotonic() if now is None else now) - save.started
         return round(running_s, 1) if running_s > SAVE_OVERDUE_S else None
@@ -889,8 +888,8 @@ class _Save(concurrent.futures.Future[None]):
             self.set_result(None)
 
 
-def _running_for(save: concurrent.futures.Future[None]) -> str:
-    return f"{time.monotonic() - save.started:.1f} s" if isinstance(save, _Save) else "the wait"
+def _running_for(save: _Save) -> str:
+    return f"{time.monotonic() - save.started:.1f} s"
 
 
 def _saved_when(stamp: Any) -> str:
