@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import configparser
+import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -32,6 +34,48 @@ def test_systemd_analyze_verify_is_silent_on_the_units(tmp_path):
                             cwd=tmp_path, capture_output=True, text=True, timeout=60)
     ours = [line for line in (result.stdout + result.stderr).splitlines() if "ipecd" in line]
     assert result.returncode == 0 and not ours, result.stdout + result.stderr
+
+
+SYSTEMD_BINARY = Path("/lib/systemd/systemd")
+
+
+def unit_dependencies(dump: str, name: str) -> set[str]:
+    """The 'Kind: unit' lines of one unit in `systemd --test`'s dump, without their origins."""
+    block = dump.split(f"-> Unit {name}:", 1)[1].split("-> Unit ", 1)[0]
+    return {line.strip().split(" (", 1)[0] for line in block.splitlines() if ": " in line}
+
+
+@pytest.mark.skipif(not SYSTEMD_BINARY.exists(), reason="systemd is not installed here")
+def test_the_boot_does_not_wait_for_the_bus():
+    """ipecd.service is activating until READY=1, which waits for can0, with no start timeout: the boot's
+    multi-user.target, which wants it, must not be ordered after it. systemd itself computes the boot's
+    transaction here (`systemd --test`, which refuses to run as root: it is run as nobody then, on units in
+    a directory of its own that nobody can read: pytest's tmp_path is not)."""
+    with tempfile.TemporaryDirectory() as scratch:
+        result = boot_transaction(Path(scratch))
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr
+    target = unit_dependencies(result.stdout, "multi-user.target")
+    assert "Wants: ipecd.service" in target and "After: ipecd.service" not in target
+    ours = unit_dependencies(result.stdout, "ipecd.service")
+    # what DefaultDependencies=no took away, put back: after early boot, stopped before shutdown
+    assert {"Requires: sysinit.target", "After: sysinit.target", "After: basic.target",
+            "Conflicts: shutdown.target", "Before: shutdown.target", "After: network-online.target"} <= ours
+
+
+def boot_transaction(units: Path) -> subprocess.CompletedProcess[str]:
+    """The boot's transaction with ipecd.service enabled, as `systemd --test` dumps it."""
+    text = (SYSTEMD / "ipecd.service").read_text().replace("/usr/bin/ipecd", "/bin/true")
+    (units / "ipecd.service").write_text(text)
+    (units / "multi-user.target.wants").mkdir()
+    (units / "multi-user.target.wants" / "ipecd.service").symlink_to("../ipecd.service")
+    for path in (units, units / "ipecd.service", units / "multi-user.target.wants"):
+        path.chmod(0o755)
+    command = [str(SYSTEMD_BINARY), "--test", "--system", "--unit=multi-user.target", "--no-pager"]
+    if os.geteuid() == 0:
+        command = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *command]
+    # the trailing colon: the system's own unit directories after this one
+    return subprocess.run(command, env={**os.environ, "SYSTEMD_UNIT_PATH": f"{units}:"},
+                          capture_output=True, text=True, timeout=120)
 
 
 @pytest.mark.parametrize("name", UNITS)
