@@ -415,8 +415,8 @@ class Daemon:
         put_before = self.poses
         for est in estimates:
             self._publish(est)
-        self.latency.add(time.perf_counter() - t0)
-        if self.poses != put_before:
+        if self.poses != put_before:  # a sample decimated away, or with no link, published nothing
+            self.latency.add(time.perf_counter() - t0)
             self.age.add(time.time() - stamp)
 
     def _publish(self, est: Estimate) -> None:

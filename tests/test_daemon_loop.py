@@ -1012,3 +1012,23 @@ def test_puts_that_zenoh_refuses_are_counted_in_the_status(zenoh_endpoint):
     assert d.poses == 1  # counted as put, as docs/status.md says
     d._link._link.close()
     d.bus.close()
+
+
+def test_latency_is_taken_for_the_poses_put_only(zenoh_endpoint):
+    """publish.rate_hz 10 at 100 Hz: nine samples in ten are decimated away, and publish nothing to
+    time (docs/status.md: "from taking a frame to having published its pose")."""
+    from ipecd.core.types import Estimate, Pose2D
+
+    d = Daemon(make_cfg("loop-latency-decimated", zenoh_endpoint, publish={"rate_hz": 10.0}))
+    d._open_link()
+    try:
+        for seq in range(1, 51):
+            est = Estimate(seq, seq / 100, Pose2D(0.0, 0.0, 0.0), Pose2D(-0.8, 0.0, 0.0), 0.0, 0.0, 0.0,
+                           "dead-reckoning")
+            d._publish_all([est], time.perf_counter(), time.time())
+        assert d.poses == 5 and d.decimated == 45
+        assert d.latency.as_dict()["n"] == d.age.as_dict()["n"] == 5
+    finally:
+        assert d._link is not None
+        d._link.close()
+        d.bus.close()
