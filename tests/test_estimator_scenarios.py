@@ -103,6 +103,40 @@ def test_ipec_1994_takes_psi_from_the_centres_so_a_robot_bump_never_corrects_the
     assert max(abs(math.remainder(e.trailer.theta - t.trailer.theta, math.tau)) for e, t in pairs) < 1e-9
 
 
+def test_ipec_1994s_composite_correction_takes_back_a_bumps_over_count():
+    # section 3.4: the left wheel's bump over-counted its distance, so the centre went b |correction| / 2
+    # less far than dead-reckoned: off, the heading is corrected and that 1.3 mm stays; on, the robot is
+    # moved back by it (0.2 mm left). Off is the default (make_estimator), as docs/estimator.md says why
+    from ipecd.core.ipec1994 import Ipec1994
+
+    sc = from_mapping({"path": [{"straight": 6.0}],
+                       "bumps": {"robot_left": [{"every_m": 100.0, "start_m": 1.0, "height_m": 0.010}]}}, CFG)
+    data = list(WorldSim(sc, CFG))
+    default = metrics.final_error(_drive("ipec-1994", data)[1])
+    errors = {}
+    for composite in (False, True):
+        est = Ipec1994(CFG, data[0][1].robot, composite=composite)
+        errors[composite] = metrics.final_error([(est.step(sample), truth) for sample, truth in data])
+    assert default == errors[False]
+    assert errors[False].dx_m > 1e-3  # the over-count, along the straight (x)
+    assert abs(errors[True].dx_m) < 0.2 * errors[False].dx_m
+    assert errors[True].dtheta_rad == pytest.approx(errors[False].dtheta_rad, abs=1e-6)
+
+
+def test_the_benchmarks_composite_row_is_the_composite_estimator():
+    """bench/bench_estimator.py --composite gives docs/estimator.md's "on" column through simulate's factory."""
+    from ipecd.core.ipec1994 import Ipec1994
+
+    def factory(cfg, method, start):
+        return Ipec1994(cfg, start, composite=method == "on")
+
+    scenario = load_scenario("paper-square", CFG)
+    results = simulate(scenario, CFG, ["off", "on"], factory=factory)[0]
+    off, on = results["off"][0], results["on"][0]
+    assert off.distance_m == pytest.approx(simulate(scenario, CFG, ["ipec-1994"])[0]["ipec-1994"][0].distance_m)
+    assert on.distance_m < 0.2 * off.distance_m  # bumps only: 0.09 against 1.86 cm
+
+
 def test_repeat_drives_the_square_again_dead_reckoning_drifts_with_every_lap_ipec_does_not():
     data = yaml.safe_load(resolve("paper-square").read_text())
     for laps in (1, 2, 3):

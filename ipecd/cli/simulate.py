@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,11 +61,16 @@ class RunResult:
         return math.hypot(self.dx_m, self.dy_m)
 
 
-def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = False
+def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = False,
+             factory: Callable[[Any, str, Any], Any] | None = None
              ) -> tuple[dict[str, list[RunResult]], list[list[tuple[float, float]]]]:
-    """Every run of `scenario` through every method: results per method, and the true paths if kept."""
+    """Every run of `scenario` through every method: results per method, and the true paths if kept.
+    `factory(cfg, method, start)` builds each estimator (default: make_estimator; a benchmark passes
+    its own for a variant that is no method of the config)."""
     from ipecd.core import make_estimator
     from ipecd.world import WorldSim, metrics
+
+    make = factory or (lambda c, m, start: make_estimator(c, m, start=start))
 
     results: dict[str, list[RunResult]] = {m: [] for m in methods}
     truths: list[list[tuple[float, float]]] = []
@@ -74,7 +80,7 @@ def simulate(scenario: Any, cfg: Any, methods: list[str], keep_paths: bool = Fal
         if keep_paths and index == 0:
             truths.append([(t.robot.x, t.robot.y) for _, t in data])
         for method in methods:
-            est = make_estimator(cfg, method, start=data[0][1].robot)
+            est = make(cfg, method, data[0][1].robot)
             pairs = [(est.step(sample), truth) for sample, truth in data]
             err = metrics.final_error(pairs)
             path = [(e.robot.x, e.robot.y) for e, _ in pairs] if keep_paths and index == 0 else []
