@@ -87,6 +87,22 @@ def interface_up(name: str) -> bool | None:
         return None
 
 
+ARPHRD_CAN = 280  # a network interface's type, in sysfs, when it is a CAN interface (vcan too)
+
+
+def interface_index(name: str) -> int | None:
+    """The kernel's index of a network interface, from sysfs: a new one each time it is created (a
+    USB adapter plugged in again, `ip link add`); None where sysfs does not know the channel."""
+    return _sysfs_int(name, "ifindex")
+
+
+def _sysfs_int(name: str, attribute: str) -> int | None:
+    try:
+        return int(Path("/sys/class/net", name, attribute).read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def interface_is_up(name: str) -> bool:
     """IFF_UP of a network interface, from sysfs (Linux); True where sysfs does not say."""
     return interface_up(name) is not False
@@ -109,6 +125,12 @@ def open_bus(can_cfg: Can, ids: CanIds) -> can.BusABC:
     loop, and the watchdog would restart the unit instead of the status saying why."""
     import can
 
+    if can_cfg.interface == "socketcan":
+        kind = _sysfs_int(can_cfg.channel, "type")
+        if kind is not None and kind != ARPHRD_CAN:  # the kernel's bind says ENODEV, "no such device"
+            raise ConfigError(f"can.channel: {can_cfg.channel} is a network interface of this host but not a CAN "
+                              f"one (its type is {kind}, a CAN interface's is {ARPHRD_CAN}): name a CAN "
+                              f"interface (ip -details link show type can)")
     try:
         filters = can_filters(ids) if can_cfg.interface == "socketcan" else None
         return can.Bus(interface=can_cfg.interface, channel=can_cfg.channel, can_filters=filters)
@@ -188,6 +210,10 @@ class ManagedBus:
         # the one flag the per-frame paths look at
         self._watch = False
         self._next_link_check = 0.0
+        self._ifindex: int | None = None  # of the interface open now, where sysfs knows it
+        # called when the controller was restarted with no error frame to say so (the daemon resets the
+        # bus state it learnt from error frames): the link was seen down and up, or the interface is new
+        self.on_controller_restart: Callable[[str], None] | None = None
         self.link_down = False
         self.last_error: str | None = None
         self.opens = 0
@@ -230,6 +256,10 @@ class ManagedBus:
         self.opens += 1
         self.link_down = False
         self.last_error = self._send_error = None
+        self._send_failures = 0  # a row of drops on the bus before is not this one's
+        ifindex, self._ifindex = self._ifindex, interface_index(self._cfg.channel)
+        if self.opens > 1 and self._ifindex is not None and self._ifindex != ifindex:
+            self._controller_restarted("the interface is new")
         # not a working bus yet: one that opens and fails at once (a vendor adapter in bus-off, a socket
         # bound to no interface) is reopened with the backoff growing, and said once, not every 0.1 s
         if self._proven or self.opens == 1:
@@ -472,6 +502,12 @@ class ManagedBus:
         self.link_down = False
         self.last_error = self._said = None
         log.info("CAN %s: the link is up again", self._cfg.channel)
+        if self._ifindex is not None:  # a CAN controller's driver restarts it on `ip link set up`
+            self._controller_restarted("the link went down and up")
+
+    def _controller_restarted(self, why: str) -> None:
+        if self.on_controller_restart is not None:
+            self.on_controller_restart(why)
 
     def _fault(self, what: str, exc: BaseException) -> None:
         """ENETDOWN: the link is down, the socket kept. Anything else: the bus is lost, closed and

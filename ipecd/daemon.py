@@ -122,6 +122,7 @@ class Daemon:
         # the 256 SYNC frames never change: built once, not per send (a can.Message costs ~25 µs of CPU
         # cold at 100 Hz, a quarter of the send; docs/performance.md)
         self._sync_frames = [self.pipeline.codec.encode_sync(k) for k in range(256)]
+        self.bus.on_controller_restart = self._controller_restarted
         self.state_path = state_file.default_path(cfg.state_file)
 
         self._stop = threading.Event()
@@ -391,6 +392,13 @@ class Daemon:
         interval = min(self._period_s, max(0.5 * self._period_s, self._kernel_interval_s - step * self._period_s))
         if abs(interval - self._kernel_interval_s) >= 0.5e-6 and self.bus.retune_cycle(interval):
             self._kernel_interval_s = interval
+
+    def _controller_restarted(self, why: str) -> None:
+        """Called by the bus, on this thread, before the frames that came after the restart are worked:
+        a bus-off among them is kept."""
+        was = self.pipeline.bus_state.state
+        if self.pipeline.bus_state.reset():
+            log.info("CAN %s: %s: the controller is error-active again (it was %s)", self.cfg.can.channel, why, was)
 
     def _on_frame(self, msg: Any) -> None:
         """One frame through the pipeline, its poses published. An error on the way (a bug the frame

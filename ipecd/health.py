@@ -7,6 +7,9 @@ The states, as `<p>/status` reports them:
   Zenoh is not up (poses are estimated but not published);
 - `stale`: the bus works but no answer of a node has been used for sync.stale_after_s;
 - `ok`: otherwise.
+The first that holds, in the order of `state()`: bus-off and a link down come before the nodes,
+error-passive and Zenoh after them (an error-passive controller still carries frames: a silent node
+says more).
 """
 
 from __future__ import annotations

@@ -66,7 +66,10 @@ class Estimator(Protocol):
 
 class BusStateMonitor:
     """The controller state learnt from error frames (python-can's `bus.state` is always ACTIVE on
-    socketcan). `state` is the latest: error-active, error-warning, error-passive or bus-off."""
+    socketcan). `state` is the latest: error-active, error-warning, error-passive or bus-off. It
+    leaves bus-off on a restart's error frame, or by `reset` when the daemon saw the controller
+    restarted without one; never on a data frame: an error frame does not say which controller
+    reported it (a gateway's, an injected one), so another controller's frames prove nothing."""
 
     def __init__(self) -> None:
         self.state = "error-active"
@@ -74,18 +77,16 @@ class BusStateMonitor:
         self.error_passive_seen = 0
         self.bus_off_seen = 0
         self.restarts = 0
+        self.link_resets = 0
         self.controller_overflows = 0
 
     def on_error_frame(self, msg: can.Message) -> None:
+        """The controller bits first, then bus-off, then a restart, each overriding the one before,
+        as the kernel's own drivers rank them: a controller in bus-off may report its passive bits in
+        the same frame (bxCAN keeps them set; gs_usb passes them through)."""
         self.error_frames += 1
         cls = msg.arbitration_id
         ctrl = msg.data[1] if len(msg.data) > 1 else 0
-        if cls & CAN_ERR_BUSOFF:
-            self.state = "bus-off"
-            self.bus_off_seen += 1
-        elif cls & CAN_ERR_RESTARTED:
-            self.state = "error-active"
-            self.restarts += 1
         if cls & CAN_ERR_CRTL:
             if ctrl & (CAN_ERR_CRTL_RX_OVERFLOW | CAN_ERR_CRTL_TX_OVERFLOW):
                 self.controller_overflows += 1
@@ -96,11 +97,27 @@ class BusStateMonitor:
                 self.state = "error-warning"
             elif ctrl & CAN_ERR_CRTL_ACTIVE:
                 self.state = "error-active"
+        if cls & CAN_ERR_BUSOFF:
+            self.state = "bus-off"
+            self.bus_off_seen += 1
+        if cls & CAN_ERR_RESTARTED:
+            self.state = "error-active"
+            self.restarts += 1
+
+    def reset(self) -> bool:
+        """The controller was restarted with no error frame to say so (its link set down and up, the
+        interface re-created): it is error-active again. True if that changed the state."""
+        if self.state == "error-active":
+            return False
+        self.state = "error-active"
+        self.link_resets += 1
+        return True
 
     def as_dict(self) -> dict[str, Any]:
         return {"state": self.state, "error_frames": self.error_frames,
                 "error_passive_seen": self.error_passive_seen, "bus_off_seen": self.bus_off_seen,
-                "restarts": self.restarts, "controller_overflows": self.controller_overflows}
+                "restarts": self.restarts, "link_resets": self.link_resets,
+                "controller_overflows": self.controller_overflows}
 
 
 class CorrectionStats:

@@ -289,6 +289,17 @@ def test_a_misspelt_interface_is_a_configuration_error_naming_the_valid_ones(tmp
     assert done.returncode == 2 and "not a python-can interface" in done.stderr
 
 
+@pytest.mark.skipif(host_interface(up=True) is None, reason="no network interface here is up")
+def test_a_socketcan_channel_that_is_no_can_interface_says_so():
+    """can.channel eth0 (or lo): the kernel's bind refuses it with ENODEV, and the status said "no such
+    device" for an interface that is there. sysfs says what it is (this kernel has no SocketCAN at all:
+    without the check, the open failed for that reason instead)."""
+    channel = host_interface(up=True)
+    with pytest.raises(ConfigError, match=rf"can.channel: {channel} is a network interface of this host but not a "
+                       r"CAN one \(its type is \d+, a CAN interface's is 280\)"):
+        open_bus(config.Can(interface="socketcan", channel=channel), config.CanIds())
+
+
 def test_missing_bus_error_names_the_channel_and_errno_meaning():
     err = BusIOError("cannot open CAN socketcan can9", errno.ENODEV)
     assert str(err) == "cannot open CAN socketcan can9 (no such device)" and err.errno == errno.ENODEV
@@ -496,6 +507,59 @@ def test_enodev_closes_the_bus_and_it_is_reopened_after_the_backoff():
     assert not bus.ensure_open()
     clock.t += FIRST_RETRY_S
     assert bus.ensure_open() and bus.opens == 2
+
+
+def test_a_reopen_onto_a_new_interface_is_a_controller_restart_the_same_interface_is_not(monkeypatch):
+    """A USB adapter plugged in again, an interface deleted and re-created: a new ifindex, a controller
+    that starts error-active (the vcan test re-creates one for real). A reopen of the same interface
+    restarts nothing. The ifindex comes from sysfs: a stand-in here, as the lost bus is (ENODEV)."""
+    from ipecd import bus as bus_module
+
+    ifindex = [7]
+    monkeypatch.setattr(bus_module, "interface_index", lambda name: ifindex[0])
+    clock, restarts = Clock(), []
+    bus = ManagedBus(virtual_cfg("unused"), config.CanIds(), clock=clock,
+                     opener=lambda c, i: FlakyBus(recv_errors=[errno.ENODEV]))
+    bus.on_controller_restart = restarts.append
+
+    def lost_and_reopened() -> None:
+        assert bus.recv(0.01) is None and not bus.is_open
+        clock.t += 60
+        assert bus.ensure_open()
+
+    assert bus.ensure_open() and restarts == []  # the first open: nothing was learnt before it
+    lost_and_reopened()
+    assert bus.opens == 2 and restarts == []  # the same interface
+    ifindex[0] = 8
+    lost_and_reopened()
+    assert bus.opens == 3 and restarts == ["the interface is new"]
+
+
+def test_a_reopen_starts_a_new_row_of_dropped_sends(caplog):
+    """Three sends dropped (a full queue, the bus kept), then the bus lost and reopened and a send gone:
+    the count of drops in a row went on over the reopen, so the next drop was logged as the 4th in a
+    row and the one after not at all (the docstring: the next failure is said at once)."""
+    clock, buses = Clock(), []
+
+    def opener(c, ids):
+        buses.append(FlakyBus(send_errors=[errno.ENOBUFS] * 3, recv_errors=[errno.ENODEV]))
+        return buses[-1]
+
+    bus = ManagedBus(virtual_cfg("unused"), config.CanIds(), clock=clock, opener=opener)
+    assert bus.ensure_open()
+    for _ in range(3):
+        assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.0)
+    assert bus.recv(0.01) is None and not bus.is_open  # ENODEV: lost
+    clock.t += 60
+    assert bus.ensure_open()
+    buses[-1].send_errors = []
+    assert bus.send(can.Message(arbitration_id=0x80), budget_s=0.0)
+    buses[-1].send_errors = [errno.ENOBUFS] * 2
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="ipecd.bus"):
+        for _ in range(2):
+            assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.0)
+    assert [r.getMessage().rsplit("(", 1)[1] for r in caplog.records] == ["1 in a row)", "2 in a row)"]
 
 
 def test_a_bus_that_opens_and_fails_at_once_is_reopened_with_the_backoff_growing_and_said_once(caplog):

@@ -910,6 +910,38 @@ def test_a_follower_whose_link_is_up_again_is_not_link_down_without_a_frame(zeno
     assert any(r.getMessage() == f"CAN {channel}: the link is up again" for r in caplog.records)
 
 
+@pytest.mark.skipif(host_interface(up=True) is None, reason="no network interface here is up")
+def test_bus_off_stays_while_frames_come_and_ends_when_the_link_goes_down_and_up(zenoh_endpoint, caplog):
+    """`ip link set can0 down` then `up` restarts the controller error-active and sends no restart error
+    frame: bus-off stayed in the status for good. Frames received must not end it (an injected bus-off,
+    or a gateway's, while the nodes go on answering), the link's down and up must. The link is a real
+    interface of this host, up (sysfs knows it, as it knows can0); the stand-in bus reports the one
+    ENETDOWN (no SocketCAN here); the error frames come from a peer on its virtual bus."""
+    channel = host_interface(up=True)
+    cfg = make_cfg(channel, zenoh_endpoint, sync={"produce": False})
+    fake = LinkDownBus(channel)
+    bus = ManagedBus(cfg.can, cfg.can.ids, opener=lambda c, i: fake)
+    bus_off = can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8))
+    caplog.set_level("INFO", logger="ipecd.daemon")
+    with can.Bus(interface="virtual", channel=channel) as peer, running(Daemon(cfg, bus=bus)) as d:
+        assert wait_until(lambda: d.bus.is_open)
+        peer.send(bus_off)
+        assert wait_until(lambda: d.status()["bus"]["state"] == "bus-off")
+        for _ in range(20):
+            peer.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(8)))
+        assert wait_until(lambda: sum(d.status()["frames_by_id"].values()) >= 20)
+        assert d.status()["bus"]["state"] == "bus-off"  # frames prove nothing of this controller
+        fake.report_down = True
+        assert wait_until(lambda: d.status()["bus"]["state"] == "error-active")  # up again (check_link)
+        status = d.status()
+        assert status["bus"]["link_resets"] == 1 and status["bus"]["bus_off_seen"] == 1
+        assert status["bus"]["restarts"] == 0 and not status["bus"]["link_down"]
+        peer.send(bus_off)  # the next bus-off is shown again
+        assert wait_until(lambda: d.status()["bus"]["state"] == "bus-off")
+    assert any("the link went down and up: the controller is error-active again (it was bus-off)" in r.getMessage()
+               for r in caplog.records)
+
+
 def test_a_sync_due_exactly_now_is_sent_and_float_rounding_counts_no_negative_missed_slot(zenoh_endpoint):
     """start + k x period, divided back by the period, can round to k - 1: that is slot k, on time."""
     cfg = make_cfg("loop-rounding", zenoh_endpoint, sync={"rate_hz": 1000.0})

@@ -90,8 +90,27 @@ def test_error_frames_are_counted_and_give_the_bus_state_never_decoded():
     p.on_frame(overflow, 0.0)
     b = p.counters()["bus"]
     assert b == {"state": "error-active", "error_frames": 4, "error_passive_seen": 1, "bus_off_seen": 1,
-                 "restarts": 1, "controller_overflows": 1}
+                 "restarts": 1, "link_resets": 0, "controller_overflows": 1}
     assert p.counters()["decode_errors"] == {} and p.frames_by_id == {}
+
+
+def test_a_bus_off_reported_with_the_passive_bits_is_bus_off():
+    """bxCAN keeps its passive flag set in bus-off, and older candleLight firmware reports bus-off as
+    CRTL | BUSOFF with the RX/TX passive bits (gs_usb passes it through): it read error-passive, and a
+    controller in bus-off showed as stale, not degraded."""
+    p = pipeline()
+    p.on_frame(can.Message(arbitration_id=0x044, is_error_frame=True, data=bytes([0, 0x30, 0, 0, 0, 0, 0, 0])), 0.0)
+    assert p.bus_state.state == "bus-off" and p.bus_state.bus_off_seen == 1
+    p.on_frame(can.Message(arbitration_id=0x104, is_error_frame=True, data=bytes([0, 0x40, 0, 0, 0, 0, 0, 0])), 0.0)
+    assert p.bus_state.state == "error-active" and p.bus_state.restarts == 1  # a restart ranks above both
+
+
+def test_a_reset_ends_a_bus_off_and_is_counted_only_when_it_changed_the_state():
+    p = pipeline()
+    assert p.bus_state.reset() is False and p.bus_state.link_resets == 0
+    p.on_frame(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)), 0.0)
+    assert p.bus_state.reset() is True
+    assert (p.bus_state.state, p.bus_state.link_resets, p.bus_state.bus_off_seen) == ("error-active", 1, 1)
 
 
 def test_bad_frames_are_counted_by_kind_and_the_good_ones_still_estimate():

@@ -337,7 +337,13 @@ def test_row1_link_down_then_up_degraded_then_resumes_with_no_restart_and_no_dis
     rig = rig_factory(scratch_vcan.name)
     sub = start_running(rig)
     pid = rig.procs["daemon"].pid
+    # a bus-off first, with no restart frame after it: the link's down and up (a restart of the controller
+    # that sends none) ends it, and link_down_then_up's `ok` needs that
+    inject_error_frame(scratch_vcan.name, CAN_ERR_BUSOFF)
+    rig.wait("bus-off shown", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["state"] == "bus-off")
     link_down_then_up(rig, sub, scratch_vcan)
+    bus = rig.last_status()["bus"]
+    assert (bus["state"], bus["link_resets"], bus["bus_off_seen"], bus["restarts"]) == ("error-active", 1, 1, 0)
     assert rig.procs["daemon"].pid == pid and rig.procs["daemon"].poll() is None
 
     # no distance lost: the path the daemon's poses trace is as long as the emulated robot's true
@@ -366,7 +372,11 @@ def test_rows_3_2_4_missing_at_start_deleted_and_recreated_then_error_frames(
     rig.start_emulator()
     rig.wait("the first poses", lambda: len(sub.poses) >= 10 and rig.state_is("ok")(), START_TIMEOUT_S)
 
-    deleted_and_recreated(rig, sub, scratch_vcan)  # row 2
+    # row 2, from bus-off: the interface re-created (a new ifindex, a new controller) ends it
+    inject_error_frame(scratch_vcan.name, CAN_ERR_BUSOFF)
+    rig.wait("bus-off shown", lambda: rig.state_is("degraded")() and rig.last_status()["bus"]["state"] == "bus-off")
+    deleted_and_recreated(rig, sub, scratch_vcan)
+    assert rig.last_status()["bus"]["link_resets"] == 1
 
     # row 4 (in the same run, to spare the VM a start of both processes): error frames are counted,
     # change the state shown, and are never decoded as data
@@ -375,9 +385,9 @@ def test_rows_3_2_4_missing_at_start_deleted_and_recreated_then_error_frames(
     inject_error_frame(scratch_vcan.name, CAN_ERR_RESTARTED)
     inject_error_frame(scratch_vcan.name, CAN_ERR_CRTL, bytes([0, CAN_ERR_CRTL_RX_OVERFLOW]) + bytes(6))
     rig.wait("the restart and the overflow counted",
-             lambda: rig.last_status()["error_frames"] == 3 and rig.state_is("ok")())
+             lambda: rig.last_status()["error_frames"] == 4 and rig.state_is("ok")())
     status = rig.last_status()
-    assert status["bus"]["bus_off_seen"] == 1 and status["bus"]["restarts"] == 1
+    assert status["bus"]["bus_off_seen"] == 2 and status["bus"]["restarts"] == 1
     assert status["bus"]["controller_overflows"] == 1
     assert sum(status["decode_errors"].values()) == 0
     assert rig.stop("daemon") == 0
