@@ -27,6 +27,7 @@ and `rx_dropped` is the count the last frame of a read carried: read once per re
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import select
@@ -142,6 +143,8 @@ class SocketReader:
                 timeout_s = 0.0  # one wait per call; a wake-up without a frame ends it
                 continue
             except OSError as exc:  # ENETDOWN, ENODEV, ...: the frames already read go out first
+                if not out and exc.errno != errno.ENETDOWN:  # a link down keeps the socket and its queue
+                    out = self._drain(limit)
                 if not out:
                     raise
                 self.pending_error = exc
@@ -151,6 +154,21 @@ class SocketReader:
                 out.append(frame)
         if len(ancillary) > 1 or ancillary and ancillary[0][1] == SO_RXQ_OVFL:  # the last frame's: a drop count
             self.rx_dropped = _drops(ancillary) or self.rx_dropped  # (cumulative) came with it, beside its stamp
+        return out
+
+    def _drain(self, limit: int) -> list[Any]:
+        """The frames queued behind a socket error. The kernel reports the error first (and clears it),
+        the frames it queued before stay: an interface removed (ENODEV) loses the socket, which the bus
+        then closes, and with it the frames read before the removal, unless they are read now."""
+        out: list[Any] = []
+        while len(out) < limit:
+            try:
+                raw, ancillary, _, _ = self._sock.recvmsg(self._size, _ANCILLARY, socket.MSG_DONTWAIT)
+            except OSError:  # BlockingIOError: none left; another error: the next read raises it
+                break
+            frame = self._frame(raw, ancillary)
+            if frame is not None:
+                out.append(frame)
         return out
 
     def _frame(self, raw: bytes, ancillary: list[tuple[int, int, bytes]]) -> Frame | None:

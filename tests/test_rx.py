@@ -251,6 +251,42 @@ def test_the_granted_receive_buffer_is_in_the_status_and_a_short_one_is_said_onc
         virtual.close()
 
 
+class SocketOnly:
+    """What SocketReader takes of a bus: its socket's descriptor."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.fileno = sock.fileno
+
+
+def test_frames_queued_behind_a_socket_error_are_read_before_it_is_raised() -> None:
+    """An interface removed: the kernel sets the socket's error (ENODEV), reports it at the next read,
+    and keeps the frames it had queued; the bus closes the socket on that error, and those frames went
+    with it. Real sockets, with a real pending error in front of real queued datagrams: a connected UDP
+    socket refused once (ECONNREFUSED standing for ENODEV, which needs SocketCAN), then three frames."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        peer.bind(("127.0.0.1", 0))
+        address = peer.getsockname()
+        peer.close()  # nobody at that port now: the send below is refused (ICMP port unreachable)
+        sock.bind(("127.0.0.1", 0))
+        sock.connect(address)
+        sock.send(b"refused")
+        time.sleep(0.1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+            sender.bind(address)  # the connected peer's address: the socket takes datagrams from it only
+            for frame in FRAMES[:3]:
+                sender.sendto(pack_message(frame), sock.getsockname())
+        time.sleep(0.1)
+        reader = SocketReader(SocketOnly(sock), "udp_multicast")
+        try:
+            frames = reader.read(0.5, 100)
+            assert [f.arbitration_id for f in frames] == [m.arbitration_id for m in FRAMES[:3]]
+            with pytest.raises(ConnectionRefusedError):
+                reader.read(0.0, 100)  # the error, after its frames
+        finally:
+            reader.close()
+
+
 def test_frames_the_kernel_drops_from_a_full_receive_queue_are_counted(udp_multicast_channel: Any) -> None:
     """SO_RXQ_OVFL: the kernel's count of datagrams it could not queue comes with the next one queued.
     Real sockets: the receive buffer made as small as the kernel allows, a burst while nobody reads
