@@ -174,6 +174,8 @@ def parse_pose_request(payload: str | bytes | None) -> dict[str, float]:
         request = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:
         raise ValueError(f"set_pose payload is not JSON: {exc}") from None
+    except RecursionError:  # json's own limit on nesting: a malformed request, not a fault of ours
+        raise ValueError("set_pose payload is nested too deeply to be a pose") from None
     if not isinstance(request, dict):
         raise ValueError(f"set_pose payload must be a JSON object, got {type(request).__name__}")
     missing = [k for k in ("x", "y", "theta") if k not in request]
@@ -182,9 +184,15 @@ def parse_pose_request(payload: str | bytes | None) -> dict[str, float]:
     pose = {}
     for k in ("x", "y", "theta"):
         v = request[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ValueError(f"set_pose {k}: {v!r} is not a finite number")
-        pose[k] = float(v)
+        try:
+            number = float(v)
+        except OverflowError:  # an integer beyond every float: said by its length, not its hundreds of digits
+            raise ValueError(f"set_pose {k}: a {len(str(abs(v)))}-digit integer is not a finite number") from None
+        if not math.isfinite(number):
+            raise ValueError(f"set_pose {k}: {v!r} is not a finite number")
+        pose[k] = number
     return pose
 
 
@@ -243,6 +251,10 @@ class DaemonLink:
         """Answer `<p>/<name>`: `take(query)` runs in Zenoh's callback and must not block; what it returns
         gives the answer text. A ValueError or IpecdError from either is an error reply.
 
+        Anything else raised (a bug) is answered too, as "internal error: <type>", and then raised for
+        Zenoh or the thread to report: a querier always gets an answer, never a silence it would take
+        for a daemon that is not there.
+
         Zenoh runs one callback at a time per queryable, in the order the queries came. An answer that
         waits (set_pose waits for the daemon's loop) is therefore given by a thread of its own,
         `wait_in_own_thread`: each request's wait starts when it arrives, not when the one before it has
@@ -254,9 +266,14 @@ class DaemonLink:
         def respond(query: zenoh.Query, answer: Callable[[], str]) -> None:
             try:
                 try:
-                    _reply_json(query, key, answer())
+                    text = answer()
                 except (ValueError, IpecdError) as exc:
                     query.reply_err(str(exc))
+                except BaseException as exc:
+                    query.reply_err(f"internal error: {type(exc).__name__}")
+                    raise
+                else:
+                    _reply_json(query, key, text)
             except zenoh.ZError:
                 with self._failures_lock:  # answers are given from several threads
                     self.queries_failed += 1  # the querier went away before the answer
@@ -283,10 +300,10 @@ class DaemonLink:
                 answer = take(query)
             except (ValueError, IpecdError) as exc:
                 answer = refuse(exc)
-            except BaseException:  # a bug: Zenoh logs it; the permit and the query are not kept by it
+            except BaseException as exc:  # a bug: answered as one, then Zenoh logs it; the permit is not kept by it
                 if wait_in_own_thread:
                     waiting.release()
-                query.drop()
+                respond(query, refuse(IpecdError(f"internal error: {type(exc).__name__}")))
                 raise
             if not wait_in_own_thread:
                 respond(query, answer)
@@ -422,9 +439,12 @@ def query(session: zenoh.Session, prefix: str, name: str, payload: str | None = 
                                    timeout=timeout_s))
     except zenoh.ZError as exc:
         raise ZenohUnavailable(f"query {key}: {_said(exc)}") from exc
-    if not replies:
-        raise ZenohUnavailable(f"query {key}: no answer within {timeout_s:g} s (is the daemon running?)")
+    if not replies:  # Zenoh ends a get at once, with nothing, when no queryable matches it
+        raise ZenohUnavailable(f"query {key}: no queryable answered (is the daemon running?)")
     result = replies[0].result
     if isinstance(result, zenoh.ReplyError):
-        raise QueryRefused(f"{key}: {result.payload.to_string()}")
+        said = result.payload.to_string()
+        if said == "Timeout":  # Zenoh's own, from this session or the daemon's; the daemon's refusals say why
+            raise ZenohUnavailable(f"query {key}: no answer within {timeout_s:g} s (is the daemon running?)")
+        raise QueryRefused(f"{key}: {said}")
     return result.payload.to_string()

@@ -87,6 +87,9 @@ def test_set_pose_good_request(pair):
     ('{"x": NaN, "y": 2, "theta": 0}', "set_pose x: nan is not a finite number"),
     ('{"x": 1, "y": 2, "theta": true}', "set_pose theta: True is not a finite number"),
     ('{"x": 1e999, "y": 2, "theta": 0}', "set_pose x: inf is not a finite number"),
+    # these two escaped as OverflowError and RecursionError: no answer, a traceback in Zenoh's thread
+    ('{"x": 1, "y": 2, "theta": 1%s}' % ("0" * 400), "set_pose theta: a 401-digit integer is not a finite number"),
+    ("[" * 10_000 + "]" * 10_000, "set_pose payload is nested too deeply to be a pose"),
 ])
 def test_set_pose_bad_requests_get_an_error_reply_and_never_reach_the_handler(pair, payload, said):
     link, user = pair
@@ -117,6 +120,27 @@ def test_set_pose_handler_refusal_is_an_error_reply(pair):
     # the queryable still serves the next request
     link.serve_state(lambda: '{"seq": 1}')
     assert ask(user, "state") == '{"seq": 1}'
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the bug, raised on
+@pytest.mark.parametrize("where", ["submit", "answer"])
+def test_a_bug_in_the_handler_is_still_answered(pair, where):
+    """A handler raising what it should not (a bug): the query was dropped unanswered, and the querier
+    said "no answer within 2 s (is the daemon running?)" of a daemon that had answered nothing at once."""
+    link, user = pair
+
+    def submit(pose: dict[str, float]) -> Callable[[], str]:
+        if where == "submit":  # in Zenoh's callback
+            raise RuntimeError("a bug")
+
+        def answer() -> str:  # in the request's own thread
+            raise RuntimeError("a bug")
+        return answer
+
+    link.serve_set_pose(submit)
+    with pytest.raises(zenoh_io.QueryRefused) as err:
+        ask(user, "set_pose", '{"x": 1, "y": 2, "theta": 0}')
+    assert str(err.value) == f"{PREFIX}/set_pose: internal error: RuntimeError"
 
 
 def test_set_pose_requests_wait_side_by_side_and_those_beyond_the_limit_are_refused_at_once(pair):
@@ -188,9 +212,26 @@ def test_set_pose_requests_are_submitted_in_the_order_they_came(pair):
 
 
 def test_query_without_a_daemon_says_so():
+    """No queryable: Zenoh ends the get at once, and that is not "no answer within 30 s"."""
     with zenoh_io.open_session(zcfg(listen=(free_endpoint(),))) as lonely:
-        with pytest.raises(zenoh_io.ZenohUnavailable, match=r"query ipecd/ztest/state: no answer within 0.3 s"):
-            zenoh_io.query(lonely, PREFIX, "state", timeout_s=0.3)
+        with pytest.raises(zenoh_io.ZenohUnavailable, match=r"^query ipecd/ztest/state: no queryable answered "
+                           r"\(is the daemon running\?\)$"):
+            zenoh_io.query(lonely, PREFIX, "state", timeout_s=30)
+
+
+def test_query_of_a_daemon_that_does_not_answer_in_time_says_so(pair):
+    """Zenoh ends it with an error reply of its own, "Timeout": that was a QueryRefused, as if the daemon
+    had refused the request."""
+    link, user = pair
+    release = threading.Event()
+    link.serve_set_pose(lambda pose: lambda: (release.wait(20), "{}")[1])
+    link.serve_state(lambda: '{"seq": 1}')
+    assert ask(user, "state") == '{"seq": 1}'  # the queryables have reached the user's session
+    try:
+        with pytest.raises(zenoh_io.ZenohUnavailable, match=r"^query ipecd/ztest/set_pose: no answer within 0.3 s"):
+            zenoh_io.query(user, PREFIX, "set_pose", '{"x": 1, "y": 2, "theta": 0}', timeout_s=0.3)
+    finally:
+        release.set()
 
 
 def test_liveliness_token_seen_and_gone_after_close():
