@@ -403,7 +403,7 @@ def subscribe_poses(session: zenoh.Session, prefix: str, callback: Callable[[Any
         try:
             text = sample.payload.to_string()  # ValueError if not UTF-8
             message = json.loads(text)
-        except ValueError:
+        except (ValueError, RecursionError):  # RecursionError: nested deeper than json reads
             text, message = "", None
         if not isinstance(message, dict):
             with lock:

@@ -273,12 +273,13 @@ def test_malformed_payloads_are_counted_and_skipped(pair):
         link.put_pose(payload)
     for _ in range(2):  # not UTF-8: it raised in Zenoh's thread, a traceback and uncounted
         link._session.put(f"{PREFIX}/pose", b"\xff\xfe{")
+    link.put_pose("[" * 10_000 + "]" * 10_000)  # json's RecursionError: the same, a traceback and uncounted
     link._session.delete(f"{PREFIX}/pose")  # a DELETE carries no message: neither a pose nor a bad one
     link.put_pose(pose_payload(5))
-    wait_for(lambda: got and sub.bad_messages >= 4, 10, "the good pose and the four bad ones")
+    wait_for(lambda: got and sub.bad_messages >= 5, 10, "the good pose and the five bad ones")
     time.sleep(0.2)  # anything else would have come by now
     assert [m["seq"] for m in got] == [5]
-    assert (sub.received, sub.bad_messages) == (1, 4)
+    assert (sub.received, sub.bad_messages) == (1, 5)
 
 
 def test_put_after_the_session_died_counts_instead_of_raising():
