@@ -411,7 +411,7 @@ def _relative_to(base: Path, data: Any) -> Any:
     return data
 
 
-def _blame(message: str, path: str | Path | None, overrides: Mapping[str, Any],
+def blame(message: str, path: str | Path | None, overrides: Mapping[str, Any],
            flags: Mapping[str, str]) -> str:
     """Where a refused value came from: a key given on the command line is not the file's fault
     (`name (from --name): ...`); a file's key refused because of a flag says the flag
@@ -441,7 +441,7 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
             check_for_daemon(cfg)
         return cfg
     except ConfigError as exc:
-        raise ConfigError(_blame(str(exc), path, overrides or {}, flags or {})) from None
+        raise ConfigError(blame(str(exc), path, overrides or {}, flags or {})) from None
 
 
 def decimation(cfg: Config) -> int:

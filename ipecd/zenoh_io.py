@@ -44,9 +44,20 @@ class ZenohUnavailable(IpecdError):
     """A Zenoh session could not be opened or declared: which endpoints, and what Zenoh said."""
 
 
-def _said(exc: Exception) -> str:
-    """What Zenoh said, without the Rust source location it appends."""
-    return re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(exc)).strip()
+_PARSER_MESSAGE = re.compile(r'Message \{ msg: "((?:[^"\\]|\\.)*)", location: '
+                             r'(?:Some\(Location \{ line: (\d+), column: (\d+) \}\)|None) \}')
+
+
+def _said(exc: Exception, place: bool = False) -> str:
+    """What Zenoh said, without the Rust source locations it appends, and a JSON5 parser's message
+    without the Rust debug text around it (`Json5Err(Message { msg: "...", location: ... })`);
+    `place`: with the line and column it gives, when the text parsed was the user's file."""
+    said = re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(exc)).strip()
+    parsed = _PARSER_MESSAGE.search(said)
+    if parsed is None:
+        return said
+    message = re.sub(r"\\(.)", r"\1", parsed[1])  # Rust's debug escapes: \" and \\
+    return f"{message} (line {parsed[2]}, column {parsed[3]})" if place and parsed[2] else message
 
 
 def _non_default(zcfg: config.Zenoh) -> set[str]:
@@ -77,7 +88,7 @@ def zenoh_config(zcfg: config.Zenoh) -> zenoh.Config:
             conf = zenoh.Config.from_file(zcfg.config_file)
         except zenoh.ZError as exc:
             raise ConfigError(f"zenoh.config_file: {zcfg.config_file}: not a usable Zenoh config: "
-                              f"{_said(exc)}") from exc
+                              f"{_said(exc, place=True)}") from exc
     else:
         conf = zenoh.Config()
     paths = {"mode": "mode", "connect": "connect/endpoints", "listen": "listen/endpoints",

@@ -77,6 +77,7 @@ def test_bad_config_file_names_the_file_and_the_fault(tmp_path, text, said):
         zenoh_io.zenoh_config(config.Zenoh(config_file=str(path)))
     assert said in str(err.value)
     assert ".rs:" not in str(err.value)  # Zenoh's Rust source locations are noise to a user
+    assert "Message {" not in str(err.value)  # and so is its Rust debug text around the parser's message
 
 
 def test_missing_config_file(tmp_path):

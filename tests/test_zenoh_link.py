@@ -380,3 +380,12 @@ def test_echo_with_an_unreachable_router_says_why():
     _, err = echo.communicate(timeout=30)
     assert echo.returncode == 2
     assert err.startswith("ipecd: cannot open a Zenoh session (mode client; connect tcp/127.0.0.1:")
+
+
+def test_echo_names_the_flag_whose_endpoint_zenoh_refuses():
+    # it said "zenoh.connect: ['garbage'] is not accepted by Zenoh: Json5Err(Message { msg: ..., location: ... })"
+    echo = echo_process("--connect", "garbage")
+    _, err = echo.communicate(timeout=30)
+    assert echo.returncode == 2
+    assert err == ("ipecd: zenoh.connect (from --connect): ['garbage'] is not accepted by Zenoh: Endpoints must be "
+                   "of the form <protocol>/<address>[?<metadata>][#<config>]: garbage\n")

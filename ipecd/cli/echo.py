@@ -96,15 +96,20 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from ipecd import config, signals, zenoh_io
+    from ipecd.errors import ConfigError
 
-    cfg = config.load(getattr(args, "config", None), _overrides(args), flags=_FLAGS)
+    path, overrides = getattr(args, "config", None), _overrides(args)
+    cfg = config.load(path, overrides, flags=_FLAGS)
     prefix = cfg.key_prefix
     events: queue.Queue[tuple[str, Any]] = queue.Queue()
     stop = threading.Event()
     signals.handle({signal.SIGTERM: stop.set})
     seq = SeqWatch()
     sub = None
-    session = zenoh_io.open_session(cfg.zenoh)
+    try:
+        session = zenoh_io.open_session(cfg.zenoh)
+    except ConfigError as exc:  # an endpoint Zenoh cannot parse: named by its flag, as config.load names the rest
+        raise ConfigError(config.blame(str(exc), path, overrides, _FLAGS)) from None
     try:
         sub = zenoh_io.subscribe_poses(session, prefix, lambda text: events.put(("msg", text)), key=args.key,
                                        raw=True)
