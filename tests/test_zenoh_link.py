@@ -389,3 +389,12 @@ def test_echo_names_the_flag_whose_endpoint_zenoh_refuses():
     assert echo.returncode == 2
     assert err == ("ipecd: zenoh.connect (from --connect): ['garbage'] is not accepted by Zenoh: Endpoints must be "
                    "of the form <protocol>/<address>[?<metadata>][#<config>]: garbage\n")
+
+
+@pytest.mark.parametrize("count", ["0", "-1"])
+def test_echo_refuses_a_count_below_1(count):
+    # it was taken, and echo exited 0 at once having printed nothing
+    echo = echo_process("--count", count, "--listen", free_endpoint())
+    _, err = echo.communicate(timeout=30)
+    assert echo.returncode == 2
+    assert err.endswith(f"ipecd echo: error: argument --count: '{count}' is not a whole number >= 1\n")

@@ -19,6 +19,16 @@ from typing import Any
 KEYS = ("pose", "truth", "status")
 
 
+def _positive_int(text: str) -> int:
+    """--count: 0 or less ended echo at once, exit 0, having waited for nothing."""
+    try:
+        if int(text) >= 1:
+            return int(text)
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "echo", help="print the poses a daemon publishes over Zenoh",
@@ -36,7 +46,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--no-scouting", action="store_true", help="do not discover peers by UDP multicast")
     parser.add_argument("--key", choices=KEYS, default="pose", help="what to print (default: pose)")
     parser.add_argument("--json", action="store_true", help="print each payload as published, one per line")
-    parser.add_argument("--count", type=int, metavar="N", help="exit after N messages")
+    parser.add_argument("--count", type=_positive_int, metavar="N", help="exit after N messages (N >= 1)")
     return parser
 
 
