@@ -218,6 +218,20 @@ def test_a_follower_whose_scenario_rate_is_not_the_sync_rate_is_refused(tmp_path
 
 
 
+def test_a_zenoh_session_that_cannot_open_leaves_the_record_and_truth_files_as_they_were(tmp_path: Path) -> None:
+    # the files were opened first: exit 2, and the user's previous run.log and truth.jsonl were emptied
+    (tmp_path / "ipecd.yaml").write_text("zenoh: {mode: client, connect: ['tcp/127.0.0.1:1'], "
+                                         "multicast_scouting: false}\n")
+    log, truth = tmp_path / "run.log", tmp_path / "truth.jsonl"
+    log.write_text("(0.000000) vcan0 080#00 R\n")
+    truth.write_text('{"seq": 0}\n')
+    done = emulate("--config", str(tmp_path / "ipecd.yaml"), "--interface", "virtual", "--sync", "--scenario",
+                   "paper-square", "--record", str(log), "--truth", str(truth), timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith("ipecd: cannot open a Zenoh session (mode client; connect tcp/127.0.0.1:1)")
+    assert (log.read_text(), truth.read_text()) == ("(0.000000) vcan0 080#00 R\n", '{"seq": 0}\n')
+
+
 def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_file(tmp_path: Path,
                                                                                  zenoh_endpoint: str) -> None:
     from ipecd import config, zenoh_io

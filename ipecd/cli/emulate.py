@@ -99,13 +99,8 @@ def run(args: argparse.Namespace) -> int:
             bus = open_bus(cfg.can, cfg.can.ids)
             stack.callback(bus.shutdown)
             rx.enlarge_receive_buffer(bus)
-            recorder = None
-            if args.record is not None:
-                recorder = stack.enter_context(Recorder(args.record))
             outlets: list[Any] = []
-            if args.truth is not None:
-                outlets.append(stack.enter_context(TruthFile(args.truth)).write)
-            if not args.no_zenoh:
+            if not args.no_zenoh:  # before the files: a Zenoh that fails must leave the user's last ones whole
                 from ipecd import zenoh_io
 
                 session = zenoh_io.open_session(cfg.zenoh)
@@ -113,6 +108,11 @@ def run(args: argparse.Namespace) -> int:
                 publisher = zenoh_io.TruthPublisher(session, cfg.key_prefix)
                 stack.callback(publisher.close)
                 outlets.append(publisher.put)
+            recorder = None
+            if args.record is not None:
+                recorder = stack.enter_context(Recorder(args.record))
+            if args.truth is not None:
+                outlets.append(stack.enter_context(TruthFile(args.truth)).write)
             emulator = Emulator(cfg, scenario, bus, run=args.run_index, produce_sync=args.sync, speed=speed,
                                 recorder=recorder, truth_sink=_truth_sink(outlets), loop=args.loop)
             mode = "answering SYNC"
