@@ -11,6 +11,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from ipecd.cli import common
@@ -198,6 +199,22 @@ def report_umbmark(scenario: Any, results: dict[str, list[RunResult]]) -> list[s
 REPORTS = {"table1": report_table1, "final": report_final, "return": report_return, "umbmark": report_umbmark}
 
 
+def _check_plot(path: str) -> None:
+    """--plot's file, checked before the run rather than by savefig after it: matplotlib installed, a
+    format it writes (by the suffix, as savefig picks it; none is PNG), and a directory to write in."""
+    try:
+        from matplotlib.backend_bases import FigureCanvasBase
+    except ImportError:
+        raise IpecdError("--plot needs matplotlib, which is not installed (pip install matplotlib)") from None
+    suffix = Path(path).suffix[1:].lower()
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if suffix and suffix not in formats:
+        raise ConfigError(f"--plot {path}: matplotlib writes no .{suffix} file (it writes "
+                          f"{', '.join(sorted(formats))})")
+    if not Path(path).parent.is_dir():
+        raise ConfigError(f"--plot {path}: {Path(path).parent} is not a directory")
+
+
 def _plot(path: str, scenario: Any, results: dict[str, list[RunResult]], truth: list[tuple[float, float]]) -> None:
     import matplotlib
 
@@ -213,8 +230,13 @@ def _plot(path: str, scenario: Any, results: dict[str, list[RunResult]], truth: 
     ax.set_ylabel("y (m)")
     ax.set_title(f"{scenario.name}, run {scenario.runs[0].name}")
     ax.legend()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=120)
+    except (OSError, ValueError) as exc:  # what _check_plot cannot know: a full disk, a directory of that name
+        said = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise IpecdError(f"--plot {path}: cannot write: {said}") from exc
+    finally:
+        plt.close(fig)
 
 
 def hitch_angle_line(runs: list[RunResult]) -> str:
@@ -231,10 +253,7 @@ def run(args: argparse.Namespace) -> int:
     from ipecd.world import load_scenario
 
     if args.plot:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise IpecdError("--plot needs matplotlib, which is not installed (pip install matplotlib)") from None
+        _check_plot(args.plot)
     cfg = common.load_config(args)
     scenario = imperfect(load_scenario(args.scenario, cfg), args.link_error_m, args.joint_noise_rad,
                          args.joint_bias_rad)
