@@ -28,6 +28,18 @@ def test_demo_prints_poses_beside_the_truth_and_the_accuracy_and_exits_0(tmp_pat
     assert float(errors["ipec"]) < 20.0 and float(errors["ipec"]) < float(errors["dead-reckoning"])
 
 
+def test_a_configuration_the_daemon_refuses_is_one_line_with_the_demos_bus_and_session_closed(tmp_path):
+    # the Daemon, made after the session, the subscriber and the emulator's bus, refused the file: they
+    # were left open ("VirtualBus was not properly shut down", a session with a callback at exit)
+    (tmp_path / "ipecd.yaml").write_text("sync: {stale_after_s: 0.02}\n")
+    (tmp_path / "short.yaml").write_text(SCENARIO)
+    result = demo("--config", str(tmp_path / "ipecd.yaml"), "--scenario", str(tmp_path / "short.yaml"))
+    assert result.returncode == 2
+    assert result.stderr == ("ipecd: sync.stale_after_s: 0.02 is shorter than 0.07 s at sync.rate_hz 100 (2 SYNC "
+                             "periods plus the answer window's 5): a healthy node would go stale and back; make it "
+                             "at least 0.07\n")
+
+
 @pytest.mark.parametrize("speed", ["0", "inf"])
 def test_demo_refuses_a_speed_that_is_not_a_finite_positive_number(speed):
     result = demo("--speed", speed)

@@ -15,6 +15,7 @@ import queue
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from typing import Any
 
 from ipecd.cli import common
@@ -48,22 +49,6 @@ class _Frames:
 
     def on_message_received(self, msg: Any) -> None:
         self.messages.append(msg)
-
-
-class _SharedSessionLink:
-    """The daemon's DaemonLink on the demo's session; closing it leaves the session to the demo."""
-
-    def __init__(self, session: Any, prefix: str) -> None:
-        from ipecd import zenoh_io
-
-        self._link = zenoh_io.DaemonLink(session, prefix)
-        self.put_pose = self._link.put_pose
-        self.put_status = self._link.put_status
-        self.serve_state = self._link.serve_state
-        self.serve_set_pose = self._link.serve_set_pose
-        self.connections = self._link.connections
-        self.failures = self._link.failures
-        self.close = self._link.close
 
 
 def _error(pose: dict[str, Any], truth: Any) -> tuple[float, float]:
@@ -169,53 +154,55 @@ def run(args: argparse.Namespace) -> int:
     cfg, scenario = _demo_config(args)
     truths: dict[int, Any] = {}
     poses: queue.Queue[dict[str, Any]] = queue.Queue()
-    session = zenoh_io.open_session(cfg.zenoh)
-    subscription = zenoh_io.subscribe_poses(session, cfg.key_prefix, poses.put)
-    codec = Codec(cfg.can.ids, cfg.joint.bits)
-    emulator_bus = can.Bus(interface="virtual", channel=DEMO_CHANNEL)
-    frames = _Frames()
-    emulator = Emulator(cfg, scenario, emulator_bus, produce_sync=True, speed=args.speed, recorder=frames,
-                        truth_sink=lambda t: truths.__setitem__(t.seq, t))
-    period_s = emulator.period_s
-    bus = ManagedBus(cfg.can, cfg.can.ids,
-                     opener=lambda c, ids: _WorldTimeBus(open_bus(c, ids), _WorldClock(codec, period_s)))
-    start = next(iter(WorldSim(scenario, cfg)))[1].robot  # the first truth pose, as `ipecd simulate` starts
-    daemon = Daemon(cfg, bus=bus, link_factory=lambda c: _SharedSessionLink(session, c.key_prefix),
-                    estimator_factory=lambda c: make_estimator(c, start=start))
-    daemon_thread = threading.Thread(target=daemon.run, name="ipecd-daemon")
-    stop = threading.Event()
-    emulator_thread = threading.Thread(target=emulator.run, args=(stop,), name="ipecd-emulator")
-    every = max(1, round(1.0 / (period_s * LINES_PER_WORLD_S)))
-    last: dict[str, Any] | None = None
-    print(f"ipecd demo: scenario {args.scenario!r} at {args.speed:g}x, estimator {cfg.estimator.method}, "
-          f"poses on Zenoh {cfg.key_prefix}/pose (in-process)")
-    daemon_thread.start()
-    try:
-        deadline = time.monotonic() + 10
-        while not daemon.ready and time.monotonic() < deadline:
-            time.sleep(0.01)
-        emulator_thread.start()
-        while emulator_thread.is_alive() or not poses.empty():
-            try:
-                p = poses.get(timeout=0.5)
-            except queue.Empty:
-                if not emulator_thread.is_alive():
-                    break
-                continue
-            last = p
-            if p["seq"] % every == 0 and p["seq"] in truths:
-                print(_line(p, truths[p["seq"]], period_s), flush=True)
-    except KeyboardInterrupt:
-        stop.set()
-    finally:
-        stop.set()
-        if emulator_thread.is_alive():
-            emulator_thread.join(5)
-        daemon.stop()
-        daemon_thread.join(5)
-        subscription.undeclare()
-        session.close()
-        emulator_bus.shutdown()
+    with ExitStack() as stack:  # what is opened is closed also when the next step fails (a Daemon refusing cfg)
+        session = zenoh_io.open_session(cfg.zenoh)
+        stack.callback(session.close)
+        subscription = zenoh_io.subscribe_poses(session, cfg.key_prefix, poses.put)
+        stack.callback(subscription.undeclare)
+        codec = Codec(cfg.can.ids, cfg.joint.bits)
+        emulator_bus = can.Bus(interface="virtual", channel=DEMO_CHANNEL)
+        stack.callback(emulator_bus.shutdown)
+        frames = _Frames()
+        emulator = Emulator(cfg, scenario, emulator_bus, produce_sync=True, speed=args.speed, recorder=frames,
+                            truth_sink=lambda t: truths.__setitem__(t.seq, t))
+        period_s = emulator.period_s
+        bus = ManagedBus(cfg.can, cfg.can.ids,
+                         opener=lambda c, ids: _WorldTimeBus(open_bus(c, ids), _WorldClock(codec, period_s)))
+        start = next(iter(WorldSim(scenario, cfg)))[1].robot  # the first truth pose, as `ipecd simulate` starts
+        # the daemon's link on the demo's session: closing it leaves the session to the demo
+        daemon = Daemon(cfg, bus=bus, link_factory=lambda c: zenoh_io.DaemonLink(session, c.key_prefix),
+                        estimator_factory=lambda c: make_estimator(c, start=start))
+        daemon_thread = threading.Thread(target=daemon.run, name="ipecd-daemon")
+        stop = threading.Event()
+        emulator_thread = threading.Thread(target=emulator.run, args=(stop,), name="ipecd-emulator")
+        every = max(1, round(1.0 / (period_s * LINES_PER_WORLD_S)))
+        last: dict[str, Any] | None = None
+        print(f"ipecd demo: scenario {args.scenario!r} at {args.speed:g}x, estimator {cfg.estimator.method}, "
+              f"poses on Zenoh {cfg.key_prefix}/pose (in-process)")
+        daemon_thread.start()
+        try:
+            deadline = time.monotonic() + 10
+            while not daemon.ready and time.monotonic() < deadline:
+                time.sleep(0.01)
+            emulator_thread.start()
+            while emulator_thread.is_alive() or not poses.empty():
+                try:
+                    p = poses.get(timeout=0.5)
+                except queue.Empty:
+                    if not emulator_thread.is_alive():
+                        break
+                    continue
+                last = p
+                if p["seq"] % every == 0 and p["seq"] in truths:
+                    print(_line(p, truths[p["seq"]], period_s), flush=True)
+        except KeyboardInterrupt:
+            stop.set()
+        finally:
+            stop.set()
+            if emulator_thread.is_alive():
+                emulator_thread.join(5)
+            daemon.stop()
+            daemon_thread.join(5)
     if last is None or last["seq"] not in truths:
         print("ipecd demo: no pose arrived", file=sys.stderr)
         return 1
