@@ -105,6 +105,7 @@ def main() -> int:
     session = zenoh_io.open_session(config.Zenoh(mode="peer", listen=[endpoint], multicast_scouting=False,
                                                  config_file=args.zenoh_config))
     link = zenoh_io.DaemonLink(session, "ipecd/bench")
+    link.announce()  # the subscriber process starts on its token
     print("put cost (us) and publish -> subscriber process latency (us)")
     print(f"{'rate':>8} {'sent':>6} {'recv':>6} {'put p50':>8} {'put p99':>8} {'put max':>8} "
           f"{'lat p50':>8} {'lat p99':>8} {'lat max':>8}")

@@ -674,6 +674,7 @@ class Daemon:
         try:
             link.serve_state(lambda: self.latest_json)
             link.serve_set_pose(self.set_pose)
+            link.announce()  # `alive` after the queryables: a client that sees it finds them
         except IpecdError as exc:  # the session is open: closed here, or every retry would leave one more
             link.close()
             self._link_failed(exc)
@@ -923,6 +924,7 @@ class _ZenohLink:
         self.put_status = self._link.put_status
         self.serve_state = self._link.serve_state
         self.serve_set_pose = self._link.serve_set_pose
+        self.announce = self._link.announce
         self.connections = self._link.connections
         self.failures = self._link.failures
 

@@ -212,7 +212,7 @@ class DaemonLink:
 
     `put_pose` and `put_status` never block (DROP) and never raise; failures are counted in
     `pose_failures` / `status_failures`. Queryable handlers run on Zenoh's threads: what they call
-    must be thread-safe.
+    must be thread-safe. The liveliness token is declared by `announce()`, after the queryables.
     """
 
     def __init__(self, session: zenoh.Session, prefix: str) -> None:
@@ -222,7 +222,7 @@ class DaemonLink:
         self._status = _Outlet(_declare(f"{prefix}/status", lambda: session.declare_publisher(
             f"{prefix}/status", encoding=JSON, congestion_control=zenoh.CongestionControl.DROP)))
         self._queryables: list[Any] = []
-        self._token = _declare(f"{prefix}/alive", lambda: session.liveliness().declare_token(f"{prefix}/alive"))
+        self._token: Any = None
         self.queries_failed = 0
         self._failures_lock = threading.Lock()
 
@@ -349,6 +349,13 @@ class DaemonLink:
 
         self._serve("set_pose", take, wait_in_own_thread=True)
 
+    def announce(self) -> None:
+        """Declare the liveliness token `<p>/alive`, once the queryables are served: a client that sees
+        it may ask `state` and `set_pose` at once (a session's declarations reach a peer in their order).
+        Declared with the link, it came before them, and such a client's first query went unanswered."""
+        key = f"{self.prefix}/alive"
+        self._token = _declare(key, lambda: self._session.liveliness().declare_token(key))
+
     def close(self) -> None:
         """Undeclare publishers and queryables first, the liveliness token last: when subscribers see
         the token go, nothing more will come."""
@@ -360,6 +367,8 @@ class DaemonLink:
             except zenoh.ZError:
                 pass  # the session is already closed
         self._queryables.clear()
+        if self._token is None:
+            return  # never announced
         try:
             self._token.undeclare()
         except zenoh.ZError:

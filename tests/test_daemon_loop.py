@@ -276,6 +276,40 @@ def test_a_link_whose_queryables_cannot_be_declared_is_closed_before_the_retry(z
     assert HalfOpenLink.closed == 2 and d._link is None and "state queryable" in d._link_error
 
 
+def test_the_liveliness_token_is_declared_after_the_queryables(zenoh_endpoint):
+    """A client that waits for `alive`, then asks `state` or `set_pose`, must find them: the token was
+    declared with the link, before the daemon served either, and such a first query got no answer. A
+    session knows its own tokens at once (a liveliness get on it is answered from its tables), so each
+    queryable's declaration can see whether the token is already there."""
+    session = zenoh_io.open_session(config.Zenoh(mode="peer", multicast_scouting=False))
+    cfg = make_cfg("loop-announce", zenoh_endpoint)
+    key = f"{cfg.key_prefix}/alive"
+
+    def tokens() -> int:
+        return len(list(session.liveliness().get(key, timeout=5)))
+
+    seen: list[tuple[str, int]] = []
+
+    class WatchedLink(zenoh_io.DaemonLink):
+        def serve_state(self, latest):
+            seen.append(("state", tokens()))
+            super().serve_state(latest)
+
+        def serve_set_pose(self, submit):
+            seen.append(("set_pose", tokens()))
+            super().serve_set_pose(submit)
+
+    d = Daemon(cfg, link_factory=lambda c: WatchedLink(session, c.key_prefix))
+    try:
+        d._open_link()
+        assert seen == [("state", 0), ("set_pose", 0)]
+        assert tokens() == 1
+    finally:
+        if d._link is not None:
+            d._link.close()
+        session.close()
+
+
 def test_bus_missing_at_start_is_waiting_then_works_when_it_appears(zenoh_endpoint):
     # the opener fails like a missing socketcan interface until `present` is set: this kernel has no CAN
     present = threading.Event()

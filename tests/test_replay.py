@@ -45,6 +45,9 @@ class CapturingLink:
     def serve_set_pose(self, handler) -> None:
         pass
 
+    def announce(self) -> None:
+        pass
+
     def close(self) -> None:
         pass
 

@@ -120,6 +120,7 @@ def test_peer_with_absent_peer_opens_and_joins_it_when_it_appears():
     publisher_session = zenoh_io.open_session(zcfg(connect=(endpoint,)))  # nobody listens yet: no error
     try:
         link = zenoh_io.DaemonLink(publisher_session, PREFIX)
+        link.announce()  # subscribe_when_ready waits for its token
         subscriber_session = zenoh_io.open_session(zcfg(listen=(endpoint,)))
         try:
             got: list[int] = []
@@ -140,6 +141,7 @@ def test_the_pose_publisher_qos_and_encoding():
     endpoint = free_endpoint()
     with zenoh_io.open_session(zcfg(listen=(endpoint,))) as a, zenoh_io.open_session(zcfg(connect=(endpoint,))) as b:
         link = zenoh_io.DaemonLink(a, PREFIX)
+        link.announce()  # subscribe_when_ready waits for its token
         samples: list[zenoh.Sample] = []
         subscriber = b.declare_subscriber(f"{PREFIX}/pose", samples.append)
         subscribe_when_ready(b, lambda msg: None)

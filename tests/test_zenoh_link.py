@@ -242,6 +242,7 @@ def test_liveliness_token_seen_and_gone_after_close():
         lock = threading.Lock()
         zenoh_io.watch_alive(user, PREFIX, lambda alive: (lock.acquire(), changes.append(alive), lock.release()))
         link = zenoh_io.DaemonLink(daemon_side, PREFIX)
+        link.announce()
         wait_for(lambda: changes == [True], 10, "the token to appear")
         late: list[bool] = []
         zenoh_io.watch_alive(user, PREFIX, late.append)  # a late watcher learns of the token at once

@@ -91,8 +91,11 @@ def router_process(endpoint: str) -> subprocess.Popen[str]:
 
 
 def open_link(session_cfg: config.Zenoh) -> tuple[Any, zenoh_io.DaemonLink]:
+    """A session and a DaemonLink on it, announced (its liveliness token declared)."""
     session = zenoh_io.open_session(session_cfg)
-    return session, zenoh_io.DaemonLink(session, PREFIX)
+    link = zenoh_io.DaemonLink(session, PREFIX)
+    link.announce()
+    return session, link
 
 
 def subscribe_when_ready(session: Any, callback: Callable[[Any], None], **kwargs: Any) -> zenoh_io.PoseSubscription:
