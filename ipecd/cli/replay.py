@@ -1,8 +1,10 @@
 """`ipecd replay LOG`: the daemon's pipeline over a recorded CAN log, as fast as it goes.
 
 The same `ipecd.pipeline.Pipeline` the daemon runs, fed the log's frames in order with their recorded
-timestamps, so a log recorded next to a live run gives that run's poses. The SYNC frames in the log
-open the samples whatever `sync.produce` says (a recording holds the SYNCs whoever sent them).
+timestamps, so a log recorded next to a live run gives that run's poses, every sample's: the daemon's
+`publish.rate_hz` decimation and its watch of silent nodes are not replayed, so no pose has a
+`decimation` or a `stale` key. The SYNC frames in the log open the samples whatever `sync.produce`
+says (a recording holds the SYNCs whoever sent them).
 """
 
 from __future__ import annotations
