@@ -180,6 +180,18 @@ def test_a_log_that_cannot_be_opened_leaves_the_output_as_it_was(tmp_path):
     assert out.read_text() == "earlier poses\n"
 
 
+def test_an_output_that_cannot_be_opened_is_the_outputs_fault_not_the_logs(tmp_path):
+    """It was a LogReadError ("the log cannot be opened or a record in it cannot be parsed")."""
+    from ipecd.cli import build_parser, replay
+
+    path = tmp_path / "straight.log"
+    straight_log(path, 20)
+    out = tmp_path / "nowhere" / "poses.jsonl"
+    with pytest.raises(replay.PoseWriteError) as err:
+        replay.run(build_parser().parse_args(["replay", str(path), "--output", str(out)]))
+    assert str(err.value) == f"--output {out}: cannot write: No such file or directory"
+
+
 @pytest.mark.parametrize("keep", ["nothing", "no SYNC"])
 def test_a_log_that_gives_no_sample_says_why_and_exits_1(tmp_path, keep):
     """A candump filter without the SYNC identifier, a wrong can.ids.sync, an empty file: rc 0 with no

@@ -224,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 out: IO[str] = open(args.output, "w", encoding="utf-8")  # noqa: SIM115 (closed below)
             except OSError as exc:
-                raise LogReadError(f"--output {args.output}: cannot write: {exc.strerror}") from exc
+                raise PoseWriteError(f"--output {args.output}: cannot write: {exc.strerror}") from exc
         else:
             out = sys.stdout
         progress = _Progress(sys.stderr)
