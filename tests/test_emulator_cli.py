@@ -255,6 +255,7 @@ def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_fil
     finally:
         session.close()
     assert done.returncode == 0, done.stderr
+    assert summary_of(done.stderr)["truth_put_failures"] == 0  # the publisher's count is in the summary
     written = truth.read_text().splitlines()
     # the first ones may go out before the subscription has reached the emulator's session: the robot
     # stands still for 4 s of world time (1 s of wall time at --speed 4, most of the run), so a tail of

@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     speed = _speed(args, cfg.can.interface)
     stop = threading.Event()
     signals.handle({signal.SIGINT: stop.set, signal.SIGTERM: stop.set})
-    emulator = None
+    emulator = publisher = None
     try:
         with ExitStack() as stack:
             bus = open_bus(cfg.can, cfg.can.ids)
@@ -124,5 +124,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         # what the run did, also when an output failed it or failed to close (ipecd prints that error next)
         if emulator is not None:
-            print(json.dumps({"emulate": emulator.summary.as_dict()}, sort_keys=True), file=sys.stderr)
+            # truth puts Zenoh refused (a session that closed under the run) are counted, not raised
+            failures = publisher.failures if publisher is not None else 0
+            print(json.dumps({"emulate": {**emulator.summary.as_dict(), "truth_put_failures": failures}},
+                             sort_keys=True), file=sys.stderr)
     return 0
