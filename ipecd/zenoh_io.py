@@ -1,8 +1,9 @@
 """The Zenoh adapter: a session from the `zenoh` configuration keys, the daemon's publishers,
 queryables and liveliness token, the emulator's truth publisher, and the subscriber side.
 
-The only module besides `ipecd echo` that imports zenoh. Zenoh's errors become `ZenohUnavailable`
-(or `ConfigError` for a bad Zenoh config file) here, at the boundary.
+The only module that imports zenoh (`ipecd echo`, the daemon, the emulator and the demo go through it).
+Zenoh's errors become `ZenohUnavailable` (or `ConfigError` for a bad Zenoh config file) here, at the
+boundary.
 
 Key layout under the prefix `<p>` = `ipecd/<name>` (the contract of `ipecd.pose`):
 `<p>/pose`, `<p>/truth`, `<p>/status` (JSON puts), `<p>/state`, `<p>/set_pose` (queryables),
