@@ -508,6 +508,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
                 out_probe, _ = procs["probe"].communicate(timeout=30)
                 slots, missed = bench_timer.parse_row(out_probe)[:2]
                 result.probe_slots, result.probe_missed = int(slots), int(missed)
+            time.sleep(max(0.2, 10.0 / rate_hz))  # poses after the window: its last edge's losses are counted
             errs = {"daemon": Path(daemon_err.name), "nodes": Path(emu_err.name)}
             for key in ("daemon", "nodes", "subscriber"):  # the daemon's final status reaches the subscriber
                 procs[key].send_signal(signal.SIGTERM)
@@ -549,7 +550,17 @@ def _analyse(result: RunResult, sub: dict[str, Any], tap: dict[int, list[TapSamp
         result.problem = "no pose inside the window"
         return
     seqs = sorted({seq for _, seq, _ in poses})
-    result.expected = seqs[-1] - seqs[0] + 1
+    # the samples of the window run from the seq after the last pose stamped before t0 to the one before the
+    # first stamped at or after t1: a pose lost at either edge of the window is counted (the seqs inside it
+    # alone would leave them out). A sample lost just outside an edge counts too, which can only make a
+    # zero-loss verdict stricter
+    outside = [seq for _, seq, stamp in sub["poses"] if not t0 <= stamp < t1]
+    first = max((seq for seq in outside if seq < seqs[0]), default=None)
+    last = min((seq for seq in outside if seq > seqs[-1]), default=None)
+    if first is None or last is None:
+        result.problem = f"no pose {'before' if first is None else 'after'} the window: its edge's losses uncounted"
+        first, last = seqs[0] - 1, seqs[-1] + 1
+    result.expected = last - first - 1
     result.missing = result.expected - len(seqs)
     result.delivered_hz = len(seqs) / (t1 - t0)
     on_bus = [(arrival, near) for arrival, seq, stamp in poses
@@ -785,7 +796,8 @@ def print_targets(t100: RunResult, t1k: RunResult) -> None:
         return
     p99 = _percentile(t1k.latency_ms, 0.99)
     print(f"targets: 1 kHz p99 {p99:.3f} ms <= 1 ms: {'met' if p99 <= 1 else 'NOT met'}; "
-          f"1 kHz zero loss: {f'not judged ({t1k.problem})' if t1k.problem else 'met' if not t1k.lost else 'NOT met'}; "
+          f"1 kHz zero loss and >= {100 * SUSTAINED_SHARE:g} % delivered: "
+          f"{f'not judged ({t1k.problem})' if t1k.problem else 'met' if t1k.kept_up else 'NOT met'}; "
           f"1 kHz CPU {t1k.cpu['daemon']:.1f} % <= 35 %: {'met' if t1k.cpu['daemon'] <= 35 else 'NOT met'}; "
           f"100 Hz CPU {t100.cpu['daemon']:.1f} % <= 5 %: {'met' if t100.cpu['daemon'] <= 5 else 'NOT met'}")
 

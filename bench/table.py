@@ -171,8 +171,9 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
             [f"lost samples 1 kHz over {seconds:g} s, {priority} "
              "(missing/incomplete/missed SYNC slots/failed SYNC sends)",
              f"{r1k.lost} of {r1k.expected:,} {r1k.split}; a bare timer alongside missed {r1k.probe_missed} of "
-             f"{r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile", "0",
-             yes(r1k.lost == 0 and not r1k.problem), cmd],
+             f"{r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile; delivered "
+             f"{r1k.delivered_hz:,.0f} Hz", f"0, >= {100 * bench_live.SUSTAINED_SHARE:g} % of 1 kHz delivered",
+             yes(r1k.kept_up), cmd],
             [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
         ]
         for r, target in ((r100, 5.0), (r1k, 35.0)):

@@ -137,7 +137,7 @@ def test_live_bench_counts_the_daemons_losses_over_all_of_its_window() -> None:
     """A slot missed in the window's first or last second, between a status and the window's end, is lost."""
     bench_live = _bench("bench_live")
     t0, t1 = 100.0, 104.0
-    sub = {"poses": [(t0 + k / 100 + 0.001, k, t0 + k / 100) for k in range(400)],
+    sub = {"poses": [(t0 + k / 100 + 0.001, k, t0 + k / 100) for k in range(-1, 401)],
            "statuses": [_status(99.6), _status(100.6, missed=1), _status(103.6, missed=1),
                         _status(104.2, missed=2, send_failed=1)]}
     result = bench_live.RunResult(100.0, 4.0)
@@ -177,7 +177,7 @@ def test_live_bench_matches_a_pose_to_its_sync_on_the_bus_whatever_the_daemon_he
     tap: dict[int, list] = {}
     for k in range(600):
         tap.setdefault(k % 256, []).append((0.01 * k, {node: 0.01 * k + dt for node, dt in answers.items()}))
-    sub = {"poses": [(0.01 * k + 0.003, k - 256, 0.01 * k + 0.0001) for k in range(300, 600)],
+    sub = {"poses": [(0.01 * k + 0.003, k - 256, 0.01 * k + 0.0001) for k in range(299, 601)],
            "statuses": [_status(2.9), _status(6.1)]}
     result = bench_live.RunResult(100.0, 3.0)
     bench_live._analyse(result, sub, tap, 3.0, 6.0)
@@ -199,7 +199,41 @@ def test_live_bench_does_not_call_a_run_with_a_problem_lossless(capsys: pytest.C
     runs = [bench_live.RunResult(rate, 2.0, latency_ms=[0.5], cpu={"daemon": 1.0}) for rate in (100.0, 1000.0)]
     runs[1].problem = "no status of the daemon after the window"
     bench_live.print_targets(*runs)
-    assert "1 kHz zero loss: not judged (no status of the daemon after the window)" in capsys.readouterr().out
+    assert "1 kHz zero loss and >= 99 % delivered: not judged (no status of the daemon after the window)" \
+        in capsys.readouterr().out
+
+
+def test_live_bench_calls_a_window_that_delivered_too_few_samples_not_lossless(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    bench_live = _bench("bench_live")
+    runs = [bench_live.RunResult(rate, 2.0, latency_ms=[0.5], cpu={"daemon": 1.0}, delivered_hz=0.9 * rate)
+            for rate in (100.0, 1000.0)]
+    bench_live.print_targets(*runs)
+    assert "1 kHz zero loss and >= 99 % delivered: NOT met" in capsys.readouterr().out
+
+
+def test_live_bench_counts_the_poses_lost_at_the_edges_of_its_window() -> None:
+    """100 Hz over [100, 104): the first and last 0.3 s of poses never came; the poses either side of the
+    window did. The 60 missing are lost, not a shorter run of seqs with none missing."""
+    bench_live = _bench("bench_live")
+    t0, t1 = 100.0, 104.0
+    kept = [k for k in range(-5, 405) if not (0 <= k < 30 or 370 <= k < 400)]
+    sub = {"poses": [(t0 + k / 100 + 0.001, k, t0 + k / 100) for k in kept],
+           "statuses": [_status(99.6), _status(104.2)]}
+    result = bench_live.RunResult(100.0, 4.0)
+    bench_live._analyse(result, sub, {}, t0, t1)
+    assert (result.expected, result.missing, result.lost, result.problem) == (400, 60, 60, None), result
+    assert not result.kept_up
+
+
+def test_live_bench_without_a_pose_after_its_window_does_not_judge_its_losses() -> None:
+    bench_live = _bench("bench_live")
+    t0, t1 = 100.0, 104.0
+    sub = {"poses": [(t0 + k / 100 + 0.001, k, t0 + k / 100) for k in range(-5, 370)],
+           "statuses": [_status(99.6), _status(104.2)]}
+    result = bench_live.RunResult(100.0, 4.0)
+    bench_live._analyse(result, sub, {}, t0, t1)
+    assert result.problem and "after the window" in result.problem and not result.kept_up
 
 
 def test_sync_timer_bench_tells_a_late_sync_from_a_missed_slot() -> None:
