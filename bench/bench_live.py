@@ -354,6 +354,12 @@ class RunResult:
         return self.missing + self.incomplete + self.missed_slots + self.send_failed
 
     @property
+    def slots(self) -> int:
+        """The SYNC slots of the window (60 000 at 1 kHz for 60 s): the denominator of the lost samples, the
+        slots a late SYNC master skipped among them (a skipped slot does not advance the seq)."""
+        return round(self.rate_hz * self.window_s)
+
+    @property
     def kept_up(self) -> bool:
         """Zero loss at (nearly) the nominal rate: a SYNC master that fell behind loses no seq, only rate."""
         return not self.problem and not self.lost and self.delivered_hz >= SUSTAINED_SHARE * self.rate_hz
@@ -694,7 +700,7 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
             cpu = (f"daemon {r.cpu['daemon']:.0f}% ({per_frame_us:.0f} us CPU per frame: one whole core would take "
                    f"{1e6 / per_frame_us:,.0f} frames/s), responder {r.cpu['nodes']:.0f}%, "
                    f"subscriber {r.cpu['subscriber']:.0f}%")
-        share = f" = {100 * r.lost / max(r.expected, 1):.1f} %" if r.lost else ""
+        share = f" = {100 * r.lost / max(r.slots, 1):.1f} % of {r.slots:,} SYNC slots" if r.lost else ""
         print(f"  {r.rate_hz:6g} Hz nominal, {r.delivered_hz:7,.0f} Hz delivered over {r.window_s:g} s: "
               f"{verdict}{share}  {cpu}")
     cap = capacity_of(runs)

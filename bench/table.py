@@ -152,8 +152,9 @@ def follower_rows(seconds: float, tmp: Path) -> list[list[str]]:
         r = bench_live.live_run(rate, seconds, tmp, priority="fifo", daemon_syncs=False)
         rows += [
             [f"daemon following the emulator's SYNC, {rate:g} Hz, fifo: lost samples over {seconds:g} s "
-             "(missing/incomplete)", f"{r.lost} of {r.expected:,} ({r.missing}/{r.incomplete}){r.missing_why}; latency "
-             + _lat(r), "", "", cmd],
+             "(missing/incomplete)",
+             f"{r.lost} of {r.slots:,} SYNC slots ({r.missing}/{r.incomplete}){r.missing_why}; latency " + _lat(r),
+             "", "", cmd],
             _cpu_row(r, f"daemon CPU following, {rate:g} Hz, fifo", None, cmd),
         ]
     return rows
@@ -170,11 +171,11 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
             [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
             [f"lost samples 1 kHz over {seconds:g} s, {priority} "
              "(missing/incomplete/missed SYNC slots/failed SYNC sends)",
-             f"{r1k.lost} of {r1k.expected:,} {r1k.split}; a bare timer alongside missed {r1k.probe_missed} of "
+             f"{r1k.lost} of {r1k.slots:,} SYNC slots {r1k.split}; a bare timer alongside missed {r1k.probe_missed} of "
              f"{r1k.probe_slots:,} slots; the host stole {r1k.steal_ms:.0f} ms of vCPU time meanwhile; delivered "
              f"{r1k.delivered_hz:,.0f} Hz", f"0, >= {100 * bench_live.SUSTAINED_SHARE:g} % of 1 kHz delivered",
              yes(r1k.kept_up), cmd],
-            [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.expected:,}", "", "", cmd],
+            [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.slots:,} SYNC slots", "", "", cmd],
         ]
         for r, target in ((r100, 5.0), (r1k, 35.0)):
             rows.append(_cpu_row(r, f"daemon CPU {r.rate_hz:g} Hz over {seconds:g} s, {priority}", target, cmd))
@@ -216,7 +217,7 @@ def memory_rows(minutes: float, tmp: Path) -> list[list[str]]:
     drift = (last - first) / first
     cmd = f"`python bench/bench_live.py --parts memory --minutes {minutes:g} --priority fifo`"
     return [[f"daemon RSS at 1 kHz, {minutes:g} min", f"{first:.1f} MB after warm-up -> {last:.1f} MB at the end "
-             f"({100 * drift:+.1f} %), peak {peak:.1f} MB; lost {r.lost} of {r.expected:,}",
+             f"({100 * drift:+.1f} %), peak {peak:.1f} MB; lost {r.lost} of {r.slots:,} SYNC slots",
              "flat within 5 %, < 120 MB", yes(abs(drift) <= 0.05 and peak < 120), cmd]]
 
 

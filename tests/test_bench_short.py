@@ -256,3 +256,10 @@ def test_replay_bench_makes_its_log_again_when_the_world_or_the_config_changes(t
         (tmp_path / name).write_text((tmp_path / name).read_text() + "# changed\n")
         assert bench_replay.sources(tmp_path) != before, name
         before = bench_replay.sources(tmp_path)
+
+
+def test_live_bench_counts_lost_samples_out_of_the_windows_sync_slots() -> None:
+    """A skipped slot does not advance the seq: 19 lost over 60 s at 1 kHz are of 60 000 slots, not 59 981."""
+    bench_live = _bench("bench_live")
+    r = bench_live.RunResult(1000.0, 60.0, expected=59_981, missed_slots=19)
+    assert r.slots == 60_000
