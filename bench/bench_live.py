@@ -90,6 +90,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench_ti
 import bench_timer  # noqa: E402
 
 SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; the socket module does not export it
+SO_RXQ_OVFL = 40  # ditto: each datagram comes with the socket's count of datagrams dropped so far (queue full)
 TAP_BUFFER_BYTES = 8 << 20
 TapSample = tuple[float, dict[str, float]]  # a SYNC's bus timestamp, its answers' by node
 SCENARIO = "random-50m"
@@ -216,18 +217,21 @@ class BusTap:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, TAP_BUFFER_BYTES)
         self.sock.bind(("", port))
         self.sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
                              socket.inet_aton(group) + struct.pack("@I", socket.INADDR_ANY))
         self.sock.settimeout(0.1)
         self.records: list[tuple[bytes, float]] = []
+        self.dropped = 0  # datagrams the kernel dropped, the tap's receive queue full (SO_RXQ_OVFL)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-tap", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        recvmsg, append, ancsize = self.sock.recvmsg, self.records.append, socket.CMSG_SPACE(16)
+        recvmsg, append = self.sock.recvmsg, self.records.append
+        ancsize = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
         while not self._stop.is_set():
             try:
                 data, anc, _flags, _addr = recvmsg(512, ancsize)
@@ -237,6 +241,8 @@ class BusTap:
                 if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
                     sec, nsec = struct.unpack("@ll", raw[:16])
                     append((data, sec + nsec * 1e-9))
+                elif level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL:
+                    self.dropped = struct.unpack("@I", raw[:4])[0]
 
     def close(self) -> None:
         self._stop.set()
@@ -335,6 +341,9 @@ class RunResult:
     missed_slots: int = 0
     send_failed: int = 0  # SYNCs the daemon's send gave up on: their samples never were
     unmatched: int = 0  # poses with no SYNC of their counter on the tap within 64 periods of their stamp
+    poses: int = 0  # poses of the window received; the timed ones are latency_ms
+    untimed: dict[str, int] = field(default_factory=dict)  # the others, by why they have no latency (tap runs)
+    tap_dropped: int | None = None  # datagrams the tap's socket dropped over the run (SO_RXQ_OVFL); None: no tap
     never_estimated: int = 0  # of the missing: samples the daemon had no pose for (its status says)
     cpu: dict[str, float] = field(default_factory=dict)  # % of one core, user + system
     daemon_sys: float = 0.0  # the system part of cpu["daemon"]
@@ -528,6 +537,7 @@ def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.
         if tap is not None:
             tap.close()
     on_bus = bus_samples(tap.frames()) if tap is not None else {}
+    result.tap_dropped = tap.dropped if tap is not None else None
     _analyse(result, json.loads(out.read_text()), on_bus, t0_wall, t1_wall)
     return result
 
@@ -571,10 +581,15 @@ def _analyse(result: RunResult, sub: dict[str, Any], tap: dict[int, list[TapSamp
     result.delivered_hz = len(seqs) / (t1 - t0)
     on_bus = [(arrival, near) for arrival, seq, stamp in poses
               if (near := nearest_sync(tap, seq, stamp, 1.0 / result.rate_hz)) is not None]
+    result.poses = len(poses)
     result.unmatched = len(poses) - len(on_bus) if tap else 0
     complete = [(arrival, sync, max(answers.values())) for arrival, (sync, answers) in on_bus if len(answers) == 3]
     # a pose that left before its sample's last frame was estimated without it (incomplete): no latency
     result.latency_ms = sorted(v for arrival, _, last in complete if (v := 1e3 * (arrival - last)) >= 0.0)
+    if tap:
+        result.untimed = {"no SYNC of its counter on the tap": result.unmatched,
+                          "fewer than three answers on the tap": len(on_bus) - len(complete),
+                          "arrived before its last answer": len(complete) - len(result.latency_ms)}
     result.from_sync_ms = sorted(1e3 * (arrival - stamp) for arrival, _, stamp in poses)
     result.answer_ms = sorted(1e3 * (last - sync) for _, sync, last in complete)
     # the daemon's counters from its last status stamped at or before t0 to its first at or after t1
@@ -601,6 +616,14 @@ def _fmt_latency(r: RunResult) -> str:
     return " ".join(f"{_percentile(lat, q):7.3f}" for q in (0.5, 0.99, 0.999)) + f" {lat[-1]:7.3f}"
 
 
+def timed(r: RunResult) -> str:
+    """How many of the window's poses have a latency, why the others have none, and what the tap lost."""
+    why = ", ".join(f"{n} {reason}" for reason, n in r.untimed.items() if n) or "none untimed"
+    drops = ("not checked (no tap)" if r.tap_dropped is None else
+             f"{r.tap_dropped} datagrams dropped by the tap's socket over the run (SO_RXQ_OVFL)")
+    return f"{len(r.latency_ms):,} of {r.poses:,} poses timed ({why}); {drops}"
+
+
 def print_latency(results: list[RunResult]) -> None:
     print("live latency, bus timestamp of the last node frame -> Zenoh subscriber process (ms); "
           "udp_multicast on this host")
@@ -614,9 +637,8 @@ def print_latency(results: list[RunResult]) -> None:
         sync_txt += f" {_percentile(ans, 0.5):10.3f} {_percentile(ans, 0.99):7.3f}" if ans else f" {'-':>10} {'-':>7}"
         print(f"{r.rate_hz:8g} {r.window_s:8.1f} {len(r.latency_ms):7d} {_fmt_latency(r)} {sync_txt} "
               f"{r.lost:5d} {r.split}" + (f"  ! {r.problem}" if r.problem else ""))
-        if r.unmatched:
-            print(f"{'':8} {r.unmatched} poses had no SYNC of their counter on the tap within 64 periods of "
-                  "their stamp: no latency")
+        if r.untimed:
+            print(f"{'':8} {timed(r)}")
         if r.probe_slots:
             print(f"{'':8} a bare timer alongside (bench_timer.py, same rate and scheduling) missed "
                   f"{r.probe_missed} of {r.probe_slots} slots over the window")

@@ -105,7 +105,7 @@ def _lat(r: bench_live.RunResult) -> str:
         return f"no latency: {r.problem}"
     p = bench_live._percentile
     return (f"p50 {p(lat, 0.5):.2f}, p99 {p(lat, 0.99):.2f}, p99.9 {p(lat, 0.999):.2f}, max {lat[-1]:.2f} ms "
-            f"({len(lat):,} poses)")
+            f"({bench_live.timed(r)})")
 
 
 def timer_rows(seconds: float) -> list[list[str]]:

@@ -263,3 +263,26 @@ def test_live_bench_counts_lost_samples_out_of_the_windows_sync_slots() -> None:
     bench_live = _bench("bench_live")
     r = bench_live.RunResult(1000.0, 60.0, expected=59_981, missed_slots=19)
     assert r.slots == 60_000
+
+
+def test_live_bench_counts_the_poses_it_could_not_time_and_why() -> None:
+    """Of 10 poses at 100 Hz: one with no SYNC on the tap, one with two answers there, one that arrived
+    before its last answer. 7 of 10 timed, each reason counted, the tap's drops said."""
+    bench_live = _bench("bench_live")
+    answers = {"robot": 0.0005, "trailer": 0.0008, "joint": 0.001}
+    tap: dict[int, list] = {}
+    for k in range(12):
+        if k == 3:
+            continue  # no SYNC on the tap
+        got = {n: dt for n, dt in answers.items() if not (k == 5 and n == "joint")}
+        tap.setdefault(k, []).append((1.0 + 0.01 * k, {n: 1.0 + 0.01 * k + dt for n, dt in got.items()}))
+    sub = {"poses": [(1.0 + 0.01 * k + (0.0009 if k == 7 else 0.003), k, 1.0 + 0.01 * k + 0.0001) for k in range(12)],
+           "statuses": [_status(0.9), _status(1.2)]}
+    result = bench_live.RunResult(100.0, 0.1)
+    result.tap_dropped = 2
+    bench_live._analyse(result, sub, tap, 1.01, 1.11)
+    assert result.poses == 10 and len(result.latency_ms) == 7, result
+    assert result.untimed == {"no SYNC of its counter on the tap": 1, "fewer than three answers on the tap": 1,
+                              "arrived before its last answer": 1}
+    text = bench_live.timed(result)
+    assert text.startswith("7 of 10 poses timed (1 no SYNC") and "2 datagrams dropped" in text, text
