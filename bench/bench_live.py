@@ -737,13 +737,20 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
           f"{BUS_BITS_PER_S / bits:,.0f} samples/s)")
 
 
+def rss_drift(trace: list[tuple[float, float]]) -> float:
+    """The largest |RSS - first| / first over the whole trace: not only its last sample against its first."""
+    first = trace[0][1]
+    return max(abs(mb - first) for _, mb in trace) / first
+
+
 def print_memory(r: RunResult, minutes: float) -> None:
     first, last = r.rss_trace[0][1], r.rss_trace[-1][1]
     peak = max(mb for _, mb in r.rss_trace)
-    drift = (last - first) / first
-    flat, small = abs(drift) <= TARGETS["rss_drift"], peak < TARGETS["rss_mb"]
+    drift = rss_drift(r.rss_trace)
+    flat, small = drift <= TARGETS["rss_drift"], peak < TARGETS["rss_mb"]
     print(f"memory: daemon at {r.rate_hz:g} Hz for {minutes:g} min: RSS {first:.1f} MB after warm-up, "
-          f"{last:.1f} MB at the end ({100 * drift:+.1f} %), peak {peak:.1f} MB; lost {r.lost}; targets: "
+          f"{last:.1f} MB at the end ({100 * (last - first) / first:+.1f} %), peak {peak:.1f} MB, largest departure "
+          f"from the first {100 * drift:.1f} % over {len(r.rss_trace)} samples; lost {r.lost}; targets: "
           f"flat within {100 * TARGETS['rss_drift']:.0f} % ({'met' if flat else 'NOT met'}), "
           f"< {TARGETS['rss_mb']:.0f} MB ({'met' if small else 'NOT met'})")
 

@@ -214,11 +214,13 @@ def memory_rows(minutes: float, tmp: Path) -> list[list[str]]:
         return [["daemon RSS over the long run", f"failed: {r.problem}", "", "**no**", ""]]
     first, last = r.rss_trace[0][1], r.rss_trace[-1][1]
     peak = max(mb for _, mb in r.rss_trace)
-    drift = (last - first) / first
+    drift = bench_live.rss_drift(r.rss_trace)
+    flat, small = bench_live.TARGETS["rss_drift"], bench_live.TARGETS["rss_mb"]
     cmd = f"`python bench/bench_live.py --parts memory --minutes {minutes:g} --priority fifo`"
     return [[f"daemon RSS at 1 kHz, {minutes:g} min", f"{first:.1f} MB after warm-up -> {last:.1f} MB at the end "
-             f"({100 * drift:+.1f} %), peak {peak:.1f} MB; lost {r.lost} of {r.slots:,} SYNC slots",
-             "flat within 5 %, < 120 MB", yes(abs(drift) <= 0.05 and peak < 120), cmd]]
+             f"({100 * (last - first) / first:+.1f} %), peak {peak:.1f} MB, largest departure from the first "
+             f"{100 * drift:.1f} % over {len(r.rss_trace)} samples; lost {r.lost} of {r.slots:,} SYNC slots",
+             f"flat within {100 * flat:g} %, < {small:g} MB", yes(drift <= flat and peak < small), cmd]]
 
 
 def main(argv: list[str] | None = None) -> int:

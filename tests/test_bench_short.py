@@ -286,3 +286,10 @@ def test_live_bench_counts_the_poses_it_could_not_time_and_why() -> None:
                               "arrived before its last answer": 1}
     text = bench_live.timed(result)
     assert text.startswith("7 of 10 poses timed (1 no SYNC") and "2 datagrams dropped" in text, text
+
+
+def test_live_bench_memory_is_flat_only_if_every_sample_of_the_trace_is() -> None:
+    """A spike of 10 % in the middle of the run is not flat within 5 %, though the ends agree."""
+    bench_live = _bench("bench_live")
+    trace = [(0.0, 50.0), (60.0, 55.0), (120.0, 50.5)]
+    assert abs(bench_live.rss_drift(trace) - 0.10) < 1e-9
