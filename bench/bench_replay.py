@@ -153,11 +153,9 @@ def pipeline_only(path: Path, out: Path) -> Run:
     from ipecd import candump_log, config
     from ipecd.core import make_estimator
     from ipecd.pipeline import Pipeline
-    from ipecd.protocol import Codec
 
     cfg = config.load()
-    estimator: Any = make_estimator(cfg)
-    pipeline = Pipeline(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=False)
+    pipeline = Pipeline.from_config(cfg, make_estimator(cfg), own_sync=False)  # as ipecd/cli/replay.py builds it
 
     def run() -> int:
         frames = 0
@@ -171,16 +169,15 @@ def pipeline_only(path: Path, out: Path) -> Run:
 
 
 def ipecd_replay(path: Path, out: Path) -> Run:
-    """Exactly what `ipecd replay LOG --output FILE` runs after parsing its arguments."""
+    """Exactly what `ipecd replay LOG --output FILE` runs after parsing its arguments (its Pipeline built
+    as the command builds it, from the configuration); in this process, its start-up excluded."""
     from ipecd import config
     from ipecd.cli.replay import Log, replay
     from ipecd.core import make_estimator
     from ipecd.pipeline import Pipeline
-    from ipecd.protocol import Codec
 
     cfg = config.load()
-    estimator: Any = make_estimator(cfg)
-    pipeline = Pipeline(Codec(cfg.can.ids, cfg.joint.bits), estimator, own_sync=False)
+    pipeline = Pipeline.from_config(cfg, make_estimator(cfg), own_sync=False)  # as ipecd/cli/replay.py builds it
 
     def run() -> int:
         log = Log(str(path))  # a candump .log: ipecd.candump_log, as the command reads it
@@ -261,6 +258,33 @@ def measure(make: Callable[[Path, Path], Run], path: Path, out: Path) -> tuple[i
     return frames, time.process_time() - c0, time.perf_counter() - w0
 
 
+def contest(path: Path, rounds: int) -> tuple[dict[str, tuple[int, float, float]], int]:
+    """Every contender over the log, interleaved, best of `rounds` by CPU time: (label -> (frames, CPU s,
+    wall s), poses written). Checked, so that no caller can print a figure the checks would refuse: every
+    contender saw every frame, and `ipecd replay` and the naive pipeline wrote the same poses (a pipeline
+    that rejected frames would go through them all, and faster: the poses tell)."""
+    best: dict[str, tuple[int, float, float]] = {}
+    poses: dict[str, list[Any]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "poses.jsonl"
+        for _ in range(rounds):
+            for label, fn in CONTENDERS:  # interleaved: a busy spell of the machine hits all alike
+                result = measure(fn, path, out)
+                if label not in best or result[1] < best[label][1]:
+                    best[label] = result
+                if label in POSE_WRITERS and label not in poses:
+                    poses[label] = [json.loads(line) for line in out.read_text(encoding="utf-8").splitlines()]
+    ours, theirs = (poses[label] for label in POSE_WRITERS)
+    if not ours or ours != theirs:
+        raise RuntimeError(f"ipecd replay wrote {len(ours)} poses, the naive pipeline {len(theirs)}, "
+                           f"{'not the same' if len(ours) == len(theirs) else 'not as many'}")
+    frames = best["LogReader loop"][0]
+    for label, (n, _cpu, _wall) in best.items():
+        if n != frames:
+            raise RuntimeError(f"{label} saw {n} frames, the log has {frames}")
+    return best, len(ours)
+
+
 def replay_subprocess(path: Path, out: Path) -> tuple[float, float]:
     """`ipecd replay` as a user runs it: (CPU s of the child, wall s), start-up included."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -281,22 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     rounds = args.repeat or (1 if args.short else 3)
 
     path = make_log(scenario, repeat)
-    best: dict[str, tuple[int, float, float]] = {}
-    poses: dict[str, list[Any]] = {}
+    best, poses = contest(path, rounds)
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "poses.jsonl"
-        for _ in range(rounds):
-            for label, fn in CONTENDERS:  # interleaved: a busy spell of the machine hits all alike
-                result = measure(fn, path, out)
-                if label not in best or result[1] < best[label][1]:
-                    best[label] = result
-                if label in POSE_WRITERS and label not in poses:
-                    poses[label] = [json.loads(line) for line in out.read_text(encoding="utf-8").splitlines()]
-        child_cpu, child_wall = replay_subprocess(path, out)
-    # a pipeline that rejected frames would go through them all, and faster: the poses tell
-    ours, theirs = (poses[label] for label in POSE_WRITERS)
-    assert ours and ours == theirs, f"ipecd replay wrote {len(ours)} poses, the naive pipeline {len(theirs)}, " \
-        f"{'not the same' if len(ours) == len(theirs) else 'not as many'}"
+        child_cpu, child_wall = replay_subprocess(path, Path(tmp) / "poses.jsonl")
 
     frames = best["LogReader loop"][0]
     base = frames / best["LogReader loop"][1]
@@ -304,8 +315,9 @@ def main(argv: list[str] | None = None) -> int:
           f"CPython {platform.python_version()}, {os.cpu_count()} cores, best of {rounds} (CPU time)")
     print(f"{'pipeline':<28} {'CPU s':>7} {'wall s':>7} {'frames/CPU-s':>13} {'us/frame':>9} {'x LogReader':>12}")
     for label, (n, cpu, wall) in best.items():
-        assert n == frames, f"{label} saw {n} frames, the log has {frames}"
-        print(f"{label:<28} {cpu:7.2f} {wall:7.2f} {n / cpu:13,.0f} {1e6 * cpu / n:9.2f} {n / cpu / base:12.2f}")
+        note = "  (in-process, start-up excluded)" if label == "ipecd replay (+ JSON out)" else ""
+        print(f"{label:<28} {cpu:7.2f} {wall:7.2f} {n / cpu:13,.0f} {1e6 * cpu / n:9.2f} {n / cpu / base:12.2f}"
+              + note)
     print(f"{'ipecd replay (subprocess)':<28} {child_cpu:7.2f} {child_wall:7.2f} {frames / child_cpu:13,.0f} "
           f"{1e6 * child_cpu / frames:9.2f} {frames / child_cpu / base:12.2f}  (start-up included)")
     replay_rate = frames / best["ipecd replay (+ JSON out)"][1]
@@ -313,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     ratio = replay_rate / base
     print(f"ratios: replay / LogReader {ratio:.3f} (target >= {REPLAY_TARGET}: "
           f"{'met' if ratio >= REPLAY_TARGET else 'NOT met'}); replay / naive {replay_rate / naive_rate:.2f} "
-          f"(target > 1: {'met' if replay_rate > naive_rate else 'NOT met'}), both writing the same {len(ours)} poses")
+          f"(target > 1: {'met' if replay_rate > naive_rate else 'NOT met'}), both writing the same {poses} poses")
     return 0
 
 

@@ -44,22 +44,14 @@ def yes(ok: bool) -> str:
 
 def replay_rows(short: bool) -> list[list[str]]:
     scenario, repeat = bench_replay.SHORT if short else bench_replay.FULL
-    path = bench_replay.make_log(scenario, repeat)
-    best: dict[str, tuple[int, float, float]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "poses.jsonl"
-        for _ in range(1 if short else 3):
-            for label, fn in bench_replay.CONTENDERS:
-                result = bench_replay.measure(fn, path, out)
-                if label not in best or result[1] < best[label][1]:
-                    best[label] = result
+    best, _poses = bench_replay.contest(bench_replay.make_log(scenario, repeat), 1 if short else 3)
     frames = best["LogReader loop"][0]
     rate = {label: n / cpu for label, (n, cpu, _wall) in best.items()}
     base, replay, naive = rate["LogReader loop"], rate["ipecd replay (+ JSON out)"], rate["naive (cantools, dicts)"]
     cmd = "`python bench/bench_replay.py`"
     return [
-        [f"replay: `ipecd replay` pipeline, {frames:,} frames", f"{replay:,.0f} frames/CPU-s "
-         f"({1e6 / replay:.1f} µs/frame)", "", "", cmd],
+        [f"replay: `ipecd replay` pipeline, in-process, start-up excluded, {frames:,} frames",
+         f"{replay:,.0f} frames/CPU-s ({1e6 / replay:.1f} µs/frame)", "", "", cmd],
         ["replay: bare `for msg in can.LogReader(path)`", f"{base:,.0f} frames/CPU-s ({1e6 / base:.1f} µs/frame)",
          "", "", cmd],
         ["replay: naive pipeline (`db.decode_message`, dicts)", f"{naive:,.0f} frames/CPU-s", "", "", cmd],

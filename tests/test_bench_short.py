@@ -43,7 +43,8 @@ def test_short_form_runs_and_prints_a_table(name: str) -> None:
 
 def test_replay_bench_replay_is_not_absurdly_slow() -> None:
     out = run_short("bench_replay.py")
-    row = re.search(r"^ipecd replay \(\+ JSON out\)\s+([\d.]+)\s+([\d.]+)\s+([\d,]+)\s+([\d.]+)\s+([\d.]+)$", out, re.M)
+    number = r"\s+([\d.,]+)"
+    row = re.search(r"^ipecd replay \(\+ JSON out\)" + 5 * number + r"  \(in-process, start-up excluded\)$", out, re.M)
     assert row, out
     assert float(row.group(5)) > 0.1, f"replay below 0.1 x the bare LogReader loop:\n{out}"
 
@@ -293,3 +294,29 @@ def test_live_bench_memory_is_flat_only_if_every_sample_of_the_trace_is() -> Non
     bench_live = _bench("bench_live")
     trace = [(0.0, 50.0), (60.0, 55.0), (120.0, 50.5)]
     assert abs(bench_live.rss_drift(trace) - 0.10) < 1e-9
+
+
+def test_replay_contest_refuses_a_contender_that_skipped_frames_or_wrote_other_poses(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """bench_replay.contest is what bench_replay and table.py both measure with: its checks are theirs."""
+    bench_replay = _bench("bench_replay")
+
+    def contender(frames: int, pose: str):
+        def make(_path: Path, out: Path):
+            def run() -> int:
+                out.write_text(pose + "\n")
+                return frames
+            return run
+        return make
+
+    def race(naive_frames: int, naive_pose: str) -> None:
+        monkeypatch.setattr(bench_replay, "CONTENDERS", [
+            ("LogReader loop", contender(10, "{}")), ("ipecd replay (+ JSON out)", contender(10, '{"x": 1}')),
+            ("naive (cantools, dicts)", contender(naive_frames, naive_pose))])
+        bench_replay.contest(tmp_path / "log", 1)
+
+    race(10, '{"x": 1}')
+    with pytest.raises(RuntimeError, match="not the same"):
+        race(10, '{"x": 2}')
+    with pytest.raises(RuntimeError, match="naive .* saw 9 frames, the log has 10"):
+        race(9, '{"x": 1}')
