@@ -38,6 +38,20 @@ RATES_MASTER = [500.0, 1000.0, 1500.0, 2000.0, 3000.0]
 RATES_FOLLOWER = [2000.0, 3000.0, 4000.0, 4500.0, 5000.0]
 
 
+def revision(repo: Path = Path(__file__).resolve().parent.parent) -> str:
+    """The commit measured: `git rev-parse --short HEAD`, "dirty" if the tree has changes, "unknown" outside git."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        changed = subprocess.run(["git", "-C", str(repo), "status", "--porcelain"], capture_output=True, text=True,
+                                 check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return f"{head} dirty" if changed else head
+
+
 def yes(ok: bool) -> str:
     return "yes" if ok else "**no**"
 
@@ -239,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
         rows += follower_rows(seconds, tmp)
         rows += capacity_rows(sweep_s, tmp, args.short)
         rows += memory_rows(minutes, tmp)
-    print(f"One run of `python bench/table.py`, {started}, {(time.monotonic() - t0) / 60:.0f} min: CPython "
+    print(f"One run of `python bench/table.py` at commit {revision()}, {started}, "
+          f"{(time.monotonic() - t0) / 60:.0f} min: CPython "
           f"{platform.python_version()}, {os.cpu_count()} cores ({platform.machine()}), Linux {platform.release()}; "
           f"load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; live figures on "
           "python-can udp_multicast between processes of this host.")

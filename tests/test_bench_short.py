@@ -320,3 +320,9 @@ def test_replay_contest_refuses_a_contender_that_skipped_frames_or_wrote_other_p
         race(10, '{"x": 2}')
     with pytest.raises(RuntimeError, match="naive .* saw 9 frames, the log has 10"):
         race(9, '{"x": 1}')
+
+
+def test_table_names_the_commit_it_measured(tmp_path: Path) -> None:
+    table = _bench("table")
+    assert re.fullmatch(r"[0-9a-f]{4,40}( dirty)?", table.revision()), table.revision()
+    assert table.revision(tmp_path) == "unknown"
