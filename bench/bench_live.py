@@ -691,6 +691,21 @@ class Capacity:
         return self.delivered_hz * wire_bits_per_sample() / BUS_BITS_PER_S
 
 
+def rate_limit_hz() -> float:
+    """The highest sync.rate_hz the daemon accepts (ipecd/config.py): no sweep can go above it."""
+    from ipecd import config
+
+    return float({f.name: f for f in dataclasses.fields(config.Sync)}["rate_hz"].metadata["le"])
+
+
+def nominal_text(cap: Capacity, rates: list[float]) -> str:
+    """The sustained nominal rate; '>=' when it is the sweep's top rate, the capacity being no more than a floor."""
+    if cap.nominal_hz < max(rates):
+        return f"{cap.nominal_hz:g} Hz"
+    limit = " and sync.rate_hz's limit" if max(rates) >= rate_limit_hz() else ""
+    return f">= {cap.nominal_hz:g} Hz (the sweep's top{limit})"
+
+
 def capacity_of(runs: list[RunResult]) -> Capacity:
     best = sustained(runs)
     return Capacity(best.rate_hz, best.delivered_hz) if best else Capacity(0.0, 0.0)
@@ -707,7 +722,7 @@ def sustained(runs: list[RunResult]) -> RunResult | None:
     return best
 
 
-def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
+def print_capacity(runs: list[RunResult], daemon_syncs: bool, rates: list[float]) -> None:
     master = ("the daemon produces SYNC" if daemon_syncs else
               "bench/support/responder.py produces SYNC, the daemon follows (sync.produce: false)")
     print(f"capacity: highest rate with zero lost samples and >= {100 * SUSTAINED_SHARE:g} % of it delivered, every "
@@ -728,8 +743,8 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool) -> None:
     cap = capacity_of(runs)
     target = TARGETS["capacity_fps"]
     bits = wire_bits_per_sample()
-    print(f"  highest sustained: {cap.nominal_hz:g} Hz nominal, delivered {cap.delivered_hz:,.0f} Hz = {cap.fps:,.0f} "
-          f"frames/s = {cap.x_8_byte_frames:.2f} x a saturated 1 Mbit/s bus counted in 8-byte frames "
+    print(f"  highest sustained: {nominal_text(cap, rates)} nominal, delivered {cap.delivered_hz:,.0f} Hz = "
+          f"{cap.fps:,.0f} frames/s = {cap.x_8_byte_frames:.2f} x a saturated 1 Mbit/s bus counted in 8-byte frames "
           f"({SATURATED_FPS:,} frames/s, the issue's definition); target >= {target:,} frames/s: "
           f"{'met' if cap.fps >= target else 'NOT met'}")
     print(f"  in samples: {cap.delivered_hz:,.0f} samples/s = {cap.x_protocol_samples:.2f} x a 1 Mbit/s bus saturated "
@@ -880,9 +895,7 @@ def main(argv: list[str] | None = None) -> int:
     minutes = args.minutes if args.minutes is not None else (0.0 if args.short else 10.0)
     default_rates = "2000" if args.short else "500,1000,1500,2000,3000,4000,5000"
     rates = [float(r) for r in (args.rates or default_rates).split(",")]
-    from ipecd import config
-
-    top = {f.name: f for f in dataclasses.fields(config.Sync)}["rate_hz"].metadata["le"]
+    top = rate_limit_hz()
     if max(rates) > top:
         parser.error(f"--rates: {max(rates):g} Hz is above what the daemon accepts (sync.rate_hz <= {top:g})")
     sweep_s = min(seconds, 10.0)
@@ -904,7 +917,7 @@ def main(argv: list[str] | None = None) -> int:
             print_targets(*runs)
         if "capacity" in parts:
             for daemon_syncs in args.capacity_masters:
-                print_capacity(capacity(rates, sweep_s, tmp, args.priority, daemon_syncs), daemon_syncs)
+                print_capacity(capacity(rates, sweep_s, tmp, args.priority, daemon_syncs), daemon_syncs, rates)
         if "memory" in parts:
             if minutes or not runs:
                 minutes = minutes or 1.0

@@ -200,12 +200,14 @@ def capacity_rows(seconds: float, tmp: Path, short: bool) -> list[list[str]]:
         lost = (f"; {first_lost.rate_hz:g} Hz delivered {first_lost.delivered_hz:,.0f} Hz, lost {first_lost.lost} "
                 f"{first_lost.split}" if first_lost else "")
         who = "daemon as SYNC master" if daemon_syncs else "daemon following the nodes' SYNC"
+        sweep = ",".join(f"{r:g}" for r in rates)
         cmd = f"`python bench/bench_live.py --parts capacity --priority fifo --capacity-master " \
-              f"{'daemon' if daemon_syncs else 'nodes'}`"
+              f"{'daemon' if daemon_syncs else 'nodes'} --seconds {seconds:g} --rates {sweep}`"
         share = f"{100 * bench_live.SUSTAINED_SHARE:g} %"
         rows.append([f"capacity, {who}, fifo: highest sustained rate (zero loss, >= {share} delivered, every "
                      f"lower rate too) over {seconds:g} s windows",
-                     f"{cap.nominal_hz:g} Hz nominal, {cap.delivered_hz:,.0f} Hz delivered = {cap.fps:,.0f} frames/s = "
+                     f"{bench_live.nominal_text(cap, rates)} nominal, {cap.delivered_hz:,.0f} Hz delivered = "
+                     f"{cap.fps:,.0f} frames/s = "
                      f"{cap.x_8_byte_frames:.2f} x a saturated 1 Mbit/s bus in 8-byte frames; "
                      f"{cap.x_protocol_samples:.2f} x one in this protocol's samples "
                      f"({bench_live.BUS_BITS_PER_S / bench_live.wire_bits_per_sample():,.0f} samples/s){lost}",

@@ -326,3 +326,13 @@ def test_table_names_the_commit_it_measured(tmp_path: Path) -> None:
     table = _bench("table")
     assert re.fullmatch(r"[0-9a-f]{4,40}( dirty)?", table.revision()), table.revision()
     assert table.revision(tmp_path) == "unknown"
+
+
+def test_capacity_at_the_top_of_the_sweep_is_a_floor() -> None:
+    bench_live = _bench("bench_live")
+    assert bench_live.rate_limit_hz() == 5000
+    cap = bench_live.Capacity(5000.0, 4990.0)
+    assert bench_live.nominal_text(cap, [2000.0, 5000.0]) == ">= 5000 Hz (the sweep's top and sync.rate_hz's limit)"
+    assert bench_live.nominal_text(bench_live.Capacity(3000.0, 3000.0), [500.0, 3000.0]) == \
+        ">= 3000 Hz (the sweep's top)"
+    assert bench_live.nominal_text(bench_live.Capacity(1500.0, 1500.0), [500.0, 1500.0, 2000.0]) == "1500 Hz"
