@@ -559,24 +559,40 @@ def wait_exit(proc: subprocess.Popen[str], name: str, timeout_s: float, err: Pat
                            f"its stderr ends:\n{said}") from None
 
 
+def window_poses(all_poses: list[Any], t0: float, t1: float) -> tuple[list[Any], int, str | None]:
+    """(the poses (arrival, seq, stamp) whose SYNC was sent inside [t0, t1), the samples of the window, why the
+    latter is short if it is). The samples of the window run from the seq after the last pose stamped before
+    t0 to the one before the first stamped at or after t1: a pose lost at either edge of the window is
+    counted (the seqs inside it alone would leave them out). A sample lost just outside an edge counts too,
+    which can only make a zero-loss verdict stricter."""
+    poses = [(arrival, seq, stamp) for arrival, seq, stamp in all_poses if t0 <= stamp < t1]
+    if not poses:
+        return poses, 0, "no pose inside the window"
+    seqs = [seq for _, seq, _ in poses]
+    outside = [seq for _, seq, stamp in all_poses if not t0 <= stamp < t1]
+    first = max((seq for seq in outside if seq < min(seqs)), default=None)
+    last = min((seq for seq in outside if seq > max(seqs)), default=None)
+    problem = None
+    if first is None or last is None:
+        problem = f"no pose {'before' if first is None else 'after'} the window: its edge's losses uncounted"
+        first, last = min(seqs) - 1 if first is None else first, max(seqs) + 1 if last is None else last
+    return poses, last - first - 1, problem
+
+
+def untimed(poses: int, on_bus: int, complete: int, timed: int) -> dict[str, int]:
+    """The poses with no latency, by why: of `poses`, `on_bus` had their SYNC on the tap, `complete` three
+    answers there too, `timed` arrived after the last of them."""
+    return {"no SYNC of its counter on the tap": poses - on_bus,
+            "fewer than three answers on the tap": on_bus - complete,
+            "arrived before its last answer": complete - timed}
+
+
 def _analyse(result: RunResult, sub: dict[str, Any], tap: dict[int, list[TapSample]], t0: float, t1: float) -> None:
     """Latencies and losses of the samples whose SYNC was sent inside the window [t0, t1]."""
-    poses = [(arrival, seq, stamp) for arrival, seq, stamp in sub["poses"] if t0 <= stamp < t1]
+    poses, result.expected, result.problem = window_poses(sub["poses"], t0, t1)
     if not poses:
-        result.problem = "no pose inside the window"
         return
-    seqs = sorted({seq for _, seq, _ in poses})
-    # the samples of the window run from the seq after the last pose stamped before t0 to the one before the
-    # first stamped at or after t1: a pose lost at either edge of the window is counted (the seqs inside it
-    # alone would leave them out). A sample lost just outside an edge counts too, which can only make a
-    # zero-loss verdict stricter
-    outside = [seq for _, seq, stamp in sub["poses"] if not t0 <= stamp < t1]
-    first = max((seq for seq in outside if seq < seqs[0]), default=None)
-    last = min((seq for seq in outside if seq > seqs[-1]), default=None)
-    if first is None or last is None:
-        result.problem = f"no pose {'before' if first is None else 'after'} the window: its edge's losses uncounted"
-        first, last = seqs[0] - 1, seqs[-1] + 1
-    result.expected = last - first - 1
+    seqs = {seq for _, seq, _ in poses}
     result.missing = result.expected - len(seqs)
     result.delivered_hz = len(seqs) / (t1 - t0)
     on_bus = [(arrival, near) for arrival, seq, stamp in poses
@@ -587,9 +603,7 @@ def _analyse(result: RunResult, sub: dict[str, Any], tap: dict[int, list[TapSamp
     # a pose that left before its sample's last frame was estimated without it (incomplete): no latency
     result.latency_ms = sorted(v for arrival, _, last in complete if (v := 1e3 * (arrival - last)) >= 0.0)
     if tap:
-        result.untimed = {"no SYNC of its counter on the tap": result.unmatched,
-                          "fewer than three answers on the tap": len(on_bus) - len(complete),
-                          "arrived before its last answer": len(complete) - len(result.latency_ms)}
+        result.untimed = untimed(len(poses), len(on_bus), len(complete), len(result.latency_ms))
     result.from_sync_ms = sorted(1e3 * (arrival - stamp) for arrival, _, stamp in poses)
     result.answer_ms = sorted(1e3 * (last - sync) for _, sync, last in complete)
     # the daemon's counters from its last status stamped at or before t0 to its first at or after t1

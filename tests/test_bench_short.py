@@ -336,3 +336,25 @@ def test_capacity_at_the_top_of_the_sweep_is_a_floor() -> None:
     assert bench_live.nominal_text(bench_live.Capacity(3000.0, 3000.0), [500.0, 3000.0]) == \
         ">= 3000 Hz (the sweep's top)"
     assert bench_live.nominal_text(bench_live.Capacity(1500.0, 1500.0), [500.0, 1500.0, 2000.0]) == "1500 Hz"
+
+
+def test_sync_timer_bench_counts_only_the_windows_poses_and_the_ones_it_lost_or_could_not_time() -> None:
+    """50 Hz over [10, 11): poses before and after the window do not count; of the window's 50 samples
+    two have no pose (one at its edge), one pose has two answers on the bus, one came before its last."""
+    bench_sync_timer = _bench("bench_sync_timer", BENCH / "vcan")
+    from ipecd.protocol import NodeFrame, SyncFrame
+
+    frames: list = []
+    for k in range(50):
+        t = 10.0 + 0.02 * k
+        frames.append((t, SyncFrame(k % 256)))
+        frames += [(t + 0.001 * (i + 1), NodeFrame(node, k % 256, None))
+                   for i, node in enumerate(("robot", "trailer", "joint")) if not (k == 7 and node == "joint")]
+    poses = [(10.0 + 0.02 * k + (0.002 if k == 9 else 0.005), k, 10.0 + 0.02 * k + 0.0001)
+             for k in range(-3, 53) if k not in (0, 20)]
+    run = bench_sync_timer.Run(50.0, "daemon", 1.0)
+    bench_sync_timer.measure(run, frames, poses, (10.0, 11.0))
+    assert (run.poses, run.missing, run.problem) == (48, 2, None), run
+    assert run.untimed == {"no SYNC of its counter on the tap": 0, "fewer than three answers on the tap": 1,
+                           "arrived before its last answer": 1}
+    assert len(run.latency_ms) == 46 and abs(run.latency_ms[0] - 2.0) < 1e-6, run.latency_ms[:3]

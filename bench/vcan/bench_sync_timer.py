@@ -76,6 +76,10 @@ class Run:
     wakeups: int = 0
     steal_ms: float = 0.0
     behind_warnings: int = 0
+    poses: int = 0  # the window's poses received (their SYNC sent inside it)
+    missing: int = 0  # the window's samples with no pose (bench_live.window_poses)
+    untimed: dict[str, int] = field(default_factory=dict)  # poses with no latency, by why (bench_live.untimed)
+    problem: str | None = None
 
     @property
     def expected(self) -> int:
@@ -113,9 +117,12 @@ def schedule_gaps(syncs: list[float], period_s: float) -> tuple[int, int]:
     return missed, max(0, long_intervals - missed)
 
 
-def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[float, int, float]]) -> None:
-    """The schedule, the complete samples and the latency, from what the bus carried and what the
-    subscriber got: (arrival, seq, stamp) per pose. A pose is the sample of the SYNC with its counter
+def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[float, int, float]],
+            window: tuple[float, float]) -> None:
+    """The schedule, the complete samples and the latency, from what the bus carried over the window and
+    what the subscriber got: (arrival, seq, stamp) per pose, of which only the poses whose SYNC was sent
+    within `window` (wall clock) count, as in bench_live: the window's samples with no pose are missing,
+    and its poses with no latency are counted by why. A pose is the sample of the SYNC with its counter
     (seq mod 256) whose bus stamp is nearest its own stamp, within 64 periods."""
     period_s = 1.0 / run.rate_hz
     syncs = [stamp for stamp, f in frames if isinstance(f, SyncFrame)]
@@ -124,13 +131,21 @@ def measure(run: Run, frames: list[tuple[float, object]], poses: list[tuple[floa
     run.missed_slots, run.late = schedule_gaps(syncs, period_s)
     samples = bench_live.bus_samples(frames)
     run.complete = sum(len(answers) == 3 for group in samples.values() for _, answers in group)
-    for arrival, seq, stamp in poses:
+    inside, samples_of_window, run.problem = bench_live.window_poses(poses, *window)
+    run.poses = len(inside)
+    run.missing = samples_of_window - len({seq for _, seq, _ in inside})
+    on_bus = complete = 0
+    for arrival, seq, stamp in inside:
         near = bench_live.nearest_sync(samples, seq, stamp, period_s)
+        on_bus += near is not None
         # a pose that left before its sample's last frame was estimated without it (the frame came
         # after the answer window: the responder fell behind): no latency, as in bench_live
-        if near is not None and len(near[1]) == 3 and (last := max(near[1].values())) <= arrival:
-            run.latency_ms.append(1e3 * (arrival - last))
+        if near is not None and len(near[1]) == 3:
+            complete += 1
+            if (last := max(near[1].values())) <= arrival:
+                run.latency_ms.append(1e3 * (arrival - last))
     run.latency_ms.sort()
+    run.untimed = bench_live.untimed(run.poses, on_bus, complete, len(run.latency_ms))
 
 
 def behind_warnings(log_text: str, window: tuple[float, float], label: str) -> int:
@@ -182,6 +197,7 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
             run.daemon_cpu = 100.0 * (sum(bench_live.proc_cpu_s(pid)) - cpu0) / elapsed
             run.wakeups = bench_live.wakeups(pid) - wake0
             run.steal_ms = 1e3 * (bench_timer.steal_s() - steal0)
+            time.sleep(max(0.2, 10.0 / rate_hz))  # poses after the window: its last edge's losses are counted
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -194,7 +210,7 @@ def one_run(rate_hz: float, timer: str, window_s: float, channel: str, tmp: Path
                 p.wait()
     if not poses_file.exists():
         raise SystemExit(f"bench_sync_timer: the subscriber process wrote no poses ({timer}, {rate_hz:g} Hz)")
-    measure(run, frames, [tuple(p) for p in json.loads(poses_file.read_text())["poses"]])
+    measure(run, frames, [tuple(p) for p in json.loads(poses_file.read_text())["poses"]], window)
     run.behind_warnings = behind_warnings(daemon_log.read_text(), window, f"{timer}, {rate_hz:g} Hz")
     return run
 
@@ -205,17 +221,22 @@ def print_table(runs: list[Run], channel: str) -> None:
           f"{os.getloadavg()[0]:.2f}; bus read by a raw socket with kernel stamps")
     print(f"{'rate Hz':>8} {'timer':>7} {'window s':>9} {'SYNCs':>7} {'SYNC Hz':>9} {'missed':>7} {'late':>5} "
           f"{'interval p50':>13} "
-          f"{'p99':>7} {'max us':>8} {'complete':>15} {'poses':>6} {'latency p50':>12} {'p99':>6} {'p99.9':>6} "
+          f"{'p99':>7} {'max us':>8} {'complete':>15} {'missing':>7} {'timed of poses':>16} "
+          f"{'latency p50':>12} {'p99':>6} {'p99.9':>6} "
           f"{'max ms':>7} {'daemon CPU':>11} {'wakes/sample':>13} {'stole ms':>9} {'behind':>7}")
     for r in runs:
         iv, lat = r.intervals_us or [float("nan")], r.latency_ms or [float("nan")]
         print(f"{r.rate_hz:8g} {r.timer:>7} {r.window_s:9.1f} {r.syncs:7d} {r.achieved_hz:9.2f} "
               f"{r.missed_slots:7d} {r.late:5d} {bench_live._percentile(iv, 0.5):13.0f} "
               f"{bench_live._percentile(iv, 0.99):7.0f} {iv[-1]:8.0f} "
-              f"{r.complete:7d} of {r.expected:5d} {len(r.latency_ms):6d} {bench_live._percentile(lat, 0.5):12.2f} "
+              f"{r.complete:7d} of {r.expected:5d} {r.missing:7d} {len(r.latency_ms):6d} of {r.poses:6d} "
+              f"{bench_live._percentile(lat, 0.5):12.2f} "
               f"{bench_live._percentile(lat, 0.99):6.2f} {bench_live._percentile(lat, 0.999):6.2f} {lat[-1]:7.2f} "
               f"{r.daemon_cpu:10.1f}% "
-              f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f} {r.behind_warnings:7d}")
+              f"{r.wakeups / max(1, r.syncs):13.2f} {r.steal_ms:9.0f} {r.behind_warnings:7d}"
+              + (f"  ! {r.problem}" if r.problem else ""))
+        if any(r.untimed.values()):
+            print(f"{'':8} untimed: " + ", ".join(f"{n} {why}" for why, n in r.untimed.items() if n))
 
 
 def main(argv: list[str] | None = None) -> int:
