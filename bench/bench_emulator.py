@@ -11,10 +11,15 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench_timer (python -P drops the dir)
+
+import bench_timer  # noqa: E402
 
 
 def fast(cfg, scenario, record: bool) -> tuple[int, float]:
@@ -76,7 +81,7 @@ def main() -> None:
     for rate_hz, seconds in ((100.0, 3.0), (1000.0, 3.0)):
         dev = sorted(abs(d) for d in schedule(cfg, scenario, rate_hz, seconds))
         print(f"  {rate_hz:6.0f} Hz: {len(dev)} SYNCs, |deviation| p50 {statistics.median(dev) * 1e6:.0f} us, "
-              f"p99 {dev[int(0.99 * (len(dev) - 1))] * 1e6:.0f} us, max {dev[-1] * 1e6:.0f} us")
+              f"p99 {bench_timer.percentile(dev, 0.99) * 1e6:.0f} us, max {dev[-1] * 1e6:.0f} us")
 
 
 if __name__ == "__main__":

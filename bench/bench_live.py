@@ -429,8 +429,7 @@ def _counters(status: dict[str, Any]) -> tuple[int, int, int, int]:
             sync["send_failed"], status["counter_gaps"] + status["empty_samples"])
 
 
-def _percentile(ordered: list[float], q: float) -> float:
-    return ordered[min(len(ordered) - 1, max(0, int(q * len(ordered) + 0.5) - 1))]
+_percentile = bench_timer.percentile  # nearest rank
 
 
 def live_run(rate_hz: float, window_s: float, tmp: Path, rss_every_s: float = 0.0,

@@ -20,6 +20,7 @@ Nothing here asserts: tests/test_bench_short.py runs `--short` and checks only t
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import select
@@ -36,6 +37,14 @@ def steal_s() -> float:
     return int(fields[8]) / CLK_TCK if len(fields) > 8 else 0.0
 
 
+def percentile(ordered: list[float], q: float) -> float:
+    """The nearest-rank percentile of sorted values: the smallest value with at least q of them at or below
+    it. The one rule of every bench (bench_live, bench_emulator, bench/vcan/bench_sync_timer)."""
+    if not ordered:
+        return float("nan")
+    return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered) - 1e-9) - 1))]
+
+
 @dataclass
 class TimerResult:
     rate_hz: float
@@ -47,8 +56,7 @@ class TimerResult:
     cpu_pct: float = 0.0
 
     def percentile(self, q: float) -> float:
-        ordered = sorted(self.late_us)
-        return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else float("nan")
+        return percentile(sorted(self.late_us), q)
 
 
 def run(rate_hz: float, seconds: float, spin: bool = False) -> TimerResult:

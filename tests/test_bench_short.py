@@ -358,3 +358,11 @@ def test_sync_timer_bench_counts_only_the_windows_poses_and_the_ones_it_lost_or_
     assert run.untimed == {"no SYNC of its counter on the tap": 0, "fewer than three answers on the tap": 1,
                            "arrived before its last answer": 1}
     assert len(run.latency_ms) == 46 and abs(run.latency_ms[0] - 2.0) < 1e-6, run.latency_ms[:3]
+
+
+def test_every_bench_takes_percentiles_by_nearest_rank() -> None:
+    bench_timer, bench_live = _bench("bench_timer"), _bench("bench_live")
+    values = [float(v) for v in range(1, 11)]
+    assert [bench_timer.percentile(values, q) for q in (0.14, 0.5, 0.99, 1.0)] == [2.0, 5.0, 10.0, 10.0]
+    assert bench_live._percentile is bench_timer.percentile
+    assert bench_timer.TimerResult(1000.0, 1.0, late_us=values[::-1]).percentile(0.5) == 5.0
