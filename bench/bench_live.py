@@ -116,8 +116,9 @@ PRIORITY_PREFIX = {"default": [], "nice": ["nice", "-n", "-10"], "fifo": ["chrt"
 BUS_BITS_PER_S = 1_000_000
 SATURATED_FPS = 8900  # 8-byte frames a second on a saturated 1 Mbit/s bus: the issue's definition
 SUSTAINED_SHARE = 0.99  # of the nominal rate a capacity window must deliver to count
+# issue 7's targets, each read where it is judged (here and in bench/table.py)
 TARGETS = {"p99_ms_1k": 1.0, "cpu_1k": 35.0, "cpu_100": 5.0, "capacity_fps": 2 * SATURATED_FPS, "rss_mb": 120.0,
-           "rss_drift": 0.05}
+           "rss_drift": 0.05, "ipec_step_us": 20.0}
 
 
 # --- the wire: bits of a classic CAN frame -------------------------------------------------------
@@ -745,7 +746,8 @@ def print_capacity(runs: list[RunResult], daemon_syncs: bool, rates: list[float]
                    else f"LOST {r.lost} {r.split}" + (f" {r.problem}" if r.problem else ""))
         cpu = ""
         if r.cpu:
-            frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s  # SYNCs actually sent
+            # the window's samples (its seqs: SYNCs sent, a skipped slot has none), 4 frames each
+            frames_per_s = 4 * (r.expected or r.rate_hz * r.window_s) / r.window_s
             per_frame_us = 1e4 * r.cpu["daemon"] / frames_per_s
             cpu = (f"daemon {r.cpu['daemon']:.0f}% ({per_frame_us:.0f} us CPU per frame: one whole core would take "
                    f"{1e6 / per_frame_us:,.0f} frames/s), responder {r.cpu['nodes']:.0f}%, "
@@ -858,11 +860,14 @@ def print_targets(t100: RunResult, t1k: RunResult) -> None:
         print("targets: not judged, a run failed")
         return
     p99 = _percentile(t1k.latency_ms, 0.99)
-    print(f"targets: 1 kHz p99 {p99:.3f} ms <= 1 ms: {'met' if p99 <= 1 else 'NOT met'}; "
+    p99_max, cpu_1k, cpu_100 = TARGETS["p99_ms_1k"], TARGETS["cpu_1k"], TARGETS["cpu_100"]
+    print(f"targets: 1 kHz p99 {p99:.3f} ms <= {p99_max:g} ms: {'met' if p99 <= p99_max else 'NOT met'}; "
           f"1 kHz zero loss and >= {100 * SUSTAINED_SHARE:g} % delivered: "
           f"{f'not judged ({t1k.problem})' if t1k.problem else 'met' if t1k.kept_up else 'NOT met'}; "
-          f"1 kHz CPU {t1k.cpu['daemon']:.1f} % <= 35 %: {'met' if t1k.cpu['daemon'] <= 35 else 'NOT met'}; "
-          f"100 Hz CPU {t100.cpu['daemon']:.1f} % <= 5 %: {'met' if t100.cpu['daemon'] <= 5 else 'NOT met'}")
+          f"1 kHz CPU {t1k.cpu['daemon']:.1f} % <= {cpu_1k:g} %: "
+          f"{'met' if t1k.cpu['daemon'] <= cpu_1k else 'NOT met'}; "
+          f"100 Hz CPU {t100.cpu['daemon']:.1f} % <= {cpu_100:g} %: "
+          f"{'met' if t100.cpu['daemon'] <= cpu_100 else 'NOT met'}")
 
 
 def main(argv: list[str] | None = None) -> int:

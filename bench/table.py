@@ -69,7 +69,8 @@ def replay_rows(short: bool) -> list[list[str]]:
         ["replay: bare `for msg in can.LogReader(path)`", f"{base:,.0f} frames/CPU-s ({1e6 / base:.1f} µs/frame)",
          "", "", cmd],
         ["replay: naive pipeline (`db.decode_message`, dicts)", f"{naive:,.0f} frames/CPU-s", "", "", cmd],
-        ["replay / LogReader", f"{replay / base:.3f}", ">= 0.5", yes(replay / base >= 0.5), cmd],
+        ["replay / LogReader", f"{replay / base:.3f}", f">= {bench_replay.REPLAY_TARGET:g}",
+         yes(replay / base >= bench_replay.REPLAY_TARGET), cmd],
         ["replay / naive", f"{replay / naive:.2f}", "> 1", yes(replay > naive), cmd],
     ]
 
@@ -84,7 +85,8 @@ def estimator_rows(short: bool) -> list[list[str]]:
     ipec = bench_estimator._step_us(cfg, "ipec", samples, repeat)
     dr = bench_estimator._step_us(cfg, "dead-reckoning", samples, repeat)
     cmd = "`python bench/bench_estimator.py --no-accuracy`"
-    return [["`ipec` step", f"{ipec:.1f} µs CPU", "<= 20 µs", yes(ipec <= 20), cmd],
+    target = bench_live.TARGETS["ipec_step_us"]
+    return [["`ipec` step", f"{ipec:.1f} µs CPU", f"<= {target:g} µs", yes(ipec <= target), cmd],
             ["`dead-reckoning` step", f"{dr:.1f} µs CPU", "", "", cmd]]
 
 
@@ -93,11 +95,14 @@ def cold_rows(short: bool) -> list[list[str]]:
     per-sample work compiled with mypyc, beside the interpreted one, in the same minutes."""
     wake, work, send, put = bench_cold.hundred_hz_sample_us(*((0.5, 50) if short else (5.0, 500)))
     total = 2 * wake + work + send + put
+    share = bench_live.TARGETS["cpu_100"]
+    budget = share / 100 * 1e6 / 100  # µs of a 100 Hz sample's 10 ms
     interpreted, compiled, _built_s = bench_compiled.compare(short)
     cold, warm = "a sample's work, paced 10 ms", "a sample's work, paced 1 ms"
     return [["a 100 Hz sample from its parts, CPU: 2 wake-ups + ipecd's work + SYNC send + pose put",
              f"2 x {wake:.0f} + {work:.0f} + {send:.0f} + {put:.0f} = {total:.0f} µs ({total / 100:.1f} % of a "
-             f"core); without ipecd's work {total - work:.0f} µs", "<= 500 µs (5 %)", yes(total <= 500),
+             f"core); without ipecd's work {total - work:.0f} µs", f"<= {budget:g} µs ({share:g} %)",
+             yes(total <= budget),
              "`python bench/bench_cold.py`"],
             ["ipecd's work per sample compiled with mypyc (same poses): paced 10 ms / 1 ms; `ipec` step",
              f"{interpreted[cold]:.0f} -> {compiled[cold]:.0f} µs / {interpreted[warm]:.0f} -> "
@@ -168,13 +173,14 @@ def follower_rows(seconds: float, tmp: Path) -> list[list[str]]:
 
 def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
     rows: list[list[str]] = []
+    p99_max = bench_live.TARGETS["p99_ms_1k"]
     for priority in ("fifo", "default"):
         cmd = f"`python bench/bench_live.py --parts latency{' --priority fifo' if priority == 'fifo' else ''}`"
         r100, r1k = (bench_live.live_run(rate, seconds, tmp, priority=priority, probe=True) for rate in (100.0, 1000.0))
         p99 = bench_live._percentile(r1k.latency_ms, 0.99) if r1k.latency_ms else float("inf")
         rows += [
             [f"latency 100 Hz, last node frame -> subscriber, {priority}", _lat(r100), "", "", cmd],
-            [f"latency 1 kHz, {priority}", _lat(r1k), "p99 <= 1 ms", yes(p99 <= 1.0), cmd],
+            [f"latency 1 kHz, {priority}", _lat(r1k), f"p99 <= {p99_max:g} ms", yes(p99 <= p99_max), cmd],
             [f"lost samples 1 kHz over {seconds:g} s, {priority} "
              "(missing/incomplete/missed SYNC slots/failed SYNC sends)",
              f"{r1k.lost} of {r1k.slots:,} SYNC slots {r1k.split}; a bare timer alongside missed {r1k.probe_missed} of "
@@ -183,7 +189,7 @@ def live_rows(seconds: float, tmp: Path) -> list[list[str]]:
              yes(r1k.kept_up), cmd],
             [f"lost samples 100 Hz, {priority}", f"{r100.lost} of {r100.slots:,} SYNC slots", "", "", cmd],
         ]
-        for r, target in ((r100, 5.0), (r1k, 35.0)):
+        for r, target in ((r100, bench_live.TARGETS["cpu_100"]), (r1k, bench_live.TARGETS["cpu_1k"])):
             rows.append(_cpu_row(r, f"daemon CPU {r.rate_hz:g} Hz over {seconds:g} s, {priority}", target, cmd))
     return rows
 
