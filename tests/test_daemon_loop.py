@@ -855,7 +855,7 @@ def test_a_stalled_subscriber_does_not_slow_the_loop(zenoh_endpoint):
             status = d.status()
         assert got and d.pipeline.estimates >= 200 and d.poses == d.pipeline.estimates
         assert len(got) < d.poses / 2  # the subscriber saw few; the loop published all
-        assert status["latency_ms"]["p99"] < 50.0  # loose safety bound; bench/daemon_bench.py measures it
+        assert status["latency_ms"]["p99"] < 50.0  # loose safety bound; bench/bench_live.py measures it
         assert status["counter_gaps"] == 0
     finally:
         sub.undeclare()
