@@ -89,8 +89,12 @@ def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
     out = done.stdout
     total = re.search(r"CPU time per part: (\d+) µs per sample in all, [\d.]+ % of a core, over (\d+) samples", out)
     assert total and int(total.group(2)) >= 100, out
-    rows = {m.group(4).strip(): (float(m.group(1)), float(m.group(2)), float(m.group(3)), len(m.group(4)) - len(
-        m.group(4).lstrip())) for m in re.finditer(r"^\s*([\d.]+)\s+(-?[\d.]+)\s+([\d.]+)  (\s*\S.*)$", out, re.M)}
+    rows: dict[str, tuple[float, float, float, int]] = {}
+    for m in re.finditer(r"^\s*([\d.]+)\s+(-?[\d.]+)\s+([\d.]+)  (\s*\S.*)$", out, re.M):
+        # a part's first line: one named again lower down is that part outside the tree above it (a pose the
+        # shutdown published, 0.01 calls a sample), not the per-sample one
+        rows.setdefault(m.group(4).strip(), (float(m.group(1)), float(m.group(2)), float(m.group(3)),
+                                             len(m.group(4)) - len(m.group(4).lstrip())))
     for part in ("loop pass", "SYNC", "send", "open the sample", "a frame", "estimator step", "publish",
                  "pose JSON", "Zenoh put", "read frames (waits included)"):
         assert part in rows, f"no {part!r}:\n{out}"

@@ -21,11 +21,12 @@ def test_sync_timer_bench_short_form_measures_both_timers_on_the_bus(scratch_vca
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, f"{done.stdout}\n{done.stderr}"
     rows = re.findall(r"^\s+50\s+(daemon|kernel)\s+[\d.]+\s+(\d+)\s+([\d.]+)\s+\d+\s+\d+\s+[\d.]+\s+[\d.]+\s+[\d.]+\s+"
-                      r"(\d+) of\s+(\d+)\s+(\d+)\s+([\d.]+)", done.stdout, re.M)
+                      r"(\d+) of\s+(\d+)\s+(\d+)\s+(\d+) of\s+(\d+)\s+([\d.]+)", done.stdout, re.M)
     assert [r[0] for r in rows] == ["daemon", "kernel"], done.stdout
-    for timer, syncs, hz, complete, expected, poses, p50_ms in rows:
+    for timer, syncs, hz, complete, expected, missing, timed, poses, p50_ms in rows:
         assert int(syncs) >= 0.5 * int(expected), (timer, done.stdout)  # 3 s at 50 Hz: ~150
         assert 25.0 < float(hz) < 55.0, (timer, done.stdout)
         assert int(complete) >= 0.5 * int(expected), (timer, done.stdout)  # the responder answered
         assert int(poses) >= 0.5 * int(expected), (timer, done.stdout)  # and the subscriber got the poses
+        assert int(missing) <= 0.5 * int(expected) and int(timed) >= 0.5 * int(poses), (timer, done.stdout)
         assert 0.0 < float(p50_ms) < 100.0, (timer, done.stdout)

@@ -141,6 +141,10 @@ def test_a_bug_in_the_handler_is_still_answered(pair, where):
     with pytest.raises(zenoh_io.QueryRefused) as err:
         ask(user, "set_pose", '{"x": 1, "y": 2, "theta": 0}')
     assert str(err.value) == f"{PREFIX}/set_pose: internal error: RuntimeError"
+    # the answer's thread raises the bug after answering: within this test (ignored above), not the next one's
+    deadline = time.monotonic() + 5
+    while any(t.name == "ipecd-set_pose" for t in threading.enumerate()) and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def test_set_pose_requests_wait_side_by_side_and_those_beyond_the_limit_are_refused_at_once(pair):
