@@ -61,3 +61,12 @@ def test_empty_runs_are_a_clear_error():
         final_error([])
     with pytest.raises(ValueError, match="no runs"):
         umbmark_emax_syst([], [PoseError(0, 0, 0)])
+
+
+def test_an_estimate_paired_with_another_samples_truth_is_an_error():
+    """One sample off, the error would look small and be wrong: the pairing is checked, not trusted."""
+    with pytest.raises(ValueError, match="estimate of sample 2 is paired with the truth of sample 1"):
+        pose_error(estimate(2, 1.0, 0.0), truth(1, 1.0, 0.0))
+    with pytest.raises(ValueError, match="sample 0 is paired with the truth of sample 1"):
+        rms_position_error([(estimate(0, 0, 0), truth(0, 0, 0)), (estimate(0, 0, 0), truth(1, 0, 0))])
+    assert pose_error(Pose2D(1.0, 0.0, 0.0), truth(1, 1.0, 0.0)).distance_m == 0.0  # a bare pose has no seq

@@ -1,7 +1,8 @@
 """Error metrics of an estimate against the truth, as the paper and UMBmark report them. Pure.
 
 Every function takes the run as a sequence of (estimate, truth) pairs, where the estimate is an
-`Estimate` (its robot pose is used, or the trailer's with part="trailer") or a bare `Pose2D`. Errors
+`Estimate` (its robot pose is used, or the trailer's with part="trailer"; its seq must be the truth's)
+or a bare `Pose2D`. Errors
 are estimate minus truth ("perceived minus actual"), headings wrapped to (-pi, pi]: the opposite sign of
 the paper's and UMBmark's epsilon (absolute minus perceived); the magnitudes are the same.
 """
@@ -35,7 +36,11 @@ def _pose(item: Estimate | Pose2D | Truth, part: str) -> Pose2D:
 
 
 def pose_error(estimate: Estimate | Pose2D, truth: Truth, part: str = "robot") -> PoseError:
-    """Estimate minus truth of the robot (or trailer) pose at one sample."""
+    """Estimate minus truth of the robot (or trailer) pose at one sample. An Estimate of another
+    sample than the truth's is an error: a pairing one sample off would still give small errors."""
+    if isinstance(estimate, Estimate) and estimate.seq != truth.seq:
+        raise ValueError(f"pose_error: the estimate of sample {estimate.seq} is paired with the truth of "
+                         f"sample {truth.seq}")
     e, t = _pose(estimate, part), _pose(truth, part)
     return PoseError(e.x - t.x, e.y - t.y, wrap(e.theta - t.theta))
 
