@@ -104,6 +104,19 @@ def test_live_bench_breaks_the_loop_thread_down_per_part_of_a_sample() -> None:
     assert rows["loop pass"][0] <= int(total.group(1)) + 1, out  # a part of the thread, not more than it
 
 
+def test_live_bench_profiles_the_daemon_loop_under_nice() -> None:
+    """`--profile` (cProfile of the loop thread) and `--priority nice`, not in any short form: 2 s on their own."""
+    done = subprocess.run([sys.executable, "-P", str(BENCH / "bench_live.py"), "--profile", "100", "--seconds", "2",
+                           "--priority", "nice"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    out = done.stdout
+    total = re.search(r"daemon main thread, cProfile timed by its CPU time: ([\d.]+) CPU s in the window", out)
+    assert total and float(total.group(1)) > 0, out
+    shares = [(float(m.group(1)), m.group(2)) for m in re.finditer(r"^\s*([\d.]+)% +[\d.]+% +\d+  (.+)$", out, re.M)]
+    assert len(shares) >= 10 and sum(share for share, _ in shares) <= 100.5, out
+    assert any("(ipecd/" in where for _, where in shares), out  # the daemon's own functions, not only the profiler's
+
+
 def test_a_process_that_does_not_stop_shows_where_it_is_stuck(tmp_path: Path) -> None:
     """bench_live's shutdown: a process that ignores SIGTERM is named, with the Python stack it wrote."""
     bench_live = _bench("bench_live")
