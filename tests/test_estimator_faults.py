@@ -372,3 +372,44 @@ def test_set_pose_in_a_hitch_angle_gap_does_not_bridge_the_turn_from_before_it()
                 est.set_pose(out.robot)
         headings.append(out.robot.theta)
     assert abs(headings[1] - headings[0]) < 1e-3 and abs(headings[0] - data[-1][1].robot.theta) < 1e-3
+
+
+def _trailer_event_while_robot_missing(method: str, event: str, robot_missing: bool = True):
+    """Straight ahead at 85 counts a sample; from sample 2 the robot's answers are missing for 100 SYNCs,
+    and meanwhile the trailer node reboots (counts from 0, the bit in its first 3 answers) or its left
+    encoder faults (frozen, bit set) for 20 samples. Returns the estimator and its last estimate."""
+    est = make_estimator(CFG, method)
+    robot, trailer, frozen = 0, 29_915, None
+    last = None
+    for k in range(103):
+        robot += 85
+        trailer += 85
+        status = 0
+        if event == "restart" and k == 2:
+            trailer = 85
+        if event == "restart" and 2 <= k < 5:
+            status = NODE_RESTARTED
+        left = trailer
+        if event == "fault" and 2 <= k < 22:
+            frozen = trailer if frozen is None else frozen
+            left, status = frozen, WHEEL_LEFT_FAULT
+        missing = robot_missing and 2 <= k < 102
+        last = est.step(Sample(k, 1000 + k * 0.01, None if missing else WheelReading(robot, robot),
+                               WheelReading(left, trailer, status), JointReading(0)))
+    return est, last
+
+
+@pytest.mark.parametrize("method", ["ipec-1994", "ipec"])
+def test_a_trailer_restart_or_fault_in_samples_without_the_robot_is_seen(method):
+    """The samples without the robot's reading are deferred, and the trailer's readings in them were
+    not looked at: a restart seen only there went unnoticed and the next delta was taken across it
+    (-1.27 m accepted, the gate having 1 s of room), a fault's frozen count was used (review R)."""
+    est, last = _trailer_event_while_robot_missing(method, "restart")
+    assert est.stats.restarts == 1 and est.stats.rejected_deltas == 0
+    _, clean = _trailer_event_while_robot_missing(method, "restart", robot_missing=False)
+    assert math.hypot(last.trailer.x - clean.trailer.x, last.trailer.y - clean.trailer.y) < 0.01
+    assert pose_gap(last, clean)[0] < 0.01
+    est, last = _trailer_event_while_robot_missing(method, "fault")
+    assert est.stats.wheel_faults == 1 and est.stats.rejected_deltas == 0
+    _, clean = _trailer_event_while_robot_missing(method, "fault", robot_missing=False)
+    assert abs(last.trailer.theta - clean.trailer.theta) < math.radians(0.5), (last.trailer, clean.trailer)

@@ -65,6 +65,13 @@ class EstimatorBase:
         """Put the robot at `pose`; the trailer follows from the hitch angle."""
         raise NotImplementedError
 
+    def _defer(self, sample: Sample, t: float) -> None:
+        """A sample without the robot's reading: nothing advances, its motion arrives with the next
+        robot reading (both vehicles' baselines stay). The trailer's status bits are taken now."""
+        self.stats.deferred_samples += 1
+        if sample.trailer is not None:
+            self._trailer_odo.hold(sample.trailer, t)
+
     # -- the clock ---------------------------------------------------------------------------------
     def _clock(self, sample: Sample) -> float:
         stamp, seq = sample.stamp, sample.seq

@@ -90,7 +90,7 @@ class Ipec(EstimatorBase):
         t = self._clock(sample)
         phi = self._joint(sample.joint, t)
         if sample.robot is None:
-            self.stats.deferred_samples += 1
+            self._defer(sample, t)
             return self._output(sample, phi)
         dl, dr = self._robot_odo.update(sample.robot, t)
         if sample.trailer is None:

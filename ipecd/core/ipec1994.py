@@ -76,8 +76,7 @@ class Ipec1994(EstimatorBase):
                 self._place_trailer(phi)
                 self._placed = True
         if sample.robot is None:
-            # deferred: nothing advances, not even the trailer (its next delta covers this sample too)
-            self.stats.deferred_samples += 1
+            self._defer(sample, t)
             return self._output(sample, phi)
         move_r = _wheels(self._robot_odo.update(sample.robot, t), self._b_r)
         if move_r is not None:

@@ -95,19 +95,7 @@ class WheelOdometry:
                 self._stats.rejected_deltas += (not ok_l) + (not ok_r)
             self._base_l, self._t_l, self._base_r, self._t_r = left, t, right, t
             return (fl if ok_l else None), (fr if ok_r else None)
-        restarted = bool(status & NODE_RESTARTED)
-        if restarted and not self._restarted:
-            self._stats.restarts += 1
-            self._base_l = self._base_r = None
-        self._restarted = restarted
-        fault_l = bool(status & WHEEL_LEFT_FAULT)
-        fault_r = bool(status & WHEEL_RIGHT_FAULT)
-        if fault_l and not self._fault_l:
-            self._stats.wheel_faults += 1
-        if fault_r and not self._fault_r:
-            self._stats.wheel_faults += 1
-        self._fault_l, self._fault_r = fault_l, fault_r
-
+        fault_l, fault_r = self._take_status(status)
         if fault_l:
             dl = self._base_l = None
         elif self._base_l is None:
@@ -130,3 +118,42 @@ class WheelOdometry:
                 dr = None
             self._base_r, self._t_r = reading.right_ticks, t
         return dl, dr
+
+    def hold(self, reading: WheelReading, t: float) -> None:
+        """A reading whose delta waits for the next `update` (a sample the estimator defers): the
+        baselines stay, so the next delta covers this sample too, but its status is taken now. A restart
+        or a fault seen only in deferred samples would otherwise be missed, and a delta taken across it."""
+        status = reading.status
+        if not status and not self._restarted and self._base_l is not None and self._base_r is not None \
+                and not (self._fault_l or self._fault_r):
+            return  # the common case: nothing to take, the baselines carry over
+        fault_l, fault_r = self._take_status(status)
+        if fault_l:
+            self._base_l = None
+        if fault_r:
+            self._base_r = None
+        # the first reading, or the first after a restart: both wheels' deltas start here. A wheel whose
+        # fault cleared keeps none until the next update, which then gives it none: a delta from here
+        # would cover less of the deferred span than the other wheel's, a turn that was not driven
+        if self._base_l is None and self._base_r is None:
+            if not fault_l:
+                self._base_l, self._t_l = reading.left_ticks, t
+            if not fault_r:
+                self._base_r, self._t_r = reading.right_ticks, t
+
+    def _take_status(self, status: int) -> tuple[bool, bool]:
+        """Count the rising edges of the restart and fault bits; a restart drops both baselines.
+        Returns the (left, right) fault bits."""
+        restarted = bool(status & NODE_RESTARTED)
+        if restarted and not self._restarted:
+            self._stats.restarts += 1
+            self._base_l = self._base_r = None
+        self._restarted = restarted
+        fault_l = bool(status & WHEEL_LEFT_FAULT)
+        fault_r = bool(status & WHEEL_RIGHT_FAULT)
+        if fault_l and not self._fault_l:
+            self._stats.wheel_faults += 1
+        if fault_r and not self._fault_r:
+            self._stats.wheel_faults += 1
+        self._fault_l, self._fault_r = fault_l, fault_r
+        return fault_l, fault_r
