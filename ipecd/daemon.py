@@ -172,6 +172,7 @@ class Daemon:
         self._stale_watch = health.StaleWatch(NODES)  # on the answers used
         self._silent_watch = health.StaleWatch(NODES)  # on the frames heard: tells silent from unusable
         self.stale_nodes: list[str] = []
+        self._foreign_logged_at = 1  # the count of foreign SYNCs at which the log says so next (1, 2, 4, ...)
         self._ready_sent = False
         self._ready_congestion_logged = False  # the notify socket's full queue is said once
         self._rx_dropped_seen = 0  # bus.rx_dropped at the last status
@@ -297,6 +298,7 @@ class Daemon:
         self._serve_requests()
         self.bus.check_link()
         self._check_stale(now)
+        self._check_foreign_syncs()
         if now >= self._next_status or self._state() != self._last_state:
             self._publish_status(now)
         if now >= self._next_save:
@@ -429,8 +431,10 @@ class Daemon:
 
     def _publish(self, est: Estimate) -> None:
         msg = pose.estimate_message(est)
-        if self.stale_nodes:
-            msg["stale"] = list(self.stale_nodes)
+        if self.stale_nodes:  # as of the last housekeeping: without a node that answered since
+            stale = self._stale_watch.still_stale(self.stale_nodes, self.pipeline.node_answers_used)
+            if stale:
+                msg["stale"] = stale
         if self._decimate_every > 1:  # publish.rate_hz: seq steps by this, and by twice this or more for a lost pose
             msg["decimation"] = self._decimate_every
         text = pose.dumps(msg)
@@ -492,6 +496,17 @@ class Daemon:
             else:
                 log.info("all nodes answering again")
             self.stale_nodes = stale
+
+    def _check_foreign_syncs(self) -> None:
+        """SYNCs this daemon did not send, while it sends them: a second master on the bus (a second
+        ipecd on it, a node set up as master), whose counters interleave with ours and cost samples.
+        Said at the 1st, 2nd, 4th, 8th, ... so that a steady second master does not flood the log."""
+        foreign = self.pipeline.foreign_syncs
+        if foreign >= self._foreign_logged_at:
+            log.warning("CAN %s: %d SYNC(s) received that this daemon did not send (foreign_syncs): another SYNC "
+                        "master on the bus? (a second ipecd on it, a node set up as master); two masters interleave "
+                        "their counters and the samples lose answers", self.cfg.can.channel, foreign)
+            self._foreign_logged_at = 2 * foreign
 
     def _state(self) -> str:
         return health.state(bus_open=self.bus.is_open, bus_ever_opened=self.bus.opens > 0,

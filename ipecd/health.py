@@ -27,14 +27,15 @@ MAX_AGE_S = 3600.0
 class StaleWatch:
     """A node is stale when its count (of answers used, or of frames heard) has not grown for
     `stale_after_s` while the bus works; a bus that is not working is its own state, and the timers
-    start again when it is back."""
+    start again when it is back. Before any node has counted one, none is stale: the daemon is still
+    waiting for its nodes (its own state), and the timers start at the first node's first count."""
 
     def __init__(self, nodes: Iterable[str]) -> None:
         self.nodes = tuple(nodes)
         self._seen: dict[str, tuple[int, float]] = {}  # node -> (frames counted, time the count last grew)
 
     def update(self, counts: Mapping[str, int], bus_working: bool, now: float, stale_after_s: float) -> list[str]:
-        if not bus_working:
+        if not bus_working or not any(counts.get(node, 0) for node in self.nodes):
             self._seen.clear()
             return []
         stale = []
@@ -46,6 +47,11 @@ class StaleWatch:
             if now - seen[1] > stale_after_s:
                 stale.append(node)
         return stale
+
+    def still_stale(self, stale: Iterable[str], counts: Mapping[str, int]) -> list[str]:
+        """Those of `stale` (the last update's) whose count has not grown since: a node whose answer
+        went into a sample after the last update is not stale in that sample's pose."""
+        return [node for node in stale if node in self._seen and counts.get(node, 0) == self._seen[node][0]]
 
 
 def _in_ms(values: Iterable[float], max_too: bool = False) -> dict[str, Any]:

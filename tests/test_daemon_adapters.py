@@ -628,6 +628,21 @@ def test_stale_watch_times_each_node_and_restarts_when_the_bus_is_back():
     assert w.update({"robot": 3, "joint": 1}, True, 11.7, 0.5) == ["robot", "joint"]
 
 
+def test_stale_watch_waits_for_the_first_node_and_forgets_a_node_that_answered_since():
+    """Before any node has answered the daemon is waiting, not stale (it warned "no usable answer ...
+    stale" at every start, before the nodes were up, and marked the first poses stale: review S)."""
+    from ipecd.health import StaleWatch
+
+    w = StaleWatch(("robot", "joint"))
+    assert w.update({}, True, 10.0, 0.5) == []
+    assert w.update({"robot": 0, "joint": 0}, True, 20.0, 0.5) == []  # long after: still waiting
+    assert w.update({"robot": 1}, True, 20.1, 0.5) == []  # the first answer: the timers start now
+    assert w.update({"robot": 2}, True, 20.7, 0.5) == ["joint"]  # the joint did not follow
+    stale = w.update({"robot": 3}, True, 21.3, 0.5)
+    assert stale == ["joint"] and w.still_stale(stale, {"robot": 3}) == ["joint"]
+    assert w.still_stale(stale, {"robot": 4, "joint": 1}) == []  # its answer went into a sample since
+
+
 def test_health_state_precedence():
     from ipecd.health import state
 

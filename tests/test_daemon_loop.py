@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import itertools
 import json
 import math
 import socket
@@ -33,6 +34,7 @@ from ipecd.core import make_estimator
 from ipecd.core.types import Pose2D
 from ipecd.daemon import Daemon
 from ipecd.errors import IpecdError
+from ipecd.protocol import Codec
 from ipecd.systemd import Notifier
 
 
@@ -198,6 +200,49 @@ def test_a_node_silent_or_never_usable_makes_the_status_stale_and_poses_are_mark
     stale = [r.getMessage() for r in caplog.records if "no usable answer" in r.getMessage()]
     heard = "joint (heard, but its frames are orphans, late or duplicates"
     assert stale and (heard in stale[0]) == (fault == "off_counter"), stale
+
+
+def test_nodes_that_come_up_after_the_daemon_are_not_stale_meanwhile(zenoh_endpoint, caplog):
+    """The daemon started before its nodes (a boot, docs/emulator.md's order) said "no usable answer from
+    robot, trailer, joint ... stale" while still waiting, then "all nodes answering again" of nodes
+    never heard, and marked the first complete poses stale (review S)."""
+    cfg = make_cfg("loop-late-nodes", zenoh_endpoint)
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with running(Daemon(cfg)):
+            # three times stale_after_s with no node: the status says waiting, and no node stale
+            t0 = time.monotonic()
+            assert sub.wait_for(lambda: sub.statuses and time.monotonic() - t0 > 0.9)
+            assert all(s["state"] == "waiting" and s["stale_nodes"] == [] for s in sub.statuses), sub.statuses
+            with Nodes({"interface": "virtual", "channel": "loop-late-nodes"}):
+                assert sub.wait_for(lambda: len(sub.poses) >= 20)
+    finally:
+        sub.close()
+    assert [p for p in sub.poses[:20] if "stale" in p] == []
+    said = caplog.text
+    assert "no usable answer" not in said and "all nodes answering again" not in said, said
+
+
+def test_a_second_sync_master_on_the_bus_is_said_in_the_log(zenoh_endpoint, caplog):
+    """foreign_syncs was in the status alone: a second daemon on the same bus (ipecd.service and
+    ipecd@can0 at once) went unnoticed (review S). Said at the 1st, 2nd, 4th, ... of them."""
+    cfg = make_cfg("loop-two-masters", zenoh_endpoint)
+    other = can.Bus(interface="virtual", channel="loop-two-masters")
+    codec = Codec(cfg.can.ids, cfg.joint.bits)
+    try:
+        with running(Daemon(cfg)) as d:
+            assert wait_until(lambda: d.ready)
+            for counter in range(12):
+                other.send(codec.encode_sync(counter))
+                time.sleep(0.02)
+            assert wait_until(lambda: d.pipeline.foreign_syncs == 12)
+            assert wait_until(lambda: "12 SYNC(s) received" in caplog.text or "8 SYNC(s) received" in caplog.text)
+    finally:
+        other.shutdown()
+    said = [r.getMessage() for r in caplog.records if "received that this daemon did not send" in r.getMessage()]
+    counts = [int(m.split(": ", 1)[1].split(" ")[0]) for m in said]
+    assert counts and counts[0] >= 1 and all(b >= 2 * a for a, b in itertools.pairwise(counts)), said
+    assert len(said) <= 4 and "another SYNC master on the bus?" in said[0], said
 
 
 def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint, caplog):
