@@ -18,7 +18,8 @@ counter allows that the time had room for.
   256, else a restart. Read as a duplicate, the first SYNC after an outage of exactly 256 was
   dropped, and the three answers to it with it.
 - An outage of 256 SYNCs or more still reads modulo 256 (300 lost read as 44): the counter cannot tell it
-  from a master that paused, and the paused reading loses nothing (the wheel counts are cumulative).
+  from a master that paused, and the paused reading loses nothing (the wheel counts are cumulative:
+  a node keeps counting while no SYNC comes, as firmware_proto/README.md requires of its firmware).
 
 A SYNC delivered again after a later one (a stale copy) is not looked for: on CAN one master's frames
 cannot overtake each other, and reading a step back as stale would, after a real restart to a recent

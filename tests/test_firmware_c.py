@@ -209,3 +209,28 @@ def test_the_test_extra_pins_the_cantools_that_generated_the_checked_in_codec():
     generated_by = re.search(r"version (\S+)", stamp.group(0)).group(1)
     extra = tomllib.loads((FIRMWARE.parent / "pyproject.toml").read_text())["project"]["optional-dependencies"]["test"]
     assert f"cantools=={generated_by}" in extra, f"pyproject.toml's [test] extra should pin cantools=={generated_by}"
+
+
+@needs_gcc
+def test_a_pause_of_the_syncs_loses_nothing_only_if_a_timer_accumulates_meanwhile(driver):
+    """firmware_proto/README.md: ipecd_ticks_accumulate() runs from a periodic timer, not only at SYNC.
+    A 5 s pause at 0.5 m/s with the default wheel, the 16-bit hardware counter wrapping meanwhile."""
+    import math
+
+    cfg = config.load()
+    counts_per_s = cfg.robot.ticks_per_rev / (2 * math.pi * cfg.robot.wheel_radius_m)
+    # the README's figures: 50930 counts/s at estimator.max_speed_mps, 509 a 100 Hz tick (limit 32767)
+    assert round(cfg.estimator.max_speed_mps * counts_per_s) == 50930
+    assert round(cfg.estimator.max_speed_mps * counts_per_s / 100) == 509
+    travel = round(5.0 * 0.5 * counts_per_s)
+    assert travel == 42441
+    hw = [round(k / 500 * travel) % 65536 for k in range(501)]  # the 16-bit counter at each 100 Hz tick
+    commands, expected, total = [], [], 0
+    for last_hw, h in zip(hw[:-1], hw[1:], strict=True):
+        commands.append(f"accumulate {total} {last_hw} {h} 0")
+        total = (total + (h - last_hw) % 65536) % (1 << 24)  # forward steps of ~85 counts
+        expected.append(f"{total} {h}")
+    assert driver(commands) == expected
+    assert expected[-1] == f"{travel} {travel % 65536}"  # every count of the pause is there
+    # the same pause accumulated only at the next SYNC: 65536 counts short, the delta read backwards
+    assert driver([f"accumulate 0 0 {travel % 65536} 0"]) == [f"{(travel - 65536) % (1 << 24)} {travel}"]

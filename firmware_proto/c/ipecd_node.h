@@ -11,14 +11,23 @@
  *   static struct ipecd_node node;
  *   ipecd_node_init(&node, IPECD_NODE_ROBOT_WHEELS);                 // once, at boot
  *
+ *   void tick_isr(void) {                                            // a periodic timer, e.g. 100 Hz
+ *       accumulate();                                                 // extend the 16-bit counters
+ *   }
  *   void can_rx_isr(id, is_ext, is_rtr, data, dlc) {                 // your receive interrupt
  *       int counter = ipecd_node_sync_counter(&node, id, is_ext, is_rtr, data, dlc);
  *       if (counter < 0) return;                                      // not a SYNC for us
+ *       accumulate();                                                 // the counts at this instant
  *       ipecd_node_latch_wheels(&node, (uint8_t)counter,              // at once: this is the instant
- *                               left_count(), right_count(), faults());
+ *                               left_count, right_count, faults());
  *       struct ipecd_frame f;
  *       if (ipecd_node_answer(&node, &f)) can_send(f.id, f.data, f.dlc);
  *   }
+ *
+ * where accumulate() calls ipecd_ticks_accumulate() for each wheel (left_count = ...), and the two
+ * interrupts do not preempt each other. The counts must go on accumulating while no SYNC comes (SYNCs
+ * pause: a link down, a stalled host, a master that stops): a 16-bit counter extended only at SYNC
+ * loses 65536 counts at each wrap during a pause. firmware_proto/README.md has the whole example.
  *
  * If the answer is built outside the interrupt, protect the latch/answer pair from each other
  * (e.g. mask the CAN interrupt around ipecd_node_answer()).
@@ -89,9 +98,11 @@ int ipecd_node_sync_counter(const struct ipecd_node *node, uint32_t id, bool is_
                             const uint8_t *data, uint8_t dlc);
 
 /**
- * Latch a wheels node's counts for the SYNC with this counter. The counts may be any free-running
- * unsigned counters, forward counting up: they are reduced modulo 2^24. Fault bits other than
- * IPECD_WHEELS_FAULT_LEFT/RIGHT are dropped. Returns 0, or -EINVAL on a joint node.
+ * Latch a wheels node's counts for the SYNC with this counter. The counts, forward counting up, are
+ * reduced modulo 2^24, so they must come from a counter whose modulus is a multiple of 2^24: the
+ * output of ipecd_ticks_accumulate(), or a 32-bit hardware counter. A narrower one (a 16-bit timer's
+ * CNT) cannot be passed as is: its wrap from 65535 to 0 would read as -65535 counts. Fault bits other
+ * than IPECD_WHEELS_FAULT_LEFT/RIGHT are dropped. Returns 0, or -EINVAL on a joint node.
  */
 int ipecd_node_latch_wheels(struct ipecd_node *node, uint8_t sync_counter, uint32_t left_ticks,
                             uint32_t right_ticks, uint8_t faults);
@@ -108,7 +119,11 @@ bool ipecd_node_answer(struct ipecd_node *node, struct ipecd_frame *out);
 /**
  * Extend a 16-bit hardware quadrature counter into the 24-bit cumulative count: add the signed
  * 16-bit difference since `*last_hw` (negated if `reversed`, for a mirrored wheel) to `total`.
- * Call it at least once per 32767 counts of motion. Returns the new total modulo 2^24.
+ * Returns the new total modulo 2^24. Call it at least once per 32767 counts of motion, whether SYNCs
+ * come or not: from a periodic timer fast enough for the fastest the wheel turns (8000 counts per
+ * revolution at radius 0.075 m and 3 m/s: 50930 counts/s, so at least every 0.64 s; 100 Hz is ample),
+ * and once more at each SYNC for the latch. The encoder timer's overflow interrupt alone is not
+ * enough: between two overflows in one direction the counter moves a whole 2^16, which reads as 0.
  */
 uint32_t ipecd_ticks_accumulate(uint32_t total, uint16_t *last_hw, uint16_t hw_now, bool reversed);
 
