@@ -126,6 +126,8 @@ def node_commands(seq: dict) -> tuple[list[str], list[str]]:
                 commands.append(f"latch_wheels {counter} {latch['left_ticks']} {latch['right_ticks']} "
                                 f"{latch['faults']}")
             expected.append("0")
+        if "answer" not in step:  # latched, not answered yet: the next latch replaces it
+            continue
         answer = step["answer"]
         commands.append("answer")
         expected.append("none" if answer is None else f"{answer['id']} {answer['data']}")
@@ -146,10 +148,13 @@ def test_python_reads_the_node_answers_as_latched(seq):
                                                                                    "joint": 0x183}[seq["node"]])}
     codec = Codec(config.CanIds(**ids))
     restarts_left = 3
+    latch, counter = None, None
     for step in seq["steps"]:
-        if step["answer"] is None:
+        if "latch" in step:  # the last latch before an answer is the one it carries
+            latch, counter = step["latch"], int(step["frame"]["data"], 16)
+        if step.get("answer") is None:
             continue
-        latch, counter = step["latch"], int(step["frame"]["data"], 16)
+        assert latch is not None
         restarted = 0x80 if restarts_left else 0
         restarts_left = max(restarts_left - 1, 0)
         msg = can.Message(arbitration_id=step["answer"]["id"], data=bytes.fromhex(step["answer"]["data"]),
@@ -160,6 +165,7 @@ def test_python_reads_the_node_answers_as_latched(seq):
             reading = WheelReading(latch["left_ticks"] % (1 << 24), latch["right_ticks"] % (1 << 24),
                                    latch["faults"] & 0x03 | restarted)
         assert codec.decode(msg) == NodeFrame(seq["node"], counter, reading)
+        latch = None  # the answer consumed it
 
 
 @needs_gcc
