@@ -240,3 +240,17 @@ def test_a_pause_of_the_syncs_loses_nothing_only_if_a_timer_accumulates_meanwhil
     assert expected[-1] == f"{travel} {travel % 65536}"  # every count of the pause is there
     # the same pause accumulated only at the next SYNC: 65536 counts short, the delta read backwards
     assert driver([f"accumulate 0 0 {travel % 65536} 0"]) == [f"{(travel - 65536) % (1 << 24)} {travel}"]
+
+
+@needs_gcc
+def test_c_node_refuses_the_identifiers_the_daemon_refuses_and_keeps_its_own(driver):
+    # the daemon's _check_ids: 11-bit identifiers (0x000..0x7FF), none used twice
+    refused = [(0x800, 0x181), (0x080, 0x800), (0xFFFFFFFF, 0x181), (0x100, 0x100)]
+    commands = ["node robot"]
+    for sync_id, answer_id in refused:
+        commands.append(f"ids {sync_id} {answer_id}")
+    # the node still on its defaults: it takes the default SYNC and answers on 0x181
+    commands += ["frame 128 0 0 05", "latch_wheels 5 1 2 0", "answer", "frame 256 0 0 06",
+                 "ids 2047 0", "frame 2047 0 0 07", "latch_wheels 7 3 4 0", "answer"]
+    assert driver(commands) == ["ok", "-22", "-22", "-22", "-22", "5", "0", "385 0100000200000580", "-1",
+                                "ok", "7", "0", "0 0300000400000780"]

@@ -30,10 +30,14 @@ void ipecd_node_init(struct ipecd_node *node, enum ipecd_node_kind kind)
     node->restart_answers_left = IPECD_NODE_RESTART_ANSWERS;
 }
 
-void ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answer_id)
+int ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answer_id)
 {
+    if (sync_id > IPECD_NODE_ID_MAX || answer_id > IPECD_NODE_ID_MAX || sync_id == answer_id) {
+        return -EINVAL;
+    }
     node->sync_id = sync_id;
     node->answer_id = answer_id;
+    return 0;
 }
 
 int ipecd_node_sync_counter(const struct ipecd_node *node, uint32_t id, bool is_extended, bool is_remote,

@@ -86,8 +86,18 @@ struct ipecd_node {
 /** Reset the node as after boot: default identifiers, restarted bit armed, nothing latched. */
 void ipecd_node_init(struct ipecd_node *node, enum ipecd_node_kind kind);
 
-/** Use configured identifiers instead of the DBC's defaults (the daemon's can.ids). */
-void ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answer_id);
+/** The largest 11-bit identifier: every identifier of the protocol is a standard one. */
+#define IPECD_NODE_ID_MAX (0x7FFu)
+
+/**
+ * Use configured identifiers instead of the DBC's defaults (the daemon's can.ids). Returns 0, or
+ * -EINVAL, leaving the node's identifiers as they were, for identifiers the daemon refuses too: one
+ * above IPECD_NODE_ID_MAX (0x7FF), or an answer_id equal to sync_id. (The daemon also refuses two
+ * nodes on one identifier; a node knows only its own.) The result was void before: callers that
+ * ignore it compile unchanged, but should check it, since a node left on its old identifiers
+ * answers no SYNC of the configured master, or the wrong one.
+ */
+int ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answer_id);
 
 /**
  * The counter (0..255) of a received frame if it is a valid SYNC for this node, else -1: another

@@ -8,7 +8,7 @@
  *   pack JOINT_ANGLE <angle_raw> <counter> <status>        -> <hex>
  *   unpack <MESSAGE> <hex>                                 -> the pack arguments, in decimal
  *   node robot|trailer|joint                               -> ok       (ipecd_node_init)
- *   ids <sync_id> <answer_id>                              -> ok
+ *   ids <sync_id> <answer_id>                              -> ok, or the error (ipecd_node_set_ids)
  *   frame <id> <is_extended> <is_remote> <hex>             -> <counter or -1>
  *   latch_wheels <counter> <left> <right> <faults>         -> <rc>
  *   latch_joint <counter> <angle_raw> <faults>             -> <rc>
@@ -186,8 +186,12 @@ int main(void)
             printf("ok");
         } else if (strcmp(cmd, "ids") == 0) {
             uint32_t sync_id = (uint32_t)arg(&save);
-            ipecd_node_set_ids(&node, sync_id, (uint32_t)arg(&save));
-            printf("ok");
+            int rc = ipecd_node_set_ids(&node, sync_id, (uint32_t)arg(&save));
+            if (rc == 0) {
+                printf("ok");
+            } else {
+                printf("%d", rc);
+            }
         } else if (strcmp(cmd, "frame") == 0) {
             uint32_t id = (uint32_t)arg(&save);
             bool ext = arg(&save) != 0ul;
