@@ -114,8 +114,9 @@ def node_commands(seq: dict) -> tuple[list[str], list[str]]:
     for step in seq["steps"]:
         if "frame" in step:
             fr = step["frame"]
+            fd = f" {int(fr['is_fd'])}" if "is_fd" in fr else ""  # given: ipecd_node_sync_counter_fd()
             commands.append(f"frame {fr['id']} {int(fr.get('is_extended_id', False))} "
-                            f"{int(fr.get('is_remote_frame', False))} {fr['data'] or '-'}")
+                            f"{int(fr.get('is_remote_frame', False))} {fr['data'] or '-'}{fd}")
             expected.append(str(int(fr["data"], 16)) if "latch" in step else "-1")
         if "latch" in step:
             latch = step["latch"]

@@ -43,9 +43,15 @@ int ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answe
 int ipecd_node_sync_counter(const struct ipecd_node *node, uint32_t id, bool is_extended, bool is_remote,
                             const uint8_t *data, uint8_t dlc)
 {
+    return ipecd_node_sync_counter_fd(node, id, is_extended, is_remote, false, data, dlc);
+}
+
+int ipecd_node_sync_counter_fd(const struct ipecd_node *node, uint32_t id, bool is_extended, bool is_remote,
+                               bool is_fd, const uint8_t *data, uint8_t dlc)
+{
     struct ipecd_sync_t sync;
 
-    if (id != node->sync_id || is_extended || is_remote || dlc != IPECD_SYNC_LENGTH) {
+    if (id != node->sync_id || is_extended || is_remote || is_fd || dlc != IPECD_SYNC_LENGTH) {
         return -1;
     }
     if (ipecd_sync_unpack(&sync, data, dlc) != 0) {

@@ -102,10 +102,20 @@ int ipecd_node_set_ids(struct ipecd_node *node, uint32_t sync_id, uint32_t answe
 /**
  * The counter (0..255) of a received frame if it is a valid SYNC for this node, else -1: another
  * identifier, an extended or remote frame, or a DLC other than 1 (a SYNC without a counter is not
- * answered).
+ * answered). For a controller that receives classic CAN frames only; on a CAN FD controller use
+ * ipecd_node_sync_counter_fd().
  */
 int ipecd_node_sync_counter(const struct ipecd_node *node, uint32_t id, bool is_extended, bool is_remote,
                             const uint8_t *data, uint8_t dlc);
+
+/**
+ * ipecd_node_sync_counter() for a controller that also receives CAN FD frames: a SYNC is a classic
+ * frame, so an FD frame (`is_fd`) is never one (-1), whatever its identifier and length. The daemon
+ * does not take an FD frame as a SYNC either, so a node that answered one would answer a SYNC the
+ * daemon never saw.
+ */
+int ipecd_node_sync_counter_fd(const struct ipecd_node *node, uint32_t id, bool is_extended, bool is_remote,
+                               bool is_fd, const uint8_t *data, uint8_t dlc);
 
 /**
  * Latch a wheels node's counts for the SYNC with this counter. The counts, forward counting up, are

@@ -9,7 +9,7 @@
  *   unpack <MESSAGE> <hex>                                 -> the pack arguments, in decimal
  *   node robot|trailer|joint                               -> ok       (ipecd_node_init)
  *   ids <sync_id> <answer_id>                              -> ok, or the error (ipecd_node_set_ids)
- *   frame <id> <is_extended> <is_remote> <hex>             -> <counter or -1>
+ *   frame <id> <is_extended> <is_remote> <hex> [<is_fd>]   -> <counter or -1>  (with is_fd: the _fd variant)
  *   latch_wheels <counter> <left> <right> <faults>         -> <rc>
  *   latch_joint <counter> <angle_raw> <faults>             -> <rc>
  *   answer                                                 -> <id> <hex>, or none
@@ -197,9 +197,17 @@ int main(void)
             bool ext = arg(&save) != 0ul;
             bool rtr = arg(&save) != 0ul;
             const char *hex = strtok_r(NULL, " \t\n", &save);
+            const char *fd = strtok_r(NULL, " \t\n", &save);
             uint8_t buf[8];
             int len = hex ? parse_hex(hex, buf, sizeof(buf)) : -1;
-            printf("%d", len < 0 ? -2 : ipecd_node_sync_counter(&node, id, ext, rtr, buf, (uint8_t)len));
+            if (len < 0) {
+                printf("-2");
+            } else if (fd) {
+                printf("%d", ipecd_node_sync_counter_fd(&node, id, ext, rtr, strtoul(fd, NULL, 0) != 0ul, buf,
+                                                        (uint8_t)len));
+            } else {
+                printf("%d", ipecd_node_sync_counter(&node, id, ext, rtr, buf, (uint8_t)len));
+            }
         } else if (strcmp(cmd, "latch_wheels") == 0) {
             uint8_t counter = (uint8_t)arg(&save);
             uint32_t left = (uint32_t)arg(&save);
