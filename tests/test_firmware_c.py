@@ -255,3 +255,21 @@ def test_c_node_refuses_the_identifiers_the_daemon_refuses_and_keeps_its_own(dri
                  "ids 2047 0", "frame 2047 0 0 07", "latch_wheels 7 3 4 0", "answer"]
     assert driver(commands) == ["ok", "-22", "-22", "-22", "-22", "5", "0", "385 0100000200000580", "-1",
                                 "ok", "7", "0", "0 0300000400000780"]
+
+
+@needs_gcc
+def test_c_node_gives_back_the_restarted_bit_of_an_answer_it_could_not_send(driver):
+    """The bit is spent when the frame is built; ipecd_node_answer_not_sent() gives it back, so the
+    first 3 answers that reach the controller are flagged even if the first was never sent."""
+    def sync(counter: int) -> list[str]:
+        return [f"frame 128 0 0 {counter:02x}", f"latch_wheels {counter} {counter} 0 0", "answer"]
+
+    commands = ["node robot", "not_sent",  # nothing built yet: nothing to give back
+                *sync(1), "not_sent", "not_sent",  # the first answer given up; a second call gives nothing
+                *sync(2), *sync(3), *sync(4), *sync(5), "not_sent", *sync(6)]
+    out = driver(commands)
+    answers = [line for cmd, line in zip(commands, out, strict=True) if cmd == "answer"]
+    # answers 1 (unsent), 2, 3, 4 carry bit 7; 5 does not, and giving it up gives nothing back for 6
+    assert [int(a.split()[1][-2:], 16) & 0x80 for a in answers] == [0x80, 0x80, 0x80, 0x80, 0, 0]
+    assert answers[0] == "385 0100000000000180"
+    assert set(out) - set(answers) == {"ok", "0", *(str(c) for c in range(1, 7))}

@@ -134,10 +134,19 @@ bool ipecd_node_answer(struct ipecd_node *node, struct ipecd_frame *out)
     out->id = node->answer_id;
     out->dlc = (uint8_t)dlc;
     node->latched = false;
+    node->last_answer_restarted = restarted != 0u;
     if (restarted) {
         node->restart_answers_left--;
     }
     return true;
+}
+
+void ipecd_node_answer_not_sent(struct ipecd_node *node)
+{
+    if (node->last_answer_restarted) {
+        node->last_answer_restarted = false;
+        node->restart_answers_left++;
+    }
 }
 
 uint32_t ipecd_ticks_accumulate(uint32_t total, uint16_t *last_hw, uint16_t hw_now, bool reversed)

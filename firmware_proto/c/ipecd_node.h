@@ -81,6 +81,7 @@ struct ipecd_node {
     uint32_t value_a;             /* left_ticks (mod 2^24), or angle_raw */
     uint32_t value_b;             /* right_ticks (mod 2^24); unused by the joint node */
     uint8_t faults;               /* fault bits latched, reserved bits already cleared */
+    bool last_answer_restarted;   /* the last answer built carried the restarted bit */
 };
 
 /** Reset the node as after boot: default identifiers, restarted bit armed, nothing latched. */
@@ -132,9 +133,23 @@ int ipecd_node_latch_joint(struct ipecd_node *node, uint8_t sync_counter, uint16
 
 /**
  * Build the answer to the latched SYNC into `out`; true if there was one. Each answer consumes the
- * latch, and the first IPECD_NODE_RESTART_ANSWERS answers after init carry the restarted bit.
+ * latch, and the first IPECD_NODE_RESTART_ANSWERS answers after init carry the restarted bit. A call
+ * with nothing latched builds nothing and spends nothing.
+ *
+ * The restarted bit is spent when the frame is built, not when it is sent: the core cannot see the
+ * controller. If can_send() fails, keep `out` and send that same frame again (calling this again
+ * builds nothing: the latch is consumed) until it is queued or the next SYNC comes. If it is given up,
+ * call ipecd_node_answer_not_sent() before the next answer is built.
  */
 bool ipecd_node_answer(struct ipecd_node *node, struct ipecd_frame *out);
+
+/**
+ * The last frame ipecd_node_answer() built was never sent (given up): if it carried the restarted
+ * bit, the next answer carries it instead, so that the IPECD_NODE_RESTART_ANSWERS flagged answers
+ * are ones that reached the controller. Only for the last frame built; a second call, or one after
+ * an answer without the bit, does nothing.
+ */
+void ipecd_node_answer_not_sent(struct ipecd_node *node);
 
 /**
  * Extend a 16-bit hardware quadrature counter into the 24-bit cumulative count: add the signed

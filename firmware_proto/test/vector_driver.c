@@ -13,6 +13,7 @@
  *   latch_wheels <counter> <left> <right> <faults>         -> <rc>
  *   latch_joint <counter> <angle_raw> <faults>             -> <rc>
  *   answer                                                 -> <id> <hex>, or none
+ *   not_sent                                               -> ok       (ipecd_node_answer_not_sent)
  *   accumulate <total> <last_hw> <hw_now> <reversed>       -> <total> <last_hw>
  *
  * Not part of the firmware: it lives outside c/ so that an MCU project can take c/ whole.
@@ -225,6 +226,9 @@ int main(void)
             } else {
                 printf("none");
             }
+        } else if (strcmp(cmd, "not_sent") == 0) {
+            ipecd_node_answer_not_sent(&node);
+            printf("ok");
         } else if (strcmp(cmd, "accumulate") == 0) {
             uint32_t total = (uint32_t)arg(&save);
             uint16_t last_hw = (uint16_t)arg(&save);
