@@ -5,6 +5,9 @@ latch `sample` at the SYNC `counter`: the frames, their delays after the SYNC an
 drops, duplicates, reordering, jitter, restarts, encoder and sensor faults, silences and implausible
 jumps. `extras()` gives one period's garbage and error frames. Every random choice comes from its own
 stream seeded by the run, so adding one fault does not move the delays of another.
+
+The nodes are already running when the emulation starts (counts from the scenario's initial_counts,
+no restarted bit); a restart fault at 0 s emulates a power-up (docs/emulator.md).
 """
 
 from __future__ import annotations

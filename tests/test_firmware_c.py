@@ -17,8 +17,10 @@ import cantools
 import pytest
 
 from ipecd import config
-from ipecd.core.types import JointReading, WheelReading
+from ipecd.core.types import JointReading, Sample, WheelReading
+from ipecd.emulated_nodes import NodeFirmware
 from ipecd.protocol import MESSAGE_NAMES, Codec, NodeFrame
+from ipecd.world.scenario import Faults, Restart
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware_proto"
 VECTORS = json.loads((FIRMWARE / "golden_vectors.json").read_text())
@@ -273,3 +275,38 @@ def test_c_node_gives_back_the_restarted_bit_of_an_answer_it_could_not_send(driv
     assert [int(a.split()[1][-2:], 16) & 0x80 for a in answers] == [0x80, 0x80, 0x80, 0x80, 0, 0]
     assert answers[0] == "385 0100000000000180"
     assert set(out) - set(answers) == {"ok", "0", *(str(c) for c in range(1, 7))}
+
+
+@needs_gcc
+def test_an_emulated_restart_at_0_s_answers_byte_for_byte_as_the_c_node_at_power_up(driver):
+    """docs/emulator.md: the emulated nodes are already running when an emulation starts (counts from
+    the scenario's initial_counts, bit 7 clear); a restart fault at 0 s is a power-up, as the C core's."""
+    period_s = 0.01
+    world = [((16777000 + 85 * k) % (1 << 24), 5000 + 86 * k, 123 + 40 * k, 7 + 41 * k, 1000 + 3 * k)
+             for k in range(6)]  # the world's counts from initial_counts on (the robot's left wraps), angle_raw
+
+    def emulated(faults: Faults) -> list[tuple[int, str]]:
+        fw = NodeFirmware(Codec(), faults, joint_bits=14, period_s=period_s, seed_text="powerup",
+                          ids=config.CanIds())
+        return [(p.msg.arbitration_id, bytes(p.msg.data).hex())
+                for k, (rl, rr, tl, tr, angle) in enumerate(world)
+                for p in fw.answer(k * period_s, Sample(k, k * period_s, WheelReading(rl, rr), WheelReading(tl, tr),
+                                                        JointReading(angle)), k)]
+
+    powerup = emulated(Faults(restarts=[Restart(node=n, at_s=0.0) for n in ("robot", "trailer", "joint")]))
+    rl0, rr0, tl0, tr0, _ = world[0]
+    c_nodes = []
+    for node, latch in (("robot", lambda k, w: f"latch_wheels {k} {(w[0] - rl0) % (1 << 24)} {w[1] - rr0} 0"),
+                        ("trailer", lambda k, w: f"latch_wheels {k} {w[2] - tl0} {w[3] - tr0} 0"),
+                        ("joint", lambda k, w: f"latch_joint {k} {w[4]} 0")):
+        commands = [f"node {node}"]
+        for k, w in enumerate(world):  # the C node booted at the first SYNC: its counts from 0 there
+            commands += [f"frame 128 0 0 {k:02x}", latch(k, w), "answer"]
+        c_nodes.append([tuple(line.split()) for line in driver(commands)[3::3]])
+    c_frames = [(int(fid), data) for k in range(len(world)) for fid, data in (nodes[k] for nodes in c_nodes)]
+    assert powerup == c_frames
+    assert [int(data[-2:], 16) >> 7 for _, data in powerup[::3]] == [1, 1, 1, 0, 0, 0]  # first 3 flagged
+    # the default: nodes already running, counts from initial_counts, no restarted bit
+    running = emulated(Faults())
+    assert running[0] == (0x181, "28ffff8813000000")  # 16777000, 5000, counter 0, status 0
+    assert all(int(data[-2:], 16) & 0x80 == 0 for _, data in running)
