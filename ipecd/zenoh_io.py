@@ -24,6 +24,7 @@ non-daemon thread, so a process that leaves a session with callbacks open never 
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
 import re
@@ -116,16 +117,103 @@ def _where(zcfg: config.Zenoh) -> str:
     return "; ".join(parts)
 
 
+_IN_USE = "Address already in use"
+
+
+def _open(conf: zenoh.Config, mode: str, where: str, in_use: str) -> zenoh.Session:
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        said = _said(exc)
+        hint = " (a client needs its router at start; mode peer with connect retries)" if mode == "client" else ""
+        if _IN_USE in said:
+            hint = f" ({in_use})"
+        raise ZenohUnavailable(f"cannot open a Zenoh session ({where}): {said}{hint}") from exc
+
+
 def open_session(zcfg: config.Zenoh) -> zenoh.Session:
     """Open a Zenoh session, or raise `ZenohUnavailable` saying which endpoints and what Zenoh said."""
-    conf = zenoh_config(zcfg)
+    return _open(zenoh_config(zcfg), zcfg.mode, _where(zcfg),
+                 "another process listens on that endpoint already: another ipecd daemon with this "
+                 "configuration? Give each daemon its own zenoh.listen endpoints")
+
+
+def _get(conf: zenoh.Config, path: str, mode: str) -> Any:
+    value = json.loads(conf.get_json(path))
+    return value.get(mode) if isinstance(value, dict) else value  # a value by mode, as Zenoh's defaults are
+
+
+def reach(endpoint: str) -> str | None:
+    """The endpoint to connect to for a listener on `endpoint`: the same, but the unspecified address
+    (0.0.0.0, [::]: every interface) is this host's loopback; None for a port the listener chooses (0),
+    which has no name to connect to (scouting finds it). Endpoints other than host:port (unixsock-stream)
+    are connected to as written."""
+    m = re.fullmatch(r"(?P<proto>[\w-]+)/(?P<host>\[[^\]]*\]|[^/:?#\[]*):(?P<port>\d+)(?P<rest>[?#].*)?", endpoint)
+    if m is None:
+        return endpoint
+    if int(m["port"]) == 0:
+        return None
+    host = m["host"]
     try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        hint = " (a client needs its router at start; mode peer with connect retries)" \
-            if zcfg.mode == "client" else ""
-        raise ZenohUnavailable(f"cannot open a Zenoh session ({_where(zcfg)}): {_said(exc)}{hint}") from exc
-    return session
+        address = ipaddress.ip_address(host.strip("[]"))
+    except ValueError:
+        address = None  # a host name
+    if address is not None and address.is_unspecified:
+        host = "127.0.0.1" if address.version == 4 else "[::1]"
+    return f"{m['proto']}/{host}:{m['port']}{m['rest'] or ''}"
+
+
+def beside_daemon_config(zcfg: config.Zenoh, *, connect: list[str] | None = None, listen: list[str] | None = None,
+                         mode: str | None = None, multicast_scouting: bool | None = None) -> zenoh.Config:
+    """The Zenoh config of a program that runs beside the daemon and reads the daemon's configuration
+    file (`ipecd echo`, `ipecd emulate`): `zcfg` describes the daemon's session, not this one's.
+
+    The daemon listens where zcfg says (its `zenoh.listen`, its config file's, or Zenoh's default for
+    its mode: a router on tcp/[::]:7447); a second listener there fails ("Address already in use")
+    while the daemon runs, and takes the daemon's port while it does not. So this session connects to
+    those endpoints instead (`reach`: 0.0.0.0 and [::] as loopback), besides zcfg's own `connect`, and
+    listens as Zenoh's default for its mode (a peer on a port of its choosing); a router's file gives
+    a peer. The keyword arguments are this session's own, given on its command line: `connect`
+    replaces the endpoints it connects to, `listen` is where it listens, `mode` (peer, client) and
+    `multicast_scouting` override the file's. The rest of zcfg (its config file: TLS, timeouts) is kept.
+    ConfigError for what Zenoh refuses: zcfg's keys named as the daemon's are, the arguments by their key."""
+    conf = zenoh_config(zcfg)
+    daemon_mode = json.loads(conf.get_json("mode")) or "peer"
+    if connect is None:
+        connect = list(_get(conf, "connect/endpoints", daemon_mode) or [])
+        for endpoint in _get(conf, "listen/endpoints", daemon_mode) or []:
+            target = reach(endpoint) if isinstance(endpoint, str) else None
+            if target is not None and target not in connect:
+                connect.append(target)
+    own_mode = mode or ("peer" if daemon_mode == "router" else daemon_mode)
+    own = {"mode": own_mode, "connect": connect,
+           "listen": listen if listen is not None else json.loads(zenoh.Config().get_json("listen/endpoints"))}
+    if multicast_scouting is not None:
+        own["multicast_scouting"] = multicast_scouting
+    paths = {"mode": "mode", "connect": "connect/endpoints", "listen": "listen/endpoints",
+             "multicast_scouting": "scouting/multicast/enabled"}
+    for name, value in own.items():
+        try:
+            conf.insert_json5(paths[name], json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ConfigError(f"zenoh.{name}: {value!r} is not accepted by Zenoh: {_said(exc)}") from exc
+    return conf
+
+
+def open_beside_daemon(zcfg: config.Zenoh, **own: Any) -> zenoh.Session:
+    """A session beside the daemon whose configuration is `zcfg` (`beside_daemon_config`), or
+    `ZenohUnavailable` saying which endpoints and what Zenoh said."""
+    conf = beside_daemon_config(zcfg, **own)
+    mode = json.loads(conf.get_json("mode"))
+    connect, listen = _get(conf, "connect/endpoints", mode), _get(conf, "listen/endpoints", mode)
+    parts = [f"mode {mode}"] + [f"{word} {', '.join(eps)}" for word, eps in (("connect", connect), ("listen", listen))
+                                if own.get(word) is not None or word == "connect" and eps]
+    if zcfg.config_file:
+        parts.append(f"config file {zcfg.config_file}")
+    return _open(conf, mode, "; ".join(parts),
+                 "another process listens on that endpoint already: give --listen another one, or none (a "
+                 "program beside the daemon connects to the daemon's zenoh.listen endpoints and needs no "
+                 "listener of its own)")
 
 
 class QueryRefused(IpecdError):

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -232,6 +233,25 @@ def test_a_zenoh_session_that_cannot_open_leaves_the_record_and_truth_files_as_t
     assert (log.read_text(), truth.read_text()) == ("(0.000000) vcan0 080#00 R\n", '{"seq": 0}\n')
 
 
+def truth_received(session: Any, prefix: str, *args: str) -> tuple[list[str], subprocess.CompletedProcess[str]]:
+    """The truth messages `session` (closed at the end) receives on `prefix` while `ipecd emulate ARGS`
+    runs a virtual bus as SYNC master at 4x, and the emulator's result."""
+    from ipecd import zenoh_io
+
+    received: list[str] = []
+    try:
+        sub = zenoh_io.subscribe_poses(session, prefix, received.append, key="truth", raw=True)
+        done = emulate(*args, "--interface", "virtual", "--sync", "--speed", "4")
+        count, deadline = -1, time.monotonic() + 10.0  # the last puts may be in flight when the emulator exits
+        while count != len(received) and time.monotonic() < deadline:
+            count = len(received)
+            time.sleep(0.5)
+        sub.undeclare()
+    finally:
+        session.close()
+    return received, done
+
+
 def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_file(tmp_path: Path,
                                                                                  zenoh_endpoint: str) -> None:
     from ipecd import config, zenoh_io
@@ -240,20 +260,10 @@ def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_fil
                                          f"connect: ['{zenoh_endpoint}']}}\n")
     (tmp_path / "short.yaml").write_text("seed: 2\npath: [{straight: 0.5}]\n"
                                          "speed: {cruise_mps: 0.5, accel_mps2: 1.0, hold_start_s: 4.0}\n")
-    received: list[str] = []
+    truth = tmp_path / "truth.jsonl"
     session = zenoh_io.open_session(config.Zenoh(mode="peer", listen=[zenoh_endpoint], multicast_scouting=False))
-    try:
-        sub = zenoh_io.subscribe_poses(session, "ipecd/h6truth", received.append, key="truth", raw=True)
-        truth = tmp_path / "truth.jsonl"
-        done = emulate("--config", str(tmp_path / "ipecd.yaml"), "--interface", "virtual", "--sync", "--speed", "4",
-                       "--scenario", str(tmp_path / "short.yaml"), "--truth", str(truth))
-        count, deadline = -1, time.monotonic() + 10.0  # the last puts may be in flight when the emulator exits
-        while count != len(received) and time.monotonic() < deadline:
-            count = len(received)
-            time.sleep(0.5)
-        sub.undeclare()
-    finally:
-        session.close()
+    received, done = truth_received(session, "ipecd/h6truth", "--config", str(tmp_path / "ipecd.yaml"),
+                                    "--scenario", str(tmp_path / "short.yaml"), "--truth", str(truth))
     assert done.returncode == 0, done.stderr
     assert summary_of(done.stderr)["truth_put_failures"] == 0  # the publisher's count is in the summary
     written = truth.read_text().splitlines()
@@ -262,3 +272,21 @@ def test_the_ground_truth_reaches_a_zenoh_subscriber_as_written_to_the_truth_fil
     # at least half must arrive, in order, unchanged
     assert len(received) >= 0.5 * len(written)
     assert received == written[len(written) - len(received):]
+
+
+def test_with_the_daemons_own_file_the_truth_goes_to_the_daemons_listener(tmp_path: Path, free_tcp_port: int) -> None:
+    """The daemon's file listens on tcp/0.0.0.0:<port> (as the README suggests, 7447): the emulator took
+    that listener as its own and stopped, 'Address already in use', exit 2, while the daemon ran. It
+    connects to it now (scouting off: the file's endpoint is the only way) and the truth arrives."""
+    from ipecd import config, zenoh_io
+
+    listen = f"tcp/0.0.0.0:{free_tcp_port}"
+    (tmp_path / "ipecd.yaml").write_text(f"name: besidetruth\nzenoh: {{listen: ['{listen}'], "
+                                         f"multicast_scouting: false}}\n")
+    (tmp_path / "short.yaml").write_text("seed: 2\npath: [{straight: 0.5}]\n"
+                                         "speed: {cruise_mps: 0.5, accel_mps2: 1.0, hold_start_s: 4.0}\n")
+    session = zenoh_io.open_session(config.load(tmp_path / "ipecd.yaml").zenoh)  # the daemon's, from the same file
+    received, done = truth_received(session, "ipecd/besidetruth", "--config", str(tmp_path / "ipecd.yaml"),
+                                    "--scenario", str(tmp_path / "short.yaml"))
+    assert done.returncode == 0, done.stderr
+    assert len(received) >= 0.5 * summary_of(done.stderr)["truths"]

@@ -163,3 +163,55 @@ def test_real_time_queue_is_raised_unless_the_file_sets_it(tmp_path):
     path = tmp_path / "zenoh.json5"
     path.write_text("{transport: {link: {tx: {queue: {size: {real_time: 4}}}}}}")
     assert js(zenoh_io.zenoh_config(config.Zenoh(config_file=str(path))).get_json(queue)) == 4
+
+
+@pytest.mark.parametrize(("endpoint", "target"), [
+    ("tcp/0.0.0.0:7447", "tcp/127.0.0.1:7447"),
+    ("tcp/[::]:7447", "tcp/[::1]:7447"),
+    ("udp/0.0.0.0:7447?iface=eth0", "udp/127.0.0.1:7447?iface=eth0"),
+    ("tcp/192.0.2.1:7447", "tcp/192.0.2.1:7447"),
+    ("tcp/robot.local:7447", "tcp/robot.local:7447"),
+    ("tcp/[::]:0", None),  # a port of the listener's choosing: nothing to connect to
+    ("unixsock-stream//run/zenoh.sock", "unixsock-stream//run/zenoh.sock"),
+])
+def test_where_to_connect_to_reach_a_listener(endpoint, target):
+    assert zenoh_io.reach(endpoint) == target
+
+
+def test_a_session_beside_the_daemon_connects_where_the_daemon_listens(tmp_path):
+    """echo and emulate read the daemon's file: its zenoh.listen is the daemon's, which they connect to
+    (a listener of theirs there failed while the daemon ran: 'Address already in use')."""
+    daemon = config.Zenoh(connect=["tcp/192.0.2.1:7447"], listen=["tcp/0.0.0.0:7447"])
+    beside = zenoh_io.beside_daemon_config(daemon)
+    assert js(beside.get_json("connect/endpoints")) == ["tcp/192.0.2.1:7447", "tcp/127.0.0.1:7447"]
+    assert js(beside.get_json("listen/endpoints")) == js(zenoh.Config().get_json("listen/endpoints"))
+    assert js(beside.get_json("mode")) == "peer"
+    own = zenoh_io.beside_daemon_config(daemon, connect=["tcp/198.51.100.7:7447"], listen=["tcp/127.0.0.1:7448"],
+                                        mode="client", multicast_scouting=False)
+    assert js(own.get_json("connect/endpoints")) == ["tcp/198.51.100.7:7447"]  # --connect: instead of the file's
+    assert js(own.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7448"]
+    assert (js(own.get_json("mode")), js(own.get_json("scouting/multicast/enabled"))) == ("client", False)
+    # a router's file: a router of one's own would take its port (Zenoh's default for a router, 7447)
+    router = zenoh_io.beside_daemon_config(config.Zenoh(mode="router"))
+    assert js(router.get_json("mode")) == "peer"
+    assert js(router.get_json("connect/endpoints")) == ["tcp/[::1]:7447"]
+    # the listener of the daemon's Zenoh config file, and its mode, are the daemon's as well
+    zfile = tmp_path / "zenoh.json5"
+    zfile.write_text('{mode: "router", listen: {endpoints: ["tcp/0.0.0.0:7450"]}, queries_default_timeout: 1234}')
+    from_file = zenoh_io.beside_daemon_config(config.Zenoh(config_file=str(zfile)))
+    assert js(from_file.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7450"]
+    assert js(from_file.get_json("listen/endpoints")) == js(zenoh.Config().get_json("listen/endpoints"))
+    assert (js(from_file.get_json("mode")), js(from_file.get_json("queries_default_timeout"))) == ("peer", 1234)
+
+
+def test_a_listener_another_process_has_says_so():
+    endpoint = free_endpoint()
+    first = zenoh_io.open_session(zcfg(listen=(endpoint,)))
+    try:
+        with pytest.raises(zenoh_io.ZenohUnavailable) as err:
+            zenoh_io.open_session(zcfg(listen=(endpoint,)))
+    finally:
+        first.close()
+    assert f"(mode peer; listen {endpoint})" in str(err.value) and "Address already in use" in str(err.value)
+    assert str(err.value).endswith("(another process listens on that endpoint already: another ipecd daemon with "
+                                   "this configuration? Give each daemon its own zenoh.listen endpoints)")

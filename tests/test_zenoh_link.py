@@ -403,3 +403,43 @@ def test_echo_refuses_a_count_below_1(count):
     _, err = echo.communicate(timeout=30)
     assert echo.returncode == 2
     assert err.endswith(f"ipecd echo: error: argument --count: '{count}' is not a whole number >= 1\n")
+
+
+def test_echo_with_the_daemons_own_file_connects_to_the_daemons_listener(tmp_path):
+    """The README's daemon file listens on tcp/0.0.0.0:7447, and echo --help says to reuse it: echo took
+    that listener as its own and failed, 'Address already in use', exit 2, while the daemon ran. It
+    connects to it now (0.0.0.0 as 127.0.0.1), multicast scouting off: the file's endpoint is the only way."""
+    port = free_endpoint().rsplit(":", 1)[1]
+    (tmp_path / "ipecd.yaml").write_text(f"zenoh: {{listen: ['tcp/0.0.0.0:{port}'], multicast_scouting: false}}\n")
+    session, link = open_link(zcfg(listen=(f"tcp/0.0.0.0:{port}",)))  # the daemon, from the same file
+    echo = echo_process("--json", "--count", "3", "--config", str(tmp_path / "ipecd.yaml"))
+    try:
+        out, errors = LineReader(echo.stdout), LineReader(echo.stderr)
+        wait_for(lambda: "# daemon ipecd/ztest alive" in errors.lines or echo.poll() is not None, 30,
+                 "echo to see the daemon")
+        assert echo.poll() is None, errors.lines
+        for seq in range(3):
+            link.put_pose(pose_payload(seq))
+        assert echo.wait(20) == 0
+        out.join()
+    finally:
+        echo.kill()
+        link.close()
+        session.close()
+    assert out.lines == [pose_payload(seq) for seq in range(3)]
+
+
+def test_echo_listening_where_another_process_listens_says_what_to_do():
+    endpoint = free_endpoint()
+    session = zenoh_io.open_session(zcfg(listen=(endpoint,)))
+    try:
+        echo = echo_process("--listen", endpoint)
+        _, err = echo.communicate(timeout=30)
+    finally:
+        session.close()
+    assert echo.returncode == 2
+    assert err.startswith(f"ipecd: cannot open a Zenoh session (mode peer; listen {endpoint}): ")
+    assert "Address already in use" in err
+    assert err.rstrip().endswith("(another process listens on that endpoint already: give --listen another one, "
+                                 "or none (a program beside the daemon connects to the daemon's zenoh.listen "
+                                 "endpoints and needs no listener of its own))")

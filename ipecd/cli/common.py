@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Mapping
+from typing import Any
 
 from ipecd import config
+from ipecd.errors import ConfigError
 
 METHODS = ("ipec", "ipec-1994", "dead-reckoning")
 # The options the top level and a subcommand both have share a dest: a subcommand's default would
@@ -54,3 +57,23 @@ def load_config(args: argparse.Namespace, *, daemon: bool = False, path: str | N
     overrides = {key: getattr(args, dest, None) for key, dest in OVERRIDES.items()}
     flags = {key: f"--{dest}" for key, dest in OVERRIDES.items()}
     return config.load(path or getattr(args, "config", None), overrides, daemon=daemon, flags=flags)
+
+
+def open_beside_daemon(path: str | None, zcfg: config.Zenoh, overrides: Mapping[str, Any] | None = None,
+                       flags: Mapping[str, str] | None = None) -> Any:
+    """The Zenoh session of a program beside the daemon (echo, emulate) whose configuration file `path`
+    gave `zcfg` (zenoh_io.open_beside_daemon: it connects to the daemon's zenoh.listen endpoints rather
+    than listening there), with the command line's zenoh.* `overrides` as this session's own. What Zenoh
+    refuses is blamed on the file (the daemon would refuse it too) or on its flag (`flags`)."""
+    from ipecd import zenoh_io
+
+    overrides, flags = overrides or {}, flags or {}
+    try:
+        zenoh_io.zenoh_config(zcfg)  # the file's keys, as the daemon reads them
+    except ConfigError as exc:
+        raise ConfigError(config.blame(str(exc), path, {}, flags)) from None
+    own = {k.removeprefix("zenoh."): v for k, v in overrides.items() if k.startswith("zenoh.")}
+    try:
+        return zenoh_io.open_beside_daemon(zcfg, **own)
+    except ConfigError as exc:  # an endpoint Zenoh cannot parse: named by its flag, as config.load names the rest
+        raise ConfigError(config.blame(str(exc), path, overrides, flags)) from None

@@ -16,6 +16,8 @@ import sys
 import threading
 from typing import Any
 
+from ipecd.cli import common
+
 KEYS = ("pose", "truth", "status")
 
 
@@ -37,12 +39,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "Notices about the daemon's liveliness and gaps in seq go to stderr. Ctrl-C ends.")
     # SUPPRESS: `ipecd --config F echo` must keep the top-level value rather than reset it to None
     parser.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
-                        help="configuration file: its name and zenoh keys are used")
+                        help="the daemon's configuration file: its name and zenoh keys are used, as the "
+                        "daemon's: echo connects to the endpoints the daemon listens on (zenoh.listen, "
+                        "0.0.0.0 as 127.0.0.1) and to its zenoh.connect ones, rather than listening there "
+                        "itself (a mode router file makes echo a peer)")
     parser.add_argument("--name", default=argparse.SUPPRESS, help="robot name, the key prefix ipecd/<name>/")
     parser.add_argument("--connect", metavar="EP", action="append",
-                        help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.1:7447 (repeatable)")
-    parser.add_argument("--listen", metavar="EP", action="append", help="Zenoh endpoint to listen on (repeatable)")
-    parser.add_argument("--mode", choices=("peer", "client"), help="Zenoh session mode (overrides zenoh.mode)")
+                        help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.1:7447 (repeatable), instead "
+                        "of the file's zenoh.connect and zenoh.listen ones")
+    parser.add_argument("--listen", metavar="EP", action="append",
+                        help="Zenoh endpoint for echo to listen on (repeatable; default: a port of Zenoh's "
+                        "choosing, found by scouting). The file's zenoh.listen is the daemon's, not echo's")
+    parser.add_argument("--mode", choices=("peer", "client"),
+                        help="Zenoh session mode (default: the file's zenoh.mode; peer for a router's file)")
     parser.add_argument("--no-scouting", action="store_true", help="do not discover peers by UDP multicast")
     parser.add_argument("--key", choices=KEYS, default="pose", help="what to print (default: pose)")
     parser.add_argument("--json", action="store_true", help="print each payload as published, one per line")
@@ -106,20 +115,16 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from ipecd import config, signals, zenoh_io
-    from ipecd.errors import ConfigError
 
     path, overrides = getattr(args, "config", None), _overrides(args)
-    cfg = config.load(path, overrides, flags=_FLAGS)
+    cfg = config.load(path, {"name": overrides["name"]}, flags=_FLAGS)
     prefix = cfg.key_prefix
     events: queue.Queue[tuple[str, Any]] = queue.Queue()
     stop = threading.Event()
     signals.handle({signal.SIGTERM: stop.set})
     seq = SeqWatch()
     sub = None
-    try:
-        session = zenoh_io.open_session(cfg.zenoh)
-    except ConfigError as exc:  # an endpoint Zenoh cannot parse: named by its flag, as config.load names the rest
-        raise ConfigError(config.blame(str(exc), path, overrides, _FLAGS)) from None
+    session = common.open_beside_daemon(path, cfg.zenoh, overrides, _FLAGS)
     try:
         sub = zenoh_io.subscribe_poses(session, prefix, lambda text: events.put(("msg", text)), key=args.key,
                                        raw=True)

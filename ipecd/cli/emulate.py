@@ -29,7 +29,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "emulate", help="the virtual trailer: robot, trailer and hitch encoder nodes on a CAN bus",
         description="Behave as the three encoder nodes of protocol v1: on every SYNC, answer with the "
         "counts the simulated robot and trailer latched at it (faults from the scenario's `faults` "
-        "section). Publishes the ground truth on Zenoh at ipecd/<name>/truth.",
+        "section). Publishes the ground truth on Zenoh at ipecd/<name>/truth. With the daemon's "
+        "configuration file (--config), its Zenoh session connects to the endpoints the daemon listens on "
+        "(zenoh.listen, 0.0.0.0 as 127.0.0.1) rather than listening there itself.",
         epilog="Example: ipecd emulate --interface virtual --sync --scenario paper-square "
         "--record run.log --truth truth.jsonl (as fast as possible: nobody else is on a virtual bus "
         "in another process), then `ipecd replay run.log`.")
@@ -103,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
             if not args.no_zenoh:  # before the files: a Zenoh that fails must leave the user's last ones whole
                 from ipecd import zenoh_io
 
-                session = zenoh_io.open_session(cfg.zenoh)
+                # the file's zenoh.listen is the daemon's: connected to, not listened on
+                session = common.open_beside_daemon(getattr(args, "config", None), cfg.zenoh)
                 stack.callback(session.close)
                 publisher = zenoh_io.TruthPublisher(session, cfg.key_prefix)
                 stack.callback(publisher.close)
