@@ -28,7 +28,7 @@ def test_systemd_analyze_verify_is_silent_on_the_units(tmp_path):
     # verify needs ExecStart to exist: point it at this venv's ipecd
     ipecd = Path(sys.executable).with_name("ipecd")
     for name in UNITS:
-        text = (SYSTEMD / name).read_text().replace("/usr/bin/ipecd", str(ipecd))
+        text = (SYSTEMD / name).read_text().replace("/usr/local/bin/ipecd", str(ipecd))
         (tmp_path / name).write_text(text)
     result = subprocess.run(["systemd-analyze", "verify", "--man=no", "ipecd.service", "ipecd@vcan0.service"],
                             cwd=tmp_path, capture_output=True, text=True, timeout=60)
@@ -64,7 +64,7 @@ def test_the_boot_does_not_wait_for_the_bus():
 
 def boot_transaction(units: Path) -> subprocess.CompletedProcess[str]:
     """The boot's transaction with ipecd.service enabled, as `systemd --test` dumps it."""
-    text = (SYSTEMD / "ipecd.service").read_text().replace("/usr/bin/ipecd", "/bin/true")
+    text = (SYSTEMD / "ipecd.service").read_text().replace("/usr/local/bin/ipecd", "/bin/true")
     (units / "ipecd.service").write_text(text)
     (units / "multi-user.target.wants").mkdir()
     (units / "multi-user.target.wants" / "ipecd.service").symlink_to("../ipecd.service")
@@ -118,3 +118,15 @@ def test_the_sysctl_drop_in_lets_the_receive_buffer_be_what_the_daemon_asks_for(
 def test_the_network_example_sets_bitrate_and_bus_off_restart():
     net = unit("80-can.network")
     assert net["CAN"]["BitRate"] and net["CAN"]["RestartSec"]
+
+
+def test_the_units_run_the_ipecd_the_install_instructions_put_where_the_unit_can_see_it():
+    """systemd/README.md said `pipx install` and a symlink to /usr/bin/ipecd: that pipx puts ipecd in
+    ~/.local, which ProtectHome=yes hides from the unit (status 203/EXEC). `pipx install --global`
+    (pipx >= 1.5) links it as /usr/local/bin/ipecd, the units' ExecStart=."""
+    readme = (SYSTEMD / "README.md").read_text()
+    binaries = {unit(name)["Service"]["ExecStart"].split()[0] for name in UNITS}
+    assert binaries == {"/usr/local/bin/ipecd"}
+    assert all(unit(name)["Service"]["ProtectHome"] == "yes" for name in UNITS)
+    assert "sudo pipx install --global ." in readme and "The units run `/usr/local/bin/ipecd`" in readme
+    assert "ln -s /opt/ipecd/bin/ipecd /usr/local/bin/ipecd" in readme
