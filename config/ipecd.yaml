@@ -43,13 +43,13 @@ zenoh:
   listen: []                      # endpoints, e.g. [tcp/0.0.0.0:7447]
   multicast_scouting: true        # discover peers by UDP multicast
   config_file: null               # a full Zenoh JSON5 config; keys above that differ from their defaults win;
-                                  # a relative path is relative to this file's directory
+                                  # a relative path is relative to this file's directory; no ~ or $VARIABLE
 
 publish:
   rate_hz: null                   # Hz, (0, 5000]: decimate poses; null: one pose per sample
                                   # one sample in round(sync.rate_hz / rate_hz): 60 at 100 Hz publishes 50
 
 state_file: null                  # last pose, saved atomically; null: $STATE_DIRECTORY/pose.json under systemd;
-                                  # a relative path is relative to this file's directory
+                                  # a relative path is relative to this file's directory; no ~ or $VARIABLE
 resume: false                     # start from the pose in state_file instead of the origin
 state_save_interval_s: 5.0        # s, (0, 3600]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import math
+import os
 import re
 import types
 import typing
@@ -113,7 +114,8 @@ class Zenoh:
     multicast_scouting: bool = key(True, "discover peers by UDP multicast")
     config_file: str | None = key(None, "a full Zenoh JSON5 config file; the keys above that differ from "
                                         "their defaults are applied on top. A relative path is relative to the "
-                                        "directory of the configuration file that gives it")
+                                        "directory of the configuration file that gives it; ~ and $VARIABLE "
+                                        "are not expanded (refused)")
 
 
 @dataclass(frozen=True)
@@ -138,7 +140,10 @@ class Config:
     publish: Publish = key(Publish(), "pose publishing")
     state_file: str | None = key(None, "where the last pose is saved; null: $STATE_DIRECTORY/pose.json under "
                                        "systemd, else nowhere. A relative path is relative to the directory of "
-                                       "the configuration file that gives it")
+                                       "the configuration file that gives it; ~ and $VARIABLE are not expanded "
+                                       "(refused: null for $STATE_DIRECTORY). A directory that does not exist is "
+                                       "a warning (check-config, the daemon's start); the daemon makes it at "
+                                       "its first save where it may")
     resume: bool = key(False, "start from the pose in state_file instead of the origin")
     state_save_interval_s: float = key(5.0, "how often the pose is saved", unit="s", gt=0, le=3600)
 
@@ -341,6 +346,11 @@ def from_mapping(data: Any, overrides: Mapping[str, Any] | None = None) -> Confi
             if value is not None:
                 _set_dotted(data, dotted, value)
     cfg = build(Config, data)
+    for dotted in PATH_KEYS:  # a file's were refused before they were made absolute (_relative_to)
+        node: Any = cfg
+        for part in dotted.split("."):
+            node = getattr(node, part)
+        check_unexpanded(dotted, node)
     _check_relations(cfg)
     return cfg
 
@@ -397,18 +407,53 @@ def read_yaml(path: str | Path, what: str = "configuration") -> Any:
 PATH_KEYS = ("zenoh.config_file", "state_file")
 
 
+def check_unexpanded(dotted: str, value: Any) -> None:
+    """A path key's value is a path as written: no shell reads the file, so `~` and `$VARIABLE` are not
+    expanded. `~/ipecd/pose.json` was taken as `<the file's directory>/~/ipecd/pose.json`, and
+    `$STATE_DIRECTORY/pose.json` as a directory named `$STATE_DIRECTORY`; both are refused, saying what
+    to write (null for the state file under systemd, which is $STATE_DIRECTORY/pose.json)."""
+    if not isinstance(value, str) or not (value.startswith("~") or "$" in value):
+        return
+    what = "~" if value.startswith("~") else "$VARIABLE"
+    if dotted == "state_file" and re.search(r"\$\{?STATE_DIRECTORY\b", value):
+        instead = "write null, which under systemd is $STATE_DIRECTORY/pose.json, or the absolute path"
+    else:
+        example = os.path.expandvars(os.path.expanduser(value))
+        instead = "write the absolute path" + (f" (here: {example})" if example != value and "$" not in example
+                                               and "~" not in example[:1] else "")
+        instead += ", or one relative to the configuration file's directory"
+    raise ConfigError(f"{dotted}: {value!r}: paths are not expanded ({what} is taken as written): {instead}")
+
+
 def _relative_to(base: Path, data: Any) -> Any:
     """The file's relative paths made absolute from its directory: the daemon runs in `/` under
-    systemd, so against the working directory check-config's verdict depended on where it ran."""
+    systemd, so against the working directory check-config's verdict depended on where it ran.
+    `~` and `$VARIABLE` are refused first (check_unexpanded): the file's directory is no home."""
     for dotted in PATH_KEYS:
         *parents, last = dotted.split(".")
         node = data
         for p in parents:
             node = node.get(p) if isinstance(node, Mapping) else None
         value = node.get(last) if isinstance(node, dict) else None
+        check_unexpanded(dotted, value)
         if isinstance(value, str) and value and not Path(value).is_absolute():
             node[last] = str(base / value)
     return data
+
+
+def warnings(cfg: Config) -> list[str]:
+    """What is valid but likely not meant, for check-config to print and the daemon to log at start: a
+    state_file whose directory does not exist (the daemon makes it at its first save, where it may: a
+    typo goes unnoticed, and `resume: true` finds no pose there)."""
+    found = []
+    if cfg.state_file:
+        directory = Path(cfg.state_file).parent
+        if not directory.is_dir():
+            what = "is not a directory" if directory.exists() else "does not exist"
+            found.append(f"state_file: {cfg.state_file}: the directory {directory} {what}: the daemon "
+                         f"tries to make it at its first save, and resume finds no saved pose there; "
+                         f"check the path, or make the directory")
+    return found
 
 
 def blame(message: str, path: str | Path | None, overrides: Mapping[str, Any],
@@ -434,8 +479,10 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
     """Load a configuration file (None: the built-in defaults), then apply `overrides`; `daemon`:
     also check what only the daemon needs (`check_for_daemon`). `flags` names the command-line option
     each override came from (dotted key -> `--iface`), for the error that refuses one."""
-    data: Any = {} if path is None else _relative_to(Path(path).absolute().parent, read_yaml(path))
+    data: Any = {} if path is None else read_yaml(path)
     try:
+        if path is not None:
+            data = _relative_to(Path(path).absolute().parent, data)
         cfg = from_mapping(data, overrides)
         if daemon:
             check_for_daemon(cfg)

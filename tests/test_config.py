@@ -467,3 +467,55 @@ def test_the_kernel_timer_is_the_daemons_business_only(tmp_path):
     f.write_text("can: {interface: udp_multicast, channel: 239.74.163.2}\nsync: {timer: kernel}\n")
     res = _ipecd("check-config", str(f))
     assert res.returncode == 2 and "sync.timer: 'kernel' needs can.interface 'socketcan'" in res.stderr
+
+
+@pytest.mark.parametrize(("text", "said"), [
+    ("state_file: ~/ipecd/pose.json", "state_file: '~/ipecd/pose.json': paths are not expanded (~ is taken as "
+     "written): write the absolute path (here: {home}/ipecd/pose.json), or one relative to the configuration "
+     "file's directory"),
+    ("state_file: $STATE_DIRECTORY/pose.json", "state_file: '$STATE_DIRECTORY/pose.json': paths are not expanded "
+     "($VARIABLE is taken as written): write null, which under systemd is $STATE_DIRECTORY/pose.json, or the "
+     "absolute path"),
+    ("zenoh: {config_file: '${IPECD_NOT_SET}/zenoh.json5'}", "zenoh.config_file: '${IPECD_NOT_SET}/zenoh.json5': "
+     "paths are not expanded ($VARIABLE is taken as written): write the absolute path, or one relative to the "
+     "configuration file's directory"),
+])
+def test_a_path_with_a_tilde_or_a_variable_is_refused_saying_paths_are_not_expanded(tmp_path, text, said):
+    """`state_file: ~/ipecd/pose.json` passed check-config as <the file's directory>/~/ipecd/pose.json,
+    and `$STATE_DIRECTORY/pose.json` as a directory named `$STATE_DIRECTORY`: no shell reads the file."""
+    f = tmp_path / "paths.yaml"
+    f.write_text(text + "\n")
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 2
+    assert res.stderr == f"ipecd: {f}: {said.replace('{home}', str(Path.home()))}\n"
+    with pytest.raises(ConfigError, match="paths are not expanded"):  # built from a mapping too
+        config.from_mapping({"state_file": "~/pose.json"})
+    keeps = tmp_path / "keeps.yaml"
+    keeps.write_text("state_file: state~1/pose.json\n")  # a ~ that does not start the path is a name as any
+    assert config.load(keeps).state_file == str(tmp_path / "state~1" / "pose.json")
+
+
+def test_check_config_and_the_daemon_warn_of_a_state_file_whose_directory_does_not_exist(tmp_path):
+    """It passed in silence, and the daemon said only 'no saved pose ... yet' (resume) or made the
+    directory at its first save: a typo in the path went unseen. A warning now, the exit status still 0
+    (the daemon runs with it: it makes the directory where it may)."""
+    f = tmp_path / "state.yaml"
+    f.write_text("state_file: nodir/pose.json\nresume: true\ncan: {interface: virtual, channel: warnstate}\n"
+                 "zenoh: {multicast_scouting: false, listen: ['tcp/127.0.0.1:0']}\n")
+    warning = (f"ipecd: warning: state_file: {tmp_path}/nodir/pose.json: the directory {tmp_path}/nodir does not "
+               f"exist: the daemon tries to make it at its first save, and resume finds no saved pose there; "
+               f"check the path, or make the directory\n")
+    res = _ipecd("check-config", str(f))
+    assert (res.returncode, res.stderr) == (0, warning)
+    assert yaml.safe_load(res.stdout)["state_file"] == str(tmp_path / "nodir" / "pose.json")
+    daemon = subprocess.Popen([sys.executable, "-m", "ipecd", "--config", str(f)], stderr=subprocess.PIPE, text=True)
+    try:
+        assert daemon.stderr is not None
+        first = daemon.stderr.readline()
+    finally:
+        daemon.terminate()
+        daemon.communicate(timeout=30)
+    assert first.endswith(" ipecd WARNING ipecd.cli.daemon: " + warning.removeprefix("ipecd: warning: "))
+    (tmp_path / "nodir").mkdir()
+    res = _ipecd("check-config", str(f))
+    assert (res.returncode, res.stderr) == (0, "")

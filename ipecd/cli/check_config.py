@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 import yaml
 
@@ -17,7 +18,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "effective configuration (every key, defaults filled in, the top-level flags such as --iface applied: "
         "`ipecd --iface can0 check-config FILE` shows what `ipecd --iface can0 --config FILE` would run), "
         "then, if publish.rate_hz is set, the rate it comes to as a comment, and exits 0; or names the "
-        "offending key and exits 2.")
+        "offending key and exits 2. What is valid but likely a mistake (a state_file whose directory does "
+        "not exist) is a line 'ipecd: warning: ...' on stderr, and the exit status stays 0, as the daemon "
+        "runs with it (it logs the same warning at its start).")
     parser.add_argument("file", metavar="FILE", help="configuration file (YAML)")
     parser.add_argument("--keys", action="store_true", help="also list every key with its unit and meaning")
     return parser
@@ -25,6 +28,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args, daemon=True, path=args.file)
+    for warning in config.warnings(cfg):
+        print(f"ipecd: warning: {warning}", file=sys.stderr)
     print(yaml.safe_dump(config.to_mapping(cfg), sort_keys=False), end="")
     if cfg.publish.rate_hz is not None:  # rounded to a whole divisor of the SYNC rate: say what it comes to
         every = config.decimation(cfg)
