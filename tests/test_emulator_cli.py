@@ -206,6 +206,14 @@ def test_a_speed_that_is_no_finite_number_at_least_0_is_refused(speed: str) -> N
     assert f"--speed: {float(speed)} is not a finite number >= 0" in done.stderr and "Traceback" not in done.stderr
 
 
+def test_a_speed_without_sync_is_refused_not_ignored() -> None:
+    # without --sync the emulator follows another master's SYNC: --speed 10 was ignored, in silence
+    done = emulate("--interface", "virtual", "--speed", "10", "--scenario", "paper-square", "--no-zenoh", timeout=30)
+    assert done.returncode == 2
+    assert done.stderr == ("ipecd: --speed 10: only with --sync; without it the emulator answers another master's "
+                           "SYNCs (the daemon's), which set the pace: give --sync too, or leave --speed out\n")
+
+
 def test_a_follower_whose_scenario_rate_is_not_the_sync_rate_is_refused(tmp_path: Path) -> None:
     # following the daemon's SYNC at sync.rate_hz (100) while stepping the world by 1/20 s would drive
     # the robot five times too fast; as SYNC master the emulator's own rate is the SYNC's

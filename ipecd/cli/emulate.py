@@ -45,9 +45,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="also be the SYNC master (for runs without the daemon, or a daemon with "
                         "sync.produce: false)")
     parser.add_argument("--speed", type=float, metavar="X",
-                        help="with --sync: X times real time, a finite X (nan and inf are refused); 0 = as "
-                        "fast as the bus takes it, with synthetic log timestamps (default 1, or 0 with "
-                        "--interface virtual and --record)")
+                        help="with --sync (refused without it: the SYNC master sets the pace): X times real "
+                        "time, a finite X (nan and inf are refused); 0 = as fast as the bus takes it, with "
+                        "synthetic log timestamps (default 1, or 0 with --interface virtual and --record)")
     parser.add_argument("--record", metavar="FILE",
                         help="write the bus traffic with python-can's Logger (.log = candump -L; .asc, "
                         ".blf, .csv, ... by suffix)")
@@ -62,7 +62,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def _speed(args: argparse.Namespace, interface: str) -> float:
     """--speed, else its default. nan is refused (the run sent nothing), and so is inf: it is no time
-    scale, and "as fast as possible" is 0."""
+    scale, and "as fast as possible" is 0. Without --sync it was ignored in silence: the emulator answers
+    the SYNC master's SYNCs and keeps no time of its own, so it is refused."""
+    if args.speed is not None and not args.sync:
+        raise ConfigError(f"--speed {args.speed:g}: only with --sync; without it the emulator answers another "
+                          "master's SYNCs (the daemon's), which set the pace: give --sync too, or leave --speed out")
     if args.speed is not None:
         if not (math.isfinite(args.speed) and args.speed >= 0):
             raise ConfigError(f"--speed: {args.speed} is not a finite number >= 0")
