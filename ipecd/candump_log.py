@@ -42,6 +42,27 @@ class CandumpFormatError(IpecdError):
     """A line of a candump log that is not a frame."""
 
 
+class _NotAFrame(ValueError):
+    """What this reader says of a line it checked and refused (its other ValueErrors and IndexErrors are
+    Python's, of int(), float(), a2b_hex or a line too short: `_why` says those in the format's words)."""
+
+
+_FORM = "expected '(seconds) interface id#data [T|R]'"
+
+
+def _why(exc: Exception, parts: list[bytes]) -> str:
+    """Why a line is not a frame, without Python's words for it ('list index out of range')."""
+    if isinstance(exc, _NotAFrame):
+        return str(exc)
+    if len(parts) < 3 or b"#" not in parts[2]:
+        return _FORM
+    try:
+        float(parts[0][1:-1])
+    except ValueError:
+        return "the time stamp is not a number of seconds"
+    return "the identifier or the data is not hex digits as candump writes them"
+
+
 def frames(path: str | Path) -> Iterator[Frame]:
     """Every frame of the log file, in order. The file is opened now, not at the first frame: a log
     that cannot be read (missing, no permission) raises OSError before anything else is done."""
@@ -53,6 +74,7 @@ def read(lines: BinaryIO, name: str) -> Iterator[Frame]:
     CandumpFormatError names the first line that is not a frame. Bytes: the ASCII never needs
     decoding, and `a2b_hex` takes bytes."""
     number, line = 0, b""
+    parts: list[bytes] = []
     with lines:
         try:
             for number, line in enumerate(lines, 1):  # noqa: B007 (the number is for the error below)
@@ -62,20 +84,21 @@ def read(lines: BinaryIO, name: str) -> Iterator[Frame]:
                 stamp, ident, payload = parts[0], *parts[2].split(b"#", 1)
                 if stamp[0] != _OPEN or stamp[-1] != _CLOSE or len(parts) > 4 or \
                         (len(parts) == 4 and parts[3] not in _DIRECTIONS):
-                    raise ValueError("expected '(seconds) interface id#data [T|R]'")
+                    raise _NotAFrame(_FORM)
                 seconds = float(stamp[1:-1])
                 if seconds - seconds != 0.0:  # inf or nan: candump writes digits only
-                    raise ValueError("the time stamp is not a finite number")
+                    raise _NotAFrame("the time stamp is not a finite number")
                 if len(ident) == 3 and len(payload) <= 16 and payload[:1] not in _SPECIAL:  # classic, 11-bit, data
                     can_id = int(ident, 16)
                     if can_id > CAN_SFF_MASK or ident.strip(_HEX_DIGITS):  # int() also takes a sign, 0x and _
-                        raise ValueError("not an 11-bit identifier of 3 hex digits")
+                        raise _NotAFrame("not an 11-bit identifier of 3 hex digits")
                     yield _new(Frame, (seconds, can_id, _unhex(payload), False, False, False, False))
                 else:
                     yield _other(seconds, ident, payload)
         except (ValueError, IndexError) as exc:  # binascii.Error is a ValueError
             text = line.decode("ascii", "replace").strip()[:80]
-            raise CandumpFormatError(f"{name}:{number}: not a candump -L frame: {text!r} ({exc})") from None
+            raise CandumpFormatError(f"{name}:{number}: not a candump -L frame: {text!r} ({_why(exc, parts)})") \
+                from None
 
 
 _OPEN, _CLOSE = ord("("), ord(")")
@@ -93,7 +116,7 @@ def _raw_dlc(payload: bytes, before: int = 1) -> bytes:
     characters: the 16 digits of 8 bytes of data, or a remote frame's DLC 8."""
     if len(payload) == before + 2 and payload[before] == _UNDERSCORE and payload[-1] in _RAW_DLC:
         if before == 1 and payload[:1] != b"8":
-            raise ValueError("a raw DLC follows only DLC 8")
+            raise _NotAFrame("a raw DLC follows only DLC 8")
         return payload[:before]
     return payload
 
@@ -106,25 +129,25 @@ def _other(stamp: float, ident: bytes, payload: bytes) -> Frame:
     hex digits of identifier, at most 8 bytes classic and 64 FD, a remote frame's DLC 0..8; an
     8-byte classic frame may end in `_` and its raw DLC 9..F (can-utils' CC_DLC_DELIM, `cc-len8-dlc`)."""
     if len(ident) not in (3, 8) or ident.strip(_HEX_DIGITS):  # int() also takes a sign, 0x and _
-        raise ValueError("the identifier is not 3 or 8 hex digits")
+        raise _NotAFrame("the identifier is not 3 or 8 hex digits")
     can_id = int(ident, 16)
     extended = len(ident) == 8
     if not extended and can_id > CAN_SFF_MASK:
-        raise ValueError("not an 11-bit identifier")
+        raise _NotAFrame("not an 11-bit identifier")
     if payload[:1] == b"#":  # CAN FD: a flags digit, then the data
         int(payload[1:2], 16)
         data = _unhex(payload[2:])
         if len(data) > 64:  # python-can's writer writes any length up to that, as the live path takes it
-            raise ValueError(f"{len(data)} bytes in a CAN FD frame")
+            raise _NotAFrame(f"{len(data)} bytes in a CAN FD frame")
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, extended, False, False, True))
     if payload[:1] in (b"R", b"r"):
         dlc = _raw_dlc(payload[1:])
         if dlc and not (len(dlc) == 1 and dlc in b"012345678"):
-            raise ValueError("a remote frame's DLC is one digit 0..8")
+            raise _NotAFrame("a remote frame's DLC is one digit 0..8")
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, b"", extended, True, False, False))
     data = _unhex(_raw_dlc(payload, 16))
     if len(data) > 8:
-        raise ValueError(f"{len(data)} bytes in a classic frame")
+        raise _NotAFrame(f"{len(data)} bytes in a classic frame")
     if extended and can_id & CAN_ERR_FLAG:
         return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, False, False, True, False))
     return _new(Frame, (stamp, can_id & CAN_EFF_MASK, data, extended, False, False, False))

@@ -82,6 +82,7 @@ def test_an_error_frame_keeps_its_class_and_data_as_socketcan_delivers_it(tmp_pa
 ])
 @pytest.mark.parametrize("bad", [
     "1.000000 can0 181#00", "(1.0) can0 18100", "(x) can0 181#00", "(1.0) can0 181#0G", "(1.0) can0 XYZ#00",
+    "hello world", "(1.0) can0 182##G0", "(1.0) can0 181#001",
     "(1.0) can0 181#00 T extra", "(1.0)", "(1.0) can0 182##", "(1.0) can0 181#00 X", "(1.0) can0 183#R4x",
     "(inf) can0 181#00", "(-inf) can0 181#00", "(nan) can0 181#00", "(Infinity) can0 181#00", "(1e999) can0 181#00",
     # identifiers, lengths and DLCs candump never writes (python-can takes them all)
@@ -95,8 +96,11 @@ def test_a_line_that_is_no_frame_is_named_with_its_number(tmp_path: Path, line: 
     log.write_text(f"{line}\n{bad}\n{line}\n")
     frames = candump_log.frames(log)
     assert next(frames).arbitration_id == 0x181
-    with pytest.raises(candump_log.CandumpFormatError, match=r"bad\.log:2: not a candump -L frame"):
+    with pytest.raises(candump_log.CandumpFormatError, match=r"bad\.log:2: not a candump -L frame") as err:
         next(frames)
+    # said in the format's words, not Python's: 'hello world' was '(list index out of range)'
+    python_said = ("index out of range", "unpack", "invalid literal", "could not convert", "Odd-length", "Non-hex")
+    assert not any(words in str(err.value) for words in python_said), str(err.value)
 
 
 def test_what_python_can_s_writer_writes_reads_back(tmp_path: Path) -> None:

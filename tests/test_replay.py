@@ -281,3 +281,23 @@ def test_replay_uses_the_log_sync_even_when_the_config_produces_sync(tmp_path):
     cfg_path.write_text("sync: {produce: true}\n")
     result = ipecd("replay", str(path), "--config", str(cfg_path))
     assert result.returncode == 0 and len(result.stdout.splitlines()) == 50
+
+
+def test_a_line_that_is_no_frame_is_said_in_the_formats_words_with_the_poses_written(tmp_path):
+    """`hello world` was 'log record after frame 0: bad.log:1: not a candump -L frame: 'hello world'
+    (list index out of range) (the poses up to it were written)': Python's words for a short line, and
+    poses claimed where none was written. The poses that were are counted now."""
+    bad = tmp_path / "bad.log"
+    bad.write_text("hello world\n")
+    result = ipecd("replay", str(bad))
+    assert (result.returncode, result.stdout) == (2, "")
+    assert result.stderr == (f"ipecd: the log's first record: {bad}:1: not a candump -L frame: 'hello world' "
+                             "(expected '(seconds) interface id#data [T|R]') (no pose was written)\n")
+    cut = tmp_path / "cut.log"
+    straight_log(tmp_path / "straight.log", 3)
+    cut.write_text((tmp_path / "straight.log").read_text() + "(9.0) can0 181#0G\n")
+    result = ipecd("replay", str(cut), "--estimator", "dead-reckoning")
+    assert result.returncode == 2 and len(result.stdout.splitlines()) == 3
+    assert result.stderr == (f"ipecd: the log record after frame 12: {cut}:13: not a candump -L frame: "
+                             "'(9.0) can0 181#0G' (the identifier or the data is not hex digits as candump writes "
+                             "them) (the 3 poses before it were written)\n")

@@ -166,9 +166,12 @@ def replay(reader: Any, pipeline: Any, out: IO[str], progress: _Progress | None 
     except BrokenPipeError:
         raise
     except (OSError, candump_log.CandumpFormatError, LogReadError) as exc:  # the reader's (writes raise the above)
-        write(pipeline.flush())
-        said = str(exc) if isinstance(exc, IpecdError) else repr(exc)
-        raise LogReadError(f"log record after frame {frames}: {said} (the poses up to it were written)") from exc
+        poses += write(pipeline.flush())
+        said = str(exc) if isinstance(exc, IpecdError) else exc.strerror or repr(exc)
+        where = "the log's first record" if frames == 0 else f"the log record after frame {frames}"
+        written = "no pose was written" if poses == 0 else \
+            f"the {poses} poses before it were written" if poses > 1 else "the 1 pose before it was written"
+        raise LogReadError(f"{where}: {said} ({written})") from exc
     poses += write(pipeline.flush())
     return frames, poses
 
