@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
 import sys
 
@@ -73,3 +74,22 @@ def test_the_demo_starts_both_estimators_at_the_scenarios_start_pose(tmp_path):
     assert result.returncode == 0, result.stderr
     errors = _final_errors(result.stdout)
     assert errors["ipec"] < 5.0 and errors["dead-reckoning"] < 5.0
+
+
+def test_ctrl_c_keeps_the_summary_and_exits_130(tmp_path):
+    """Ctrl-C printed the accuracy summary and exited 0, where every other command exits 130 on SIGINT:
+    a script could not tell a demo cut short from one that ran its scenario to the end."""
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(SCENARIO)
+    proc = subprocess.Popen([sys.executable, "-m", "ipecd", "demo", "--scenario", str(scenario), "--speed", "0.5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        lines = [proc.stdout.readline(), proc.stdout.readline()]
+        assert lines[1].startswith("t "), lines  # a pose beside its truth: the drive is under way
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "accuracy after" in out and "final position error" in out and "Traceback" not in err

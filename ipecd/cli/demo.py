@@ -30,7 +30,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "demo", help="virtual trailer + daemon + echo in one process: start here",
         description="Run the virtual trailer, the daemon and a pose subscriber together in this process "
         "(python-can virtual bus, in-process Zenoh), print the estimated poses beside the ground truth, "
-        "and end with the accuracy of IPEC against dead reckoning on the same frames.")
+        "and end with the accuracy of IPEC against dead reckoning on the same frames. Ctrl-C ends the drive "
+        "early: the accuracy of what was driven, then exit status 130, as every ipecd command on SIGINT.")
     common.add_config_option(parser)
     parser.add_argument("--scenario", default="paper-square", metavar="NAME|FILE.yaml",
                         help="a shipped scenario (config/scenarios) or a scenario file (default: paper-square)")
@@ -177,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         emulator_thread = threading.Thread(target=emulator.run, args=(stop,), name="ipecd-emulator")
         every = max(1, round(1.0 / (period_s * LINES_PER_WORLD_S)))
         last: dict[str, Any] | None = None
+        interrupted = False  # Ctrl-C: the summary of what was driven, then 130 as every other command
         print(f"ipecd demo: scenario {args.scenario!r} at {args.speed:g}x, estimator {cfg.estimator.method}, "
               f"poses on Zenoh {cfg.key_prefix}/pose (in-process)")
         daemon_thread.start()
@@ -196,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
                 if p["seq"] % every == 0 and p["seq"] in truths:
                     print(_line(p, truths[p["seq"]], period_s), flush=True)
         except KeyboardInterrupt:
+            interrupted = True
             stop.set()
         finally:
             stop.set()
@@ -205,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
             daemon_thread.join(5)
     if last is None or last["seq"] not in truths:
         print("ipecd demo: no pose arrived", file=sys.stderr)
-        return 1
+        return 130 if interrupted else 1
     truth = truths[last["seq"]]
     dr = Pipeline.from_config(cfg, make_estimator(cfg, method="dead-reckoning", start=start))
     dr_last = None
@@ -231,4 +234,4 @@ def run(args: argparse.Namespace) -> int:
               f"heading error {math.degrees(dr_err[1]):6.2f}°")
         if ipec_err[0] > 0 and cfg.estimator.method != "dead-reckoning":
             print(f"  {cfg.estimator.method} is {dr_err[0] / ipec_err[0]:.1f}x more accurate in position")
-    return 0
+    return 130 if interrupted else 0
