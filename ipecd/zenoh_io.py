@@ -267,7 +267,9 @@ def _reply_json(query: zenoh.Query, key: str, payload: str) -> None:
 
 
 def parse_pose_request(payload: str | bytes | None) -> dict[str, float]:
-    """The `set_pose` request body: a JSON object with finite numbers x, y (m) and theta (rad)."""
+    """The `set_pose` request body: a JSON object with finite numbers x, y (m) and theta (rad), and no
+    other key: one was ignored in silence, so `{"x": 0, "y": 0, "theta_deg": 90, "theta": 0}` set a
+    heading of 0, and a typo (`"thta"`) went unseen."""
     if not payload:
         raise ValueError('set_pose needs a JSON payload {"x": m, "y": m, "theta": rad}')
     try:
@@ -278,6 +280,17 @@ def parse_pose_request(payload: str | bytes | None) -> dict[str, float]:
         raise ValueError("set_pose payload is nested too deeply to be a pose") from None
     if not isinstance(request, dict):
         raise ValueError(f"set_pose payload must be a JSON object, got {type(request).__name__}")
+    unknown = [k for k in request if k not in ("x", "y", "theta")]
+    if unknown:
+        said = ", ".join(repr(k) for k in unknown)
+        hint = ""
+        degrees = request.get("theta_deg")
+        if "theta_deg" in unknown:
+            hint = "; give the heading as theta, in radians"
+            if isinstance(degrees, (int, float)) and not isinstance(degrees, bool) and math.isfinite(degrees):
+                hint += f" (theta_deg {degrees:g} is theta {math.radians(degrees):.6g})"
+        raise ValueError(f"set_pose payload has the unknown key{'s' if len(unknown) > 1 else ''} {said}: it "
+                         f"takes x, y (m) and theta (rad), and nothing else{hint}")
     missing = [k for k in ("x", "y", "theta") if k not in request]
     if missing:
         raise ValueError(f"set_pose payload lacks {', '.join(missing)}")
@@ -428,7 +441,7 @@ class DaemonLink:
         self._serve("state", take)
 
     def serve_set_pose(self, submit: Callable[[dict[str, float]], Callable[[], str]]) -> None:
-        """`<p>/set_pose` takes {"x", "y", "theta"} (m, m, rad). `submit(request)` is called in the order
+        """`<p>/set_pose` takes {"x", "y", "theta"} (m, m, rad), no other key. `submit(request)` is called in the order
         the requests came and must not block; it returns the wait for the answer (the new pose message,
         or a ValueError the querier receives as an error reply), which runs in a thread of its own."""
 

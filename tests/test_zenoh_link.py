@@ -83,6 +83,12 @@ def test_set_pose_good_request(pair):
     ("x=1", "set_pose payload is not JSON: Expecting value: line 1 column 1 (char 0)"),
     ("[1, 2, 3]", "set_pose payload must be a JSON object, got list"),
     ('{"x": 1}', "set_pose payload lacks y, theta"),
+    # an unknown key was ignored: theta_deg 90 beside theta 0 set a heading of 0, in silence
+    ('{"x": 0, "y": 0, "theta_deg": 90, "theta": 0}', "set_pose payload has the unknown key 'theta_deg': it takes "
+     "x, y (m) and theta (rad), and nothing else; give the heading as theta, in radians (theta_deg 90 is theta "
+     "1.5708)"),
+    ('{"x": 0, "y": 0, "thta": 1, "z": 0}', "set_pose payload has the unknown keys 'thta', 'z': it takes x, y (m) "
+     "and theta (rad), and nothing else"),
     ('{"x": 1, "y": "2", "theta": 0}', "set_pose y: '2' is not a finite number"),
     ('{"x": NaN, "y": 2, "theta": 0}', "set_pose x: nan is not a finite number"),
     ('{"x": 1, "y": 2, "theta": true}', "set_pose theta: True is not a finite number"),
