@@ -190,9 +190,9 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
         (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
         return _coerce(path, value, inner)
     if origin is list:
-        if not isinstance(value, list):
-            raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}")
         (inner,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}{_list_hint(value, inner)}")
         return [_coerce(f"{path}[{i}]", v, inner) for i, v in enumerate(value)]
     if dataclasses.is_dataclass(tp):
         return build(tp, value, path)
@@ -200,8 +200,27 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
         return float(value)
     if tp in (int, float) and isinstance(value, bool) or not isinstance(value, tp):
         hint = _number_hint(value, tp) if tp in (int, float) and isinstance(value, str) else ""
+        if tp is int and isinstance(value, float) and math.isfinite(value):
+            hint = f" (write {int(value)}, without the '.')" if value.is_integer() else \
+                " (it takes a whole number, without a fraction)"
         raise ConfigError(f"{path}: {value!r} is not {_expected(tp)}{hint}")
     return value
+
+
+def _list_hint(value: Any, inner: Any) -> str:
+    """How to write a list given as one item (`listen: tcp/0.0.0.0:7447`, or with commas) or as null,
+    in YAML's flow style: plain where that reads back as the items, else as PyYAML writes it."""
+    if value is None:
+        return " (write [] for none)"
+    if not isinstance(value, inner) or isinstance(value, bool) and inner is not bool:
+        return ""
+    items = [v.strip() for v in value.split(",") if v.strip()] if isinstance(value, str) else [value]
+    plain = f"[{', '.join(map(str, items))}]"  # as the README writes them: PyYAML's writer quotes 'tcp/a:1'
+    try:
+        reads_back = yaml.safe_load(plain) == items
+    except yaml.YAMLError:
+        reads_back = False
+    return f" (write it as a list: {plain if reads_back else yaml.safe_dump(items, default_flow_style=True).strip()})"
 
 
 def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:

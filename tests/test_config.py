@@ -60,7 +60,15 @@ def test_integers_accepted_for_numbers_and_empty_file(tmp_path):
     ("robot: {wheelbase: 0.3}", "robot.wheelbase: unknown key"),
     ("sync: {produce: yes please}", "sync.produce: 'yes please' is not a boolean"),
     ("sync: {rate_hz: fast}", "sync.rate_hz: 'fast' is not a number"),
-    ("robot: {ticks_per_rev: 8000.5}", "robot.ticks_per_rev: 8000.5 is not an integer"),
+    ("robot: {ticks_per_rev: 8000.5}", "robot.ticks_per_rev: 8000.5 is not an integer (it takes a whole number, "
+                                       "without a fraction)"),
+    # integers and lists had no word of how to write them, unlike numbers written as text
+    ("robot: {ticks_per_rev: 8000.0}", "robot.ticks_per_rev: 8000.0 is not an integer (write 8000, without the '.')"),
+    ("zenoh: {listen: 'tcp/0.0.0.0:7447'}", "zenoh.listen: 'tcp/0.0.0.0:7447' is not a list of strings (write it "
+                                            "as a list: [tcp/0.0.0.0:7447])"),
+    ("zenoh: {connect: 'tcp/192.0.2.1:7447, tcp/192.0.2.2:7447'}", "(write it as a list: [tcp/192.0.2.1:7447, "
+                                                                   "tcp/192.0.2.2:7447])"),
+    ("zenoh: {connect: null}", "zenoh.connect: None is not a list of strings (write [] for none)"),
     ("robot: {ticks_per_rev: true}", "robot.ticks_per_rev: True is not an integer"),
     ("joint: {direction: 2}", "joint.direction: 2 is not one of 1, -1"),
     ("joint: {bits: 10, zero: 1024}", "joint.zero: 1024 is not < 2^joint.bits = 1024"),
