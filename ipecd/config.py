@@ -283,22 +283,25 @@ def _check_channel(can: Can) -> None:
     ("Name or service not known"); an empty socketcan channel would bind to every CAN interface at once.
     Other interfaces' channels are the vendors' formats, left to python-can."""
     ch = can.channel
+    default = " (the default)" if ch == Can().channel else ""
     if not ch.strip():
-        raise ConfigError(f"can.channel: {ch!r} is empty: name the bus (for socketcan an empty name listens "
-                          f"to every CAN interface at once)")
+        raise ConfigError(f"can.channel: {ch!r} is empty: name the bus with --iface CH or the key can.channel "
+                          f"(for socketcan an empty name listens to every CAN interface at once)")
     if can.interface == "socketcan" and (len(ch.encode()) > 15 or ch in (".", "..")
                                          or any(c in "/:" or c.isspace() for c in ch)):
         # the kernel's dev_valid_name(): under IFNAMSIZ (16) bytes, no '/', ':' or space, not . or ..
         raise ConfigError(f"can.channel: {ch!r} is not a Linux network interface name, which can.interface "
-                          f"'socketcan' needs (1 to 15 bytes, no '/', ':' or whitespace, not '.' or '..')")
+                          f"'socketcan' needs (1 to 15 bytes, no '/', ':' or whitespace, not '.' or '..'): give "
+                          f"one with --iface CH (e.g. --iface can0) or the key can.channel")
     if can.interface == "udp_multicast":
         try:
             multicast = ipaddress.ip_address(ch).is_multicast
         except ValueError:
             multicast = False
         if not multicast:
-            raise ConfigError(f"can.channel: {ch!r} is not an IP multicast address, which can.interface "
-                              f"'udp_multicast' needs (224.0.0.0/4 or ff00::/8, e.g. 239.74.163.2)")
+            raise ConfigError(f"can.channel: {ch!r}{default} is not an IP multicast address, which can.interface "
+                              f"'udp_multicast' needs (224.0.0.0/4 or ff00::/8): give one with --iface ADDRESS "
+                              f"(e.g. --iface 239.74.163.2) or the key can.channel")
 
 
 def least_stale_after_s(sync: Sync) -> float:

@@ -102,7 +102,7 @@ def test_errors_name_the_key_the_value_and_the_expectation(tmp_path, text, messa
     ({"channel": "can 0"}, "can.channel: 'can 0' is not a Linux network interface name"),
     ({"channel": ".."}, "can.channel: '..' is not a Linux network interface name"),
     ({"channel": "a-sixteen-bytes!"}, "can.channel: 'a-sixteen-bytes!' is not a Linux network interface name"),
-    ({"interface": "udp_multicast"}, "can.channel: 'vcan0' is not an IP multicast address"),
+    ({"interface": "udp_multicast"}, "can.channel: 'vcan0' (the default) is not an IP multicast address"),
     ({"interface": "udp_multicast", "channel": "192.0.2.1"}, "can.channel: '192.0.2.1' is not an IP multicast"),
     ({"interface": "virtual", "channel": ""}, "can.channel: '' is empty"),
 ])
@@ -227,7 +227,17 @@ def test_a_refused_flag_is_blamed_on_the_flag_not_on_the_file(tmp_path):
     # the file's value refused because of a flag: both are named
     res = _ipecd("--interface", "udp_multicast", "check-config", str(SHIPPED))
     assert res.returncode == 2 and res.stderr.startswith(
-        f"ipecd: {SHIPPED} (with --interface 'udp_multicast'): can.channel: 'vcan0' is not an IP multicast"), res.stderr
+        f"ipecd: {SHIPPED} (with --interface 'udp_multicast'): can.channel: 'vcan0' (the default) is not an IP "
+        f"multicast"), res.stderr
+    # and the way to give the channel: `ipecd --interface udp_multicast` alone did not mention --iface
+    res = _ipecd("--interface", "udp_multicast")
+    assert (res.returncode, res.stderr) == (2, "ipecd: with --interface 'udp_multicast': can.channel: 'vcan0' (the "
+                                               "default) is not an IP multicast address, which can.interface "
+                                               "'udp_multicast' needs (224.0.0.0/4 or ff00::/8): give one with "
+                                               "--iface ADDRESS (e.g. --iface 239.74.163.2) or the key can.channel\n")
+    res = _ipecd("--iface", "a/b", "check-config", str(SHIPPED))
+    assert res.returncode == 2 and res.stderr.endswith(": give one with --iface CH (e.g. --iface can0) or the key "
+                                                       "can.channel\n"), res.stderr
     f = tmp_path / "c.yaml"
     f.write_text("robot: {wheelbase_m: -1}\n")  # the file's own mistake stays the file's
     with pytest.raises(ConfigError, match=rf"^{re.escape(str(f))}: robot.wheelbase_m: -1.0 is not > 0$"):
