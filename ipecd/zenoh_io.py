@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import logging
 import math
 import re
 import threading
@@ -37,6 +38,10 @@ import zenoh
 
 from ipecd import config
 from ipecd.errors import ConfigError, IpecdError
+
+log = logging.getLogger(__name__)
+# how long the daemon's question "is another daemon of this name alive?" waits for answers, s
+OTHER_DAEMON_TIMEOUT_S = 2.0
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_WAITING_QUERIES = 8  # set_pose requests waiting for the daemon's loop at once, a thread each
@@ -454,8 +459,21 @@ class DaemonLink:
     def announce(self) -> None:
         """Declare the liveliness token `<p>/alive`, once the queryables are served: a client that sees
         it may ask `state` and `set_pose` at once (a session's declarations reach a peer in their order).
-        Declared with the link, it came before them, and such a client's first query went unanswered."""
+        Declared with the link, it came before them, and such a client's first query went unanswered.
+        First it asks, without waiting, whether another daemon holds the token: two daemons of one name
+        (two robots both `robot1`) interleave their poses on one key, and neither would say so."""
         key = f"{self.prefix}/alive"
+
+        def other_daemon(reply: Any) -> None:
+            if reply.ok is not None:
+                log.warning("another ipecd daemon is alive under %s on this Zenoh network: two daemons of one "
+                            "name publish their poses on one key, interleaved (give each its own `name`), unless "
+                            "it is this daemon's last run, ended without closing its session moments ago", key)
+
+        try:  # asked before this session holds the token, so only another session's answers it
+            self._session.liveliness().get(key, handler=other_daemon, timeout=OTHER_DAEMON_TIMEOUT_S)
+        except zenoh.ZError as exc:
+            log.debug("liveliness get %s: %s", key, _said(exc))
         self._token = _declare(key, lambda: self._session.liveliness().declare_token(key))
 
     def close(self) -> None:

@@ -261,6 +261,29 @@ def test_liveliness_token_seen_and_gone_after_close():
         wait_for(lambda: changes == [True, False], 10, "the token to go")
 
 
+def test_a_second_daemon_of_the_same_name_is_said_in_the_log(caplog):
+    """Two daemons named alike (two robots both robot1) interleave their poses on one key; neither said
+    so (review S). The second to announce asks who holds the token first; the first is told nothing."""
+    caplog.set_level("WARNING", logger="ipecd.zenoh_io")
+    endpoint = free_endpoint()
+    said = "another ipecd daemon is alive under ipecd/ztest/alive"
+    with zenoh_io.open_session(zcfg(listen=(endpoint,))) as first_side, \
+            zenoh_io.open_session(zcfg(connect=(endpoint,))) as second_side:
+        first = zenoh_io.DaemonLink(first_side, PREFIX)
+        first.announce()
+        time.sleep(1.0)  # nobody else holds it: the answer (none) is in long before this
+        assert said not in caplog.text
+        seen = []
+        zenoh_io.watch_alive(second_side, PREFIX, seen.append)
+        wait_for(lambda: seen == [True], 10, "the first daemon's token")
+        second = zenoh_io.DaemonLink(second_side, PREFIX)
+        second.announce()
+        wait_for(lambda: said in caplog.text, 10, "the second daemon's warning")
+        assert caplog.text.count(said) == 1
+        second.close()
+        first.close()
+
+
 def test_status_and_truth_publishers(pair):
     link, user = pair
     status: list[dict] = []
