@@ -413,3 +413,34 @@ def test_a_trailer_restart_or_fault_in_samples_without_the_robot_is_seen(method)
     assert est.stats.wheel_faults == 1 and est.stats.rejected_deltas == 0
     _, clean = _trailer_event_while_robot_missing(method, "fault", robot_missing=False)
     assert abs(last.trailer.theta - clean.trailer.theta) < math.radians(0.5), (last.trailer, clean.trailer)
+
+
+def test_ipec_a_trailer_answer_lost_then_a_robot_answer_gives_no_short_trailer_delta():
+    """A steady turn. Trailer lost at sample 5 (its baselines dropped: only the robot's deltas cover it),
+    the robot lost at 6, both back at 7: the trailer's reading at 6 must not start a delta over one
+    period against the robot's two, which read as a trailer heading error: a false correction of
+    1.1 mrad where the clean run has 0.07 (review T)."""
+    from ipecd.core.geometry import phi_from_raw
+
+    raw = 600
+    phi = phi_from_raw(raw, CFG.joint.bits, CFG.joint.zero, CFG.joint.direction)
+    d, link, br, bt = CFG.hitch.offset_m, CFG.hitch.link_length_m, CFG.robot.wheelbase_m, CFG.trailer.wheelbase_m
+    mr = 2 * math.pi * CFG.robot.wheel_radius_m / CFG.robot.ticks_per_rev
+    mt = 2 * math.pi * CFG.trailer.wheel_radius_m / CFG.trailer.ticks_per_rev
+    ds = 0.004
+    w = ds * math.sin(phi) / (link + d * math.cos(phi))  # steady: both headings turn by w a sample
+    vt = ds * math.cos(phi) + d * w * math.sin(phi)
+
+    def run(lose: bool) -> list[float]:
+        est = make_estimator(CFG, "ipec")
+        out = []
+        for k in range(12):
+            n = k + 1
+            robot = WheelReading(round(n * (ds - br / 2 * w) / mr), round(n * (ds + br / 2 * w) / mr))
+            trailer = WheelReading(round(n * (vt - bt / 2 * w) / mt), round(n * (vt + bt / 2 * w) / mt))
+            out.append(est.step(Sample(k, 1000 + 0.01 * k, None if lose and k == 6 else robot,
+                                       None if lose and k == 5 else trailer, JointReading(raw))).correction_trailer)
+        return out
+
+    lossy, clean = run(True), run(False)
+    assert max(abs(c) for c in lossy) <= 2 * max(abs(c) for c in clean), (lossy, clean)

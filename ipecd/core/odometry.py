@@ -127,15 +127,17 @@ class WheelOdometry:
         if not status and not self._restarted and self._base_l is not None and self._base_r is not None \
                 and not (self._fault_l or self._fault_r):
             return  # the common case: nothing to take, the baselines carry over
+        restart_rose = bool(status & NODE_RESTARTED) and not self._restarted
         fault_l, fault_r = self._take_status(status)
         if fault_l:
             self._base_l = None
         if fault_r:
             self._base_r = None
-        # the first reading, or the first after a restart: both wheels' deltas start here. A wheel whose
-        # fault cleared keeps none until the next update, which then gives it none: a delta from here
-        # would cover less of the deferred span than the other wheel's, a turn that was not driven
-        if self._base_l is None and self._base_r is None:
+        # the first reading after a restart: the deltas start here (the counts before it are gone). A wheel
+        # without a baseline otherwise (its fault cleared, or the estimator dropped it) keeps none until the
+        # next update, which then gives it none: a delta from here would cover less of the deferred span
+        # than the robot's or the other wheel's, a turn or a lag that was not driven
+        if restart_rose:
             if not fault_l:
                 self._base_l, self._t_l = reading.left_ticks, t
             if not fault_r:
