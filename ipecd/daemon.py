@@ -486,8 +486,9 @@ class Daemon:
         """A node is stale when none of its answers went into a sample for sync.stale_after_s: silent,
         or heard but never usable (orphans, late, duplicates), which the log tells apart."""
         after_s, working = self.cfg.sync.stale_after_s, self.bus.working
-        stale = self._stale_watch.update(self.pipeline.node_answers_used, working, now, after_s)
-        silent = self._silent_watch.update(self.pipeline.node_frames, working, now, after_s)
+        heard = any(self.pipeline.node_frames.values())  # before, the daemon is `waiting`, and no node stale
+        stale = self._stale_watch.update(self.pipeline.node_answers_used, working, now, after_s, heard)
+        silent = self._silent_watch.update(self.pipeline.node_frames, working, now, after_s, heard)
         if stale != self.stale_nodes:
             if stale:
                 log.warning("no usable answer from %s for %.2f s: stale", ", ".join(
@@ -503,9 +504,11 @@ class Daemon:
         Said at the 1st, 2nd, 4th, 8th, ... so that a steady second master does not flood the log."""
         foreign = self.pipeline.foreign_syncs
         if foreign >= self._foreign_logged_at:
+            late = (" or this daemon's own SYNCs echoed later than the echo window (a stalled host: compare "
+                    "own_sync_echoes in the status)") if self.pipeline.own_echo else ""
             log.warning("CAN %s: %d SYNC(s) received that this daemon did not send (foreign_syncs): another SYNC "
-                        "master on the bus? (a second ipecd on it, a node set up as master); two masters interleave "
-                        "their counters and the samples lose answers", self.cfg.can.channel, foreign)
+                        "master on the bus? (a second ipecd on it, a node set up as master%s); two masters "
+                        "interleave their counters and the samples lose answers", self.cfg.can.channel, foreign, late)
             self._foreign_logged_at = 2 * foreign
 
     def _state(self) -> str:

@@ -27,15 +27,17 @@ MAX_AGE_S = 3600.0
 class StaleWatch:
     """A node is stale when its count (of answers used, or of frames heard) has not grown for
     `stale_after_s` while the bus works; a bus that is not working is its own state, and the timers
-    start again when it is back. Before any node has counted one, none is stale: the daemon is still
-    waiting for its nodes (its own state), and the timers start at the first node's first count."""
+    start again when it is back. Until `armed` (a node's frame heard), none is stale: the daemon is
+    still waiting for its nodes (its own state), and the timers start when the first is heard. Armed by
+    frames heard, not by answers used: nodes heard but never usable are stale, not `ok`."""
 
     def __init__(self, nodes: Iterable[str]) -> None:
         self.nodes = tuple(nodes)
         self._seen: dict[str, tuple[int, float]] = {}  # node -> (frames counted, time the count last grew)
 
-    def update(self, counts: Mapping[str, int], bus_working: bool, now: float, stale_after_s: float) -> list[str]:
-        if not bus_working or not any(counts.get(node, 0) for node in self.nodes):
+    def update(self, counts: Mapping[str, int], bus_working: bool, now: float, stale_after_s: float,
+               armed: bool = True) -> list[str]:
+        if not bus_working or not armed:
             self._seen.clear()
             return []
         stale = []

@@ -634,9 +634,9 @@ def test_stale_watch_waits_for_the_first_node_and_forgets_a_node_that_answered_s
     from ipecd.health import StaleWatch
 
     w = StaleWatch(("robot", "joint"))
-    assert w.update({}, True, 10.0, 0.5) == []
-    assert w.update({"robot": 0, "joint": 0}, True, 20.0, 0.5) == []  # long after: still waiting
-    assert w.update({"robot": 1}, True, 20.1, 0.5) == []  # the first answer: the timers start now
+    assert w.update({}, True, 10.0, 0.5, armed=False) == []
+    assert w.update({"robot": 0, "joint": 0}, True, 20.0, 0.5, armed=False) == []  # long after: still waiting
+    assert w.update({"robot": 1}, True, 20.1, 0.5) == []  # the first node heard: the timers start now
     assert w.update({"robot": 2}, True, 20.7, 0.5) == ["joint"]  # the joint did not follow
     stale = w.update({"robot": 3}, True, 21.3, 0.5)
     assert stale == ["joint"] and w.still_stale(stale, {"robot": 3}) == ["joint"]

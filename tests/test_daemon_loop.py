@@ -223,6 +223,24 @@ def test_nodes_that_come_up_after_the_daemon_are_not_stale_meanwhile(zenoh_endpo
     assert "no usable answer" not in said and "all nodes answering again" not in said, said
 
 
+def test_nodes_heard_from_the_start_but_never_usable_are_stale_not_ok(zenoh_endpoint, caplog):
+    """Every answer an orphan from the first (a firmware that answers with a wrong counter): the daemon
+    heard its nodes, so it is not waiting, and used none of them, so it is not ok (review T: the stale
+    timers, started by answers used rather than frames heard, said ok with no pose published)."""
+    cfg = make_cfg("loop-never-usable", zenoh_endpoint)
+    sub = Subscriber(zenoh_endpoint)
+    try:
+        with Nodes({"interface": "virtual", "channel": "loop-never-usable"}) as nodes:
+            nodes.off_counter.update(("robot", "trailer", "joint"))
+            with running(Daemon(cfg)):
+                assert sub.wait_for(lambda: sub.statuses and sub.statuses[-1]["state"] == "stale")
+                assert sub.statuses[-1]["stale_nodes"] == ["robot", "trailer", "joint"]
+                assert not any(s["state"] == "ok" for s in sub.statuses), sub.statuses
+    finally:
+        sub.close()
+    assert "robot (heard, but its frames are orphans, late or duplicates" in caplog.text
+
+
 def test_a_second_sync_master_on_the_bus_is_said_in_the_log(zenoh_endpoint, caplog):
     """foreign_syncs was in the status alone: a second daemon on the same bus (ipecd.service and
     ipecd@can0 at once) went unnoticed (review S). Said at the 1st, 2nd, 4th, ... of them."""
