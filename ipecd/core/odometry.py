@@ -95,7 +95,7 @@ class WheelOdometry:
                 self._stats.rejected_deltas += (not ok_l) + (not ok_r)
             self._base_l, self._t_l, self._base_r, self._t_r = left, t, right, t
             return (fl if ok_l else None), (fr if ok_r else None)
-        fault_l, fault_r = self._take_status(status)
+        _, fault_l, fault_r = self._take_status(status)
         if fault_l:
             dl = self._base_l = None
         elif self._base_l is None:
@@ -127,8 +127,7 @@ class WheelOdometry:
         if not status and not self._restarted and self._base_l is not None and self._base_r is not None \
                 and not (self._fault_l or self._fault_r):
             return  # the common case: nothing to take, the baselines carry over
-        restart_rose = bool(status & NODE_RESTARTED) and not self._restarted
-        fault_l, fault_r = self._take_status(status)
+        restart_rose, fault_l, fault_r = self._take_status(status)
         if fault_l:
             self._base_l = None
         if fault_r:
@@ -143,11 +142,12 @@ class WheelOdometry:
             if not fault_r:
                 self._base_r, self._t_r = reading.right_ticks, t
 
-    def _take_status(self, status: int) -> tuple[bool, bool]:
+    def _take_status(self, status: int) -> tuple[bool, bool, bool]:
         """Count the rising edges of the restart and fault bits; a restart drops both baselines.
-        Returns the (left, right) fault bits."""
+        Returns (the restart bit rose, the left fault bit, the right fault bit)."""
         restarted = bool(status & NODE_RESTARTED)
-        if restarted and not self._restarted:
+        rose = restarted and not self._restarted
+        if rose:
             self._stats.restarts += 1
             self._base_l = self._base_r = None
         self._restarted = restarted
@@ -158,4 +158,4 @@ class WheelOdometry:
         if fault_r and not self._fault_r:
             self._stats.wheel_faults += 1
         self._fault_l, self._fault_r = fault_l, fault_r
-        return fault_l, fault_r
+        return rose, fault_l, fault_r
