@@ -320,6 +320,14 @@ def check_stale_after(sync: Sync) -> None:
     from ipecd.sampler import window_syncs
 
     least = least_stale_after_s(sync)
+    longest = next(f for f in dataclasses.fields(Sync) if f.name == "stale_after_s").metadata["le"]
+    if least > longest + 1e-9:  # no value the key takes will do: the rate is what must change
+        slowest = (2 + window_syncs(0.0, sync.answer_window_s)) / longest  # that slow, the window is its 3 SYNCs
+        raise ConfigError(f"sync.rate_hz: {sync.rate_hz:g} is too low for any allowed sync.stale_after_s: a "
+                          f"healthy node goes up to {least:.3g} s between two used answers at this rate (2 SYNC "
+                          f"periods plus the answer window's {window_syncs(sync.rate_hz, sync.answer_window_s)}), "
+                          f"and sync.stale_after_s is at most {longest:g} s; make sync.rate_hz at least "
+                          f"{math.ceil(slowest * 1e4) / 1e4:g}")
     if sync.stale_after_s < least - 1e-9:
         window = window_syncs(sync.rate_hz, sync.answer_window_s)
         raise ConfigError(f"sync.stale_after_s: {sync.stale_after_s!r} is shorter than {least:.3g} s at "
@@ -368,6 +376,9 @@ def from_mapping(data: Any, overrides: Mapping[str, Any] | None = None) -> Confi
             if value is not None:
                 _set_dotted(data, dotted, value)
     cfg = build(Config, data)
+    if cfg.state_file == "":  # was taken as null: a cleared value is more likely a slip than the default meant
+        raise ConfigError("state_file: '' names no file: write null for the default ($STATE_DIRECTORY/pose.json "
+                          "under systemd, else nowhere), or a path")
     for dotted in PATH_KEYS:  # a file's were refused before they were made absolute (_relative_to)
         node: Any = cfg
         for part in dotted.split("."):
@@ -423,6 +434,9 @@ def read_yaml(path: str | Path, what: str = "configuration") -> Any:
         raise ConfigError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    except RecursionError:  # the parser recurses per level: '[' x 2000 is beyond Python's stack
+        raise ConfigError(f"{path}: not read: nested too deeply (lists or mappings inside each other "
+                          f"deeper than the YAML parser goes; ipecd's keys are at most 3 deep)") from None
 
 
 # keys naming a file: written relative in a configuration file, they are relative to that file

@@ -208,6 +208,27 @@ def test_a_file_that_is_not_utf8_is_a_config_error_naming_the_byte(tmp_path):
         config.load(f)
 
 
+def test_a_file_nested_too_deeply_is_a_config_error_naming_the_file(tmp_path):
+    """'[' x 2000 made the YAML parser raise RecursionError: a traceback from check-config and the start,
+    and on SIGHUP an "internal error in the main loop" instead of "not reloaded"."""
+    f = tmp_path / "deep.yaml"
+    f.write_text("zenoh: {connect: " + "[" * 2000 + "]" * 2000 + "}\n")
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(f))}: not read: nested too deeply"):
+        config.load(f)
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 2 and "nested too deeply" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_an_empty_state_file_is_refused_saying_to_write_null(tmp_path):
+    """`state_file: ''` was silently taken as null (the default path, or no saving at all)."""
+    f = tmp_path / "empty.yaml"
+    f.write_text("state_file: ''\n")
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(f))}: state_file: '' names no file: write null"):
+        config.load(f)
+    f.write_text("state_file: null\n")
+    assert config.load(f).state_file is None
+
+
 def test_overrides_apply_on_top_of_the_file(tmp_path):
     f = tmp_path / "c.yaml"
     f.write_text("can: {channel: can1}\n")
@@ -343,6 +364,21 @@ def test_a_stale_after_s_a_healthy_node_would_trip_is_refused(tmp_path, sync, le
     assert res.returncode == 2 and f"make it at least {least}" in res.stderr, res.stderr
     f.write_text(yaml.safe_dump({"sync": {**sync, "stale_after_s": float(least)}}))
     assert config.load(f, daemon=True).sync.stale_after_s == float(least)  # the bound itself is fine
+
+
+def test_a_rate_too_low_for_any_stale_after_s_says_so_and_the_lowest_rate_that_works(tmp_path):
+    """At 0.05 Hz the least stale_after_s is 100 s, above the key's bound of 60: the error said "make it
+    at least 100", which the key refuses. It now names the rate as what must change."""
+    f = tmp_path / "slowest.yaml"
+    f.write_text(yaml.safe_dump({"sync": {"rate_hz": 0.05, "stale_after_s": 60}}))
+    with pytest.raises(ConfigError) as err:
+        config.load(f, daemon=True)
+    assert str(err.value) == (f"{f}: sync.rate_hz: 0.05 is too low for any allowed sync.stale_after_s: a healthy "
+                              "node goes up to 100 s between two used answers at this rate (2 SYNC periods plus "
+                              "the answer window's 3), and sync.stale_after_s is at most 60 s; make sync.rate_hz "
+                              "at least 0.0834")
+    f.write_text(yaml.safe_dump({"sync": {"rate_hz": 0.0834, "stale_after_s": 60}}))
+    assert config.load(f, daemon=True).sync.rate_hz == 0.0834  # the rate it names works
 
 
 def test_the_stale_bound_follows_the_sampler_window_and_keeps_the_defaults():
