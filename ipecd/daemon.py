@@ -191,6 +191,7 @@ class Daemon:
     def run(self) -> int:
         """Run until stop(); returns 0 after a clean shutdown, 1 if a step of it failed (logged)."""
         self._install_signals()
+        self._remove_temporaries()
         self._resume()
         self._started = time.monotonic()
         self._next_status = self._next_save = time.monotonic()
@@ -734,6 +735,14 @@ class Daemon:
         # a shorter interval counts from now, not after the old one has run out (up to an hour)
         self._next_save = min(self._next_save, time.monotonic() + self.cfg.state_save_interval_s)
         log.info("SIGHUP: applied %s", ", ".join(f"{k}={v!r}" for k, v in safe.items()))
+
+    def _remove_temporaries(self) -> None:
+        """A save killed between create and rename (SIGKILL, power cut) leaves its temporary: one per kill."""
+        if self.state_path is not None:
+            removed = state_file.remove_temporaries(self.state_path)
+            if removed:
+                log.info("state file %s: removed %d temporary file(s) left by saves cut short", self.state_path,
+                         removed)
 
     def _resume(self) -> None:
         if not self.cfg.resume:

@@ -1,7 +1,9 @@
 """The last pose on disk, so that a restarted daemon can resume where it was (`resume: true`).
 
 Written atomically: a temporary file in the same directory, fsync, rename over the old one, fsync of
-the directory. A crash at any moment leaves either the old file or the new one, never a torn one.
+the directory. A crash at any moment leaves either the old file or the new one, never a torn one
+(and perhaps the temporary, which `remove_temporaries` takes away at the next start). The file's mode
+follows the umask (0644 under 022; the units' UMask=0077 makes it 0600).
 
 The file is a contract others may read: `{"version": 1, "pose": {...}, "identity": {"name": ...,
 "channel": ...}}`, the pose an ipecd.pose message and the identity the daemon's `name` and
@@ -14,7 +16,9 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
+import re
+import secrets
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -23,6 +27,7 @@ from ipecd.core.types import Pose2D
 from ipecd.errors import IpecdError
 
 FORMAT_VERSION = 1
+_FLOAT_MAX = sys.float_info.max
 
 
 class StateFileError(IpecdError):
@@ -52,7 +57,7 @@ def save(path: Path, message: dict[str, Any], identity: Mapping[str, Any] | None
     if identity is not None:
         payload["identity"] = dict(identity)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = _create_temporary(path)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump(payload, f, separators=(",", ":"), allow_nan=False)
@@ -60,13 +65,48 @@ def save(path: Path, message: dict[str, Any], identity: Mapping[str, Any] | None
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     dir_fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
     try:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+# `.pose.json.` and 8 of these: the name tempfile.mkstemp gave, which an older ipecd left behind too
+_TEMP_CHARS = "abcdefghijklmnopqrstuvwxyz0123456789_"
+_TEMP_TRIES = 100
+
+
+def _temporary_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}." + "".join(secrets.choice(_TEMP_CHARS) for _ in range(8)))
+
+
+def _create_temporary(path: Path) -> tuple[int, Path]:
+    """A new file beside `path`, mode 0666 less the umask (mkstemp's is always 0600, which kept the
+    file from the readers the contract is for)."""
+    for _ in range(_TEMP_TRIES):
+        tmp = _temporary_name(path)
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {path} in {_TEMP_TRIES} tries")
+
+
+def remove_temporaries(path: Path) -> int:
+    """Remove the temporaries a save cut short (killed between create and rename) left beside `path`:
+    only names of the exact pattern `save` uses. How many were removed; a directory that cannot be
+    listed is none (the first save says what is wrong with it)."""
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.[{_TEMP_CHARS}]{{8}}")
+    try:
+        leftovers = [p for p in path.parent.iterdir() if pattern.fullmatch(p.name) and p.is_file()]
+    except OSError:
+        return 0
+    for p in leftovers:
+        p.unlink(missing_ok=True)
+    return len(leftovers)
 
 
 def load(path: Path) -> dict[str, Any] | None:
@@ -78,7 +118,8 @@ def load(path: Path) -> dict[str, Any] | None:
 def read(path: Path) -> Saved | None:
     """The saved pose message and identity, or None if there is no file; StateFileError if it is
     unusable: not JSON (however broken: a RecursionError too), a `version` other than this one, no
-    finite robot pose, an identity that is not an object."""
+    finite robot pose, a stamp that is neither a finite number nor null (null: a pose set before the
+    first sample), an identity that is not an object."""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -98,6 +139,7 @@ def read(path: Path) -> Saved | None:
     try:
         message = payload["pose"]
         robot_pose(message)
+        _check_stamp(message.get("stamp"))
         identity = payload.get("identity")
         if identity is not None and not isinstance(identity, dict):
             raise TypeError(f"identity {identity!r} is not an object")
@@ -105,6 +147,16 @@ def read(path: Path) -> Saved | None:
         # OverflowError: an integer no float holds; AttributeError: a payload that is not an object
         raise StateFileError(f"{path}: not a saved ipecd pose ({_short(exc)})") from exc
     return Saved(message, identity)
+
+
+def _check_stamp(stamp: Any) -> None:
+    """A huge integer stamp crashed every start (OverflowError in the resume's "saved N s ago")."""
+    if stamp is None:
+        return
+    # compared, not converted: an int beyond a float's range is no OverflowError here, and NaN fails both
+    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)) or not -_FLOAT_MAX <= stamp <= _FLOAT_MAX:
+        text = repr(stamp)
+        raise ValueError(f"stamp {text if len(text) <= 24 else text[:24] + '...'} is not a finite number")
 
 
 def _short(exc: BaseException) -> str:

@@ -152,6 +152,46 @@ def test_state_file_refuses_nan(tmp_path):
         state_file.load(path)
 
 
+@pytest.mark.parametrize("stamp", [10**400, True, "1.5", [1.0]])
+def test_a_stamp_that_is_not_a_finite_number_makes_the_state_file_unusable(tmp_path, stamp):
+    """A stamp of 10**400 was read as good, and the resume's "saved N s ago" raised OverflowError out of
+    every start; a bool or a string was taken too. Null stays good: ipecd writes it for a pose set
+    before the first sample."""
+    path = tmp_path / "pose.json"
+    path.write_text(json.dumps({"version": 1, "pose": {**MSG, "stamp": stamp}}))
+    with pytest.raises(state_file.StateFileError, match=r"pose.json: not a saved ipecd pose \(ValueError\(.stamp .* is "
+                                                        "not a finite number"):
+        state_file.read(path)
+    path.write_text(json.dumps({"version": 1, "pose": {**MSG, "stamp": None}}))
+    assert state_file.load(path)["stamp"] is None
+
+
+def test_the_state_file_mode_follows_the_umask(tmp_path):
+    """mkstemp made every state file 0600 whatever the umask, though others may read it (the contract)."""
+    path = tmp_path / "pose.json"
+    old = os.umask(0o022)
+    try:
+        state_file.save(path, MSG)
+        state_file.save(path, {**MSG, "seq": 8})  # the replacing file too
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_only_the_temporaries_of_the_state_files_own_naming_are_removed(tmp_path):
+    """A save killed between create and rename left its `.pose.json.XXXXXXXX` for ever, one per kill."""
+    path = tmp_path / "pose.json"
+    state_file.save(path, MSG)
+    leftovers = {state_file._temporary_name(path).name for _ in range(2)} | {".pose.json.abcd_123"}  # mkstemp's too
+    kept = {"pose.json", ".pose.json.abc", ".pose.json.abcd12345", ".other.json.abcd1234", "pose.json.abcd1234",
+            "pose.json.refused-20261225T051500Z"}
+    for name in leftovers | kept - {"pose.json"}:
+        (tmp_path / name).write_text("{")
+    assert state_file.remove_temporaries(path) == len(leftovers)
+    assert {p.name for p in tmp_path.iterdir()} == kept and state_file.load(path) == MSG
+    assert state_file.remove_temporaries(tmp_path / "missing" / "pose.json") == 0
+
+
 def test_state_file_default_path():
     assert state_file.default_path("/x/p.json", {}) == state_file.Path("/x/p.json")
     assert state_file.default_path(None, {"STATE_DIRECTORY": "/var/lib/ipecd"}) == state_file.Path(

@@ -479,10 +479,25 @@ def test_a_state_file_of_another_version_or_nested_too_deep_is_a_start_at_the_or
     """Version 9 was resumed as if 1; '[' x 100000 raised RecursionError out of the start."""
     path = tmp_path / "pose.json"
     d = Daemon(make_cfg("resume-bad", zenoh_endpoint, state_file=str(path), resume=True))
-    for text in (json.dumps({"version": 9, "pose": {"robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}}), "[" * 100000):
+    for text in (json.dumps({"version": 9, "pose": {"robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}}), "[" * 100000,
+                 json.dumps({"version": 1, "pose": {"stamp": 10**400, "robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}})):
         path.write_text(text)
-        d._resume()
+        d._resume()  # the stamp 10**400: OverflowError out of every start
         assert d.resumed_from is None and d.latest_json is None
+
+
+def test_the_start_removes_the_temporaries_that_saves_cut_short_left_and_says_how_many(zenoh_endpoint, tmp_path,
+                                                                                       caplog):
+    """A save killed between create and rename (SIGKILL, a power cut) left `.pose.json.XXXXXXXX` for ever."""
+    path = tmp_path / "pose.json"
+    for _ in range(3):
+        state_file._temporary_name(path).write_text("{")
+    (tmp_path / ".pose.json.keep").write_text("")  # not the pattern: not the daemon's
+    d = Daemon(make_cfg("start-temporaries", zenoh_endpoint, state_file=str(path)))
+    caplog.set_level("INFO")
+    d._remove_temporaries()
+    assert [p.name for p in tmp_path.iterdir()] == [".pose.json.keep"]
+    assert f"state file {path}: removed 3 temporary file(s) left by saves cut short" in caplog.text
 
 
 def test_saves_that_fail_are_in_the_status_and_the_daemon_still_stops_cleanly(zenoh_endpoint, tmp_path):
