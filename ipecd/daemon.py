@@ -139,6 +139,7 @@ class Daemon:
         self._save_future: _Save | None = None
         self.saves = self.save_failures = 0  # written by the save threads, read by the status
         self.save_error: str | None = None
+        self._save_refused: str | None = None  # why nothing may be saved (a refused file that could not be moved)
 
         self.latest_json: str | None = None
         self._latest_msg: dict[str, Any] | None = None
@@ -753,7 +754,7 @@ class Daemon:
         try:
             found = state_file.read(self.state_path)
         except state_file.StateFileError as exc:
-            log.error("%s; starting at the origin", exc)
+            self._refuse(self.state_path, f"{exc}; starting at the origin")
             return
         if found is None:
             log.info("resume: no saved pose at %s yet: starting at the origin", self.state_path)
@@ -764,8 +765,9 @@ class Daemon:
             differ = [f"{key} {identity.get(key)!r} (this daemon: {mine!r})" for key, mine in ours.items()
                       if identity.get(key) != mine]
             if differ:
-                log.error("resume: %s was saved by another daemon: %s; not resumed, starting at the origin "
-                          "(give each daemon its own state_file)", self.state_path, ", ".join(differ))
+                self._refuse(self.state_path, f"resume: {self.state_path} was saved by another daemon: "
+                             f"{', '.join(differ)}; not resumed, starting at the origin (give each daemon its "
+                             f"own state_file)")
                 return
         robot = state_file.robot_pose(saved)
         self.estimator.set_pose(robot)
@@ -774,6 +776,19 @@ class Daemon:
         self.latest_json = pose.dumps(saved)  # what `<p>/state` answers until the first pose
         log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f (seq %s, %s)", self.state_path, *robot,
                  saved.get("seq"), _saved_when(saved.get("stamp")))
+
+    def _refuse(self, path: Path, why: str) -> None:
+        """A file resume refused is moved aside before the first save, which would overwrite the pose in
+        it (another daemon's, another version's); one that cannot be moved is never saved over."""
+        try:
+            moved = state_file.move_aside(path, time.time())
+        except OSError as exc:
+            self._save_refused = self.save_error = (
+                f"not saved: {path}, refused at the start, could not be moved aside ({exc.strerror}); move "
+                f"it away and restart")
+            log.error("%s; %s", why, self._save_refused)
+            return
+        log.error("%s; the file is moved to %s", why, moved)
 
     def _identity(self) -> dict[str, str]:
         """Who saves the state file: a file another daemon saved is not resumed (ipecd.state_file)."""
@@ -793,7 +808,7 @@ class Daemon:
             if not self._wait_for_save(running, deadline):
                 return
         msg = self._latest_msg
-        if self.state_path is None or msg is None or msg is self._saved_msg:
+        if self.state_path is None or msg is None or msg is self._saved_msg or self._save_refused:
             return
         self._saved_msg = msg
         self._save_future = _Save(functools.partial(self._save, self.state_path, msg))

@@ -19,6 +19,7 @@ import os
 import re
 import secrets
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -107,6 +108,21 @@ def remove_temporaries(path: Path) -> int:
     for p in leftovers:
         p.unlink(missing_ok=True)
     return len(leftovers)
+
+
+def move_aside(path: Path, now: float) -> Path:
+    """Move a state file that resume refused out of the way of the next save, to
+    `<path>.refused-<UTC>` in its directory (os.replace: no copy, no other file system; `-2`, `-3`, ...
+    after it should that name be taken); where it went. OSError if it cannot be moved: the caller must
+    then not save into `path`, or the pose it holds is lost."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(now))
+    target = path.with_name(f"{path.name}.refused-{stamp}")
+    n = 1
+    while target.exists() or target.is_symlink():
+        n += 1
+        target = path.with_name(f"{path.name}.refused-{stamp}-{n}")
+    os.replace(path, target)
+    return target
 
 
 def load(path: Path) -> dict[str, Any] | None:

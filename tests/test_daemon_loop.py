@@ -9,6 +9,7 @@ import errno
 import itertools
 import json
 import math
+import re
 import socket
 import threading
 import time
@@ -463,16 +464,61 @@ def test_a_state_file_saved_by_another_daemon_is_not_resumed_and_an_older_ipecds
     renamed = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True, name="robot2"))
     for d, differ in ((other_bus, "channel 'resume-can0' (this daemon: 'resume-can1')"),
                       (renamed, "name 'robot1' (this daemon: 'robot2')")):
+        state_file.save(path, saver._latest_msg, saver._identity())  # the one before was moved aside
         caplog.clear()
         d._resume()
         assert d.resumed_from is None and d.latest_json is None
         said = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
-        assert said == [f"resume: {path} was saved by another daemon: {differ}; not resumed, starting at the "
-                        "origin (give each daemon its own state_file)"]
+        assert len(said) == 1 and said[0].startswith(
+            f"resume: {path} was saved by another daemon: {differ}; not resumed, starting at the origin (give "
+            f"each daemon its own state_file); the file is moved to {path}.refused-"), said
 
     path.write_text(json.dumps({"version": 1, "pose": saver._latest_msg}))  # an older ipecd's: no identity
     other_bus._resume()
     assert other_bus.resumed_from == saver._latest_msg
+
+
+@pytest.mark.parametrize("refused", ["another daemon's", "another version's", "unusable"])
+def test_a_state_file_resume_refuses_is_moved_aside_before_the_first_save(zenoh_endpoint, tmp_path, caplog, refused):
+    """A refused file was overwritten at the first save: the pose another daemon, a newer ipecd or a
+    damaged write left in it was lost. It is now moved to `<path>.refused-<UTC>` first, and the error says where."""
+    path = tmp_path / "pose.json"
+    pose_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}
+    text = {"another daemon's": json.dumps({"version": 1, "pose": pose_msg, "identity": {"name": "robotB",
+                                                                                         "channel": "c"}}),
+            "another version's": json.dumps({"version": 2, "pose": pose_msg}),
+            "unusable": json.dumps({"version": 1, "pose": {**pose_msg, "stamp": 10**400}})}[refused]
+    path.write_text(text)
+    channel = f"refused-{refused.split()[-1][:7]}"
+    cfg = make_cfg(channel, zenoh_endpoint, state_file=str(path), resume=True, state_save_interval_s=0.1)
+    with Nodes({"interface": "virtual", "channel": channel}), running(Daemon(cfg)) as d:
+        assert wait_until(lambda: d.saves >= 2)
+    aside = [p for p in tmp_path.iterdir() if p.name.startswith("pose.json.refused-")]
+    assert len(aside) == 1 and aside[0].read_text() == text
+    assert re.fullmatch(r"pose\.json\.refused-\d{8}T\d{6}Z", aside[0].name)
+    assert state_file.load(path) == json.loads(d.latest_json)  # the new run's own pose beside it
+    said = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    advice = " (give each daemon its own state_file)" if refused == "another daemon's" else ""
+    assert len(said) == 1 and said[0].endswith(f"starting at the origin{advice}; the file is moved to {aside[0]}"), said
+
+
+def test_a_refused_state_file_that_cannot_be_moved_aside_is_never_saved_over(zenoh_endpoint, tmp_path, caplog):
+    """The move fails for real: a name of 240 bytes is a valid state file, but `.refused-<UTC>` beside it
+    passes NAME_MAX (255). Nothing is then saved into the path, and the status and the log say why."""
+    path = tmp_path / ("p" * 235 + ".json")
+    text = json.dumps({"version": 2, "pose": {"seq": 3, "stamp": 1.0, "robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}})
+    path.write_text(text)
+    cfg = make_cfg("refused-stuck", zenoh_endpoint, state_file=str(path), resume=True, state_save_interval_s=0.1)
+    with Nodes({"interface": "virtual", "channel": "refused-stuck"}), running(Daemon(cfg)) as d:
+        assert wait_until(lambda: d.poses >= 30)
+        d._apply_set_pose(Pose2D(1.0, 2.0, 0.0))  # a set_pose saves at once, too
+        status = d.status()["state_file"]
+    assert path.read_text() == text and [p.name for p in tmp_path.iterdir()] == [path.name]
+    why = f"not saved: {path}, refused at the start, could not be moved aside (File name too long); move it away " \
+          "and restart"
+    assert status["last_error"] == why and status["saves"] == 0
+    assert d.status()["state_file"]["last_error"] == why  # after the stop's save too
+    assert f"(it reads version 1); starting at the origin; {why}" in caplog.text
 
 
 def test_a_state_file_of_another_version_or_nested_too_deep_is_a_start_at_the_origin(zenoh_endpoint, tmp_path):
