@@ -143,7 +143,7 @@ class Daemon:
 
         self.latest_json: str | None = None
         self._latest_msg: dict[str, Any] | None = None
-        self._saved_msg: dict[str, Any] | None = None
+        self._saved_msg: dict[str, Any] | None = None  # what the file holds: set by a save that succeeded
         self.poses = 0
         self.decimated = 0
         self.unpublished = 0  # estimated while Zenoh was not up
@@ -795,7 +795,9 @@ class Daemon:
         return {"name": self.cfg.name, "channel": self.cfg.can.channel}
 
     def _save_state(self, wait: bool) -> None:
-        """Save the last pose if it is new, on a thread of its own. `wait` (the stop): wait for a save
+        """Save the last pose, on a thread of its own, unless the file holds it already but for its stamp
+        and seq (a parked robot: a write and an fsync each interval, for ever, to say the same); a save
+        that failed is tried again at the next interval and at the stop. `wait` (the stop): wait for a save
         still running, then for this one, SAVE_STOP_WAIT_S at most in all; one not done by then is
         logged and left (its thread never holds the exit). Not waiting: a save still running is left
         to run, and once overdue (SAVE_OVERDUE_S) it is said, once, and shown in the status."""
@@ -808,9 +810,10 @@ class Daemon:
             if not self._wait_for_save(running, deadline):
                 return
         msg = self._latest_msg
-        if self.state_path is None or msg is None or msg is self._saved_msg or self._save_refused:
+        if self.state_path is None or msg is None or self._save_refused:
             return
-        self._saved_msg = msg
+        if state_file.same_but_when(self._saved_msg, msg):
+            return
         self._save_future = _Save(functools.partial(self._save, self.state_path, msg))
         if wait:
             self._wait_for_save(self._save_future, deadline)
@@ -852,6 +855,7 @@ class Daemon:
                           "last pose saved)", path, error)
             self.save_error = error
             return
+        self._saved_msg = msg  # before the job ends: whoever waited for it finds it saved
         self.saves += 1
         if self.save_error is not None:
             self.save_error = None

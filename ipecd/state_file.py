@@ -125,6 +125,19 @@ def move_aside(path: Path, now: float) -> Path:
     return target
 
 
+# what says when a pose was taken, not where: a parked robot's messages differ in these alone
+WHEN_FIELDS = ("stamp", "seq")
+
+
+def same_but_when(saved: Mapping[str, Any] | None, message: Mapping[str, Any]) -> bool:
+    """Whether saving `message` over a file that holds `saved` would change nothing but WHEN_FIELDS: the
+    pose, trailer, phi, covariance, stale nodes and the rest (the identity is the daemon's, the same)."""
+    if saved is None:
+        return False
+    return saved is message or ({k: v for k, v in saved.items() if k not in WHEN_FIELDS} ==
+                                {k: v for k, v in message.items() if k not in WHEN_FIELDS})
+
+
 def load(path: Path) -> dict[str, Any] | None:
     """The saved pose message, or None if there is no file; StateFileError if it is unusable."""
     saved = read(path)

@@ -606,6 +606,51 @@ def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(ze
     assert real_save is not state_file.save and state_file.load(path)["seq"] == 4
 
 
+def test_a_save_that_failed_is_tried_again_when_no_new_pose_comes_and_at_the_stop(zenoh_endpoint, tmp_path,
+                                                                                    monkeypatch):
+    """A save that failed counted as done: once the nodes fell silent no new pose came, so neither the
+    next intervals nor the stop saved again, and the file kept an older pose. The failing save is a
+    stand-in for state_file.save (ENOSPC cannot be produced for real here: no disk to fill); the retry
+    is the real one."""
+    path = tmp_path / "pose.json"
+    real_save, failing, failed = state_file.save, threading.Event(), []
+
+    def full_disk_while_failing(where, msg, *identity) -> None:
+        if failing.is_set():
+            failed.append(msg)
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_save(where, msg, *identity)
+
+    monkeypatch.setattr(state_file, "save", full_disk_while_failing)
+    d = Daemon(make_cfg("save-retried", zenoh_endpoint, state_file=str(path), state_save_interval_s=0.2))
+    with running(d):
+        with Nodes({"interface": "virtual", "channel": "save-retried"}):
+            assert wait_until(lambda: d.saves >= 1 and d.poses >= 30)
+            failing.set()
+        # the nodes are silent: the last pose is the one whose save fails
+        assert wait_until(lambda: failed and failed[-1] is d._latest_msg)
+        failing.clear()  # space freed; the stop comes at once, perhaps before the next interval
+    assert state_file.load(path) == d._latest_msg and d.save_error is None
+
+
+def test_a_parked_robot_is_not_saved_again_until_it_moves(zenoh_endpoint, tmp_path, monkeypatch):
+    """Parked, every sample was a new message with the same pose: a write and an fsync every
+    state_save_interval_s for ever (an SD card's wear), where the status says saves come while the pose moves."""
+    import daemon_support
+
+    monkeypatch.setattr(daemon_support, "TICKS_PER_SAMPLE", 0)  # the counts never change: parked at the origin
+    path = tmp_path / "pose.json"
+    d = Daemon(make_cfg("parked", zenoh_endpoint, state_file=str(path), state_save_interval_s=0.2))
+    with Nodes({"interface": "virtual", "channel": "parked"}), running(d):
+        assert wait_until(lambda: d.saves >= 1)
+        poses = d.poses
+        assert wait_until(lambda: d.poses >= poses + 60)  # 0.6 s of samples at 100 Hz: three intervals or more
+        assert d.saves == 1 and d.status()["state_file"]["saves"] == 1
+        assert state_file.load(path)["robot"] == {"x": 0.0, "y": 0.0, "theta": 0.0}
+        monkeypatch.setattr(daemon_support, "TICKS_PER_SAMPLE", 1)  # drives off (a first delta of seq ticks: < 3 m/s)
+        assert wait_until(lambda: d.saves >= 2 and state_file.load(path)["robot"]["x"] > 0)
+
+
 class FailingEstimator:
     """The real estimator, failing on every sample once told to (a bug in it): a stand-in, since no
     real estimator fails on purpose."""
