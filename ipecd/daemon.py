@@ -770,10 +770,14 @@ class Daemon:
                              f"own state_file)")
                 return
         robot = state_file.robot_pose(saved)
+        robot = Pose2D(robot.x, robot.y, wrap_angle(robot.theta))  # as every pose: (-pi, pi]
         self.estimator.set_pose(robot)
-        self.resumed_from = saved
-        self._latest_msg = self._saved_msg = saved
-        self.latest_json = pose.dumps(saved)  # what `<p>/state` answers until the first pose
+        self.resumed_from = self._saved_msg = saved
+        # what `<p>/state` answers until the first pose: not the last run's stale nodes, decimation or
+        # covariance (the estimator's starts again from zero), which this run has not seen
+        resumed = {k: v for k, v in saved.items() if k not in ("stale", "covariance", "decimation")}
+        resumed["robot"] = {**saved["robot"], "theta": robot.theta}
+        self._latest_msg, self.latest_json = resumed, pose.dumps(resumed)
         log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f (seq %s, %s)", self.state_path, *robot,
                  saved.get("seq"), _saved_when(saved.get("stamp")))
 

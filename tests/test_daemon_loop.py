@@ -446,6 +446,27 @@ def test_state_is_saved_on_stop_and_resumed(zenoh_endpoint, tmp_path):
     assert json.loads(third.latest_json) == state_file.load(path)
 
 
+def test_after_a_resume_the_state_query_has_none_of_the_last_runs_fields_and_a_wrapped_theta(zenoh_endpoint,
+                                                                                                 tmp_path):
+    """`<p>/state` answered the last run's `stale`, `covariance` and `decimation` until the first pose, and
+    a theta of 4 rad as saved (set_pose wraps to (-pi, pi]; the resume did not)."""
+    path = tmp_path / "pose.json"
+    cfg = make_cfg("resume-fields", zenoh_endpoint, state_file=str(path), resume=True)
+    saved = {"stamp": 1.0, "seq": 9, "frame_id": "odom", "robot": {"x": 1.0, "y": 0.0, "theta": 4.0},
+             "trailer": {"x": 0.2, "y": 0.0, "theta": 0.0}, "phi": 0.1, "correction": {"robot": 0.0, "trailer": 0.0},
+             "method": "dead-reckoning", "covariance": [9.0] * 9, "stale": ["joint"], "decimation": 10}
+    state_file.save(path, saved, {"name": cfg.name, "channel": cfg.can.channel})
+    d = Daemon(cfg)
+    d._resume()
+    answered = json.loads(d.latest_json)
+    assert d.resumed_from == saved and not {"stale", "covariance", "decimation"} & answered.keys()
+    assert answered["robot"] == {"x": 1.0, "y": 0.0, "theta": pytest.approx(4.0 - 2 * math.pi)}
+    with Nodes({"interface": "virtual", "channel": "resume-fields"}), running(d):
+        assert wait_until(lambda: d.poses >= 5)
+        first = json.loads(d.latest_json)["robot"]  # driving on along the wrapped heading, from the saved place
+    assert -math.pi < first["theta"] <= math.pi and first["theta"] == pytest.approx(4.0 - 2 * math.pi)
+
+
 def test_a_state_file_saved_by_another_daemon_is_not_resumed_and_an_older_ipecds_still_is(zenoh_endpoint,
                                                                                            tmp_path, caplog):
     """ipecd@can0 and ipecd@can1 sharing a config that names one state_file each resumed the other's
