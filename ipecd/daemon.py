@@ -37,8 +37,9 @@ Behaviour the operator sees (README reliability section):
 - SIGTERM/SIGINT: STOPPING=1, drain the frames already received, estimate the open samples, save
   the state, publish a final status, undeclare, close the bus, exit 0.
 - SIGHUP reloads the configuration file and applies what ipecd.hot_reload says is safe while running
-  (publish.rate_hz, sync.stale_after_s, state_save_interval_s); other changed keys are named in a
-  warning and need a restart. The health rules (states, stale nodes, rates) are ipecd.health's.
+  (publish.rate_hz, sync.stale_after_s, state_save_interval_s); other changed keys, and a
+  zenoh.config_file whose content changed, are named in a warning and need a restart. The health
+  rules (states, stale nodes, rates) are ipecd.health's.
 """
 
 from __future__ import annotations
@@ -106,6 +107,7 @@ class Daemon:
         config.check_for_daemon(cfg)
         self.cfg = cfg
         self._reload_config = reload
+        self._zenoh_file_digest = hot_reload.file_digest(cfg.zenoh.config_file)  # a reload tells a changed content
         self.notifier = notifier or Notifier()
         self.bus = bus or ManagedBus(cfg.can, cfg.can.ids)
         self._link_factory = link_factory or _zenoh_link
@@ -721,7 +723,7 @@ class Daemon:
             return
         try:
             new = self._reload_config()
-            safe, unsafe = hot_reload.changes(self.cfg, new)
+            safe, unsafe = hot_reload.changes(self.cfg, new, self._zenoh_file_digest)
             applied = hot_reload.apply(self.cfg, safe) if safe else self.cfg  # checked with the running rate
         except ConfigError as exc:
             log.error("SIGHUP: configuration not reloaded, keeping the running one: %s", exc)

@@ -284,6 +284,26 @@ def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint,
         sub.close()
 
 
+def test_a_reload_names_a_zenoh_config_file_whose_content_changed_as_needing_a_restart(zenoh_endpoint, tmp_path,
+                                                                                       caplog):
+    """The operator points zenoh.config_file's content at a router and sends SIGHUP: the key's value
+    was the same, so the log said "nothing to apply", as if the running session used the new file."""
+    zfile, f = tmp_path / "zenoh.json5", tmp_path / "ipecd.yaml"
+    zfile.write_text('{mode: "peer", scouting: {multicast: {enabled: false}}}')
+    data = config.to_mapping(make_cfg("reload-zenoh-file", zenoh_endpoint))
+    data["zenoh"]["config_file"] = "zenoh.json5"
+    f.write_text(yaml.safe_dump(data))
+    d = Daemon(config.load(f, daemon=True), reload=lambda: config.load(f, daemon=True))
+    caplog.set_level("INFO")
+    d._reload()
+    assert "SIGHUP: nothing to apply" in caplog.text and "restart" not in caplog.text  # the same bytes
+    zfile.write_text('{mode: "client", connect: {endpoints: ["tcp/192.0.2.1:7447"]}}')
+    caplog.clear()
+    d._reload()
+    assert [r.getMessage() for r in caplog.records] == [
+        "SIGHUP: zenoh.config_file (its content) changed but need a restart; not applied", "SIGHUP: nothing to apply"]
+
+
 def test_a_shorter_save_interval_reloaded_counts_from_the_reload(zenoh_endpoint, tmp_path):
     """state_save_interval_s 3600 -> 1 by SIGHUP: the next save came an hour later, at the old time."""
     old = make_cfg("loop-reload-save", zenoh_endpoint, state_file=str(tmp_path / "p.json"), state_save_interval_s=3600)
