@@ -265,3 +265,45 @@ def test_bump_episodes_that_the_detector_distrusts_remove_no_distance():
     assert bd.episodes > SUSPECT_STREAK and bd.alpha == pytest.approx(0.02, rel=0.02)
     assert any(c for n, c in corrections if n <= SUSPECT_STREAK)  # the first ones looked like bumps
     assert [c for n, c in corrections if n > SUSPECT_STREAK] == [0.0] * sum(n > SUSPECT_STREAK for n, _ in corrections)
+
+
+def _noisy_joint(rng, sigma_rad: float, bits: int = 14) -> JointReading:
+    return JointReading(round(rng.gauss(0.0, sigma_rad) / (2 * math.pi / 2**bits)) % 2**bits)
+
+
+def test_ipec_learns_no_wheelbase_error_from_a_noisy_joint_while_the_robot_is_parked():
+    """Review V, finding 1: the calibration regressed the wheel residual on the kinematic turn b*dtheta,
+    which holds the hitch encoder's noise, and closed blocks on that turn while the wheels stood still,
+    so a parked robot learned beta towards -1 (-0.235 after these ten minutes). The regressor is the
+    wheels' own difference now, and a parked robot closes no block."""
+    import random
+
+    rng = random.Random(2)
+    est = make_estimator(config.Config(), "ipec")
+    for k in range(60_000):  # 10 min at 100 Hz, the wheels still, the joint noisy (1e-3 rad, ~2.6 codes)
+        est.step(Sample(k, k * 0.01, WheelReading(1000, 1000), WheelReading(500, 500), _noisy_joint(rng, 1e-3)))
+    assert est.learned_systematic == (0.0, 0.0)
+
+
+def test_ipec_learns_a_wheelbase_error_in_turns_without_a_bias_from_joint_noise():
+    """The same regression while driving: circles of 1 m radius, both ways, with the robot's wheelbase
+    2 % longer than configured and the joint noisy. Regressed on the noisy b*dtheta, beta was pulled
+    towards -1 by the noise; on the wheels' difference it is the true 0.02."""
+    import random
+
+    from ipecd.core.bump_detector import BumpDetector
+
+    rng = random.Random(3)
+    b, lsb = 0.34, LSB14
+    bd = BumpDetector(b, M_PER_COUNT, lsb)
+    true_b = b * 1.02
+    noise = 0.0
+    for lap in range(20):
+        sign = 1.0 if lap % 2 == 0 else -1.0
+        for _ in range(1250):  # 2 pi m of arc at 5 mm a sample
+            dtheta = sign * 0.005  # 1 m radius
+            dl, dr = 0.005 - 0.5 * true_b * dtheta, 0.005 + 0.5 * true_b * dtheta
+            before, noise = noise, rng.gauss(0.0, 1e-3)  # the joint's noise, through dphi (it telescopes)
+            bd.update(dl, dr, dtheta + (noise - before) * 0.6)  # 0.6: about L / (L + d cos phi)
+    assert bd.beta == pytest.approx(0.02, abs=0.002)
+    assert abs(bd.alpha) < 0.002
