@@ -267,6 +267,20 @@ def test_ipec_through_one_robot_wheel_faulted_in_a_corner(square, bit, max_m, ma
     assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(max_deg)
 
 
+@pytest.mark.parametrize("bit", [WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT], ids=["left", "right"])
+def test_ipec_through_the_joint_and_one_robot_wheel_lost_together_at_a_corner_exit(square, bit):
+    """Review V, finding 2: 0.25 s without the hitch angle and one robot wheel, just after the first
+    corner, where the trailer swings back while the robot drives straight. The trailer's own turn was
+    taken as the robot's: 57.4 cm / 11.3 deg (left), 50.9 cm / 11.3 deg (right) at the end, for good.
+    Solved from the good wheel and the trailer's distance: 1.05 cm / 0.14 deg and 0.37 cm / 0.02 deg."""
+    samples, truth = split(square)
+    lost = [s._replace(robot=s.robot._replace(status=bit), joint=s.joint._replace(status=JOINT_SENSOR_FAULT))
+            if 7.0 <= s.stamp < 7.25 else s for s in samples]
+    est, _, err = drive("ipec", lost, truth)
+    assert est.stats.joint_faults == 25 and est.stats.wheel_faults == 1
+    assert err.distance_m < 0.02 and abs(err.dtheta_rad) < math.radians(0.5)
+
+
 def test_ipec_one_wheel_distance_falls_back_where_that_wheel_cannot_see_it():
     # b 1 m, d 0, L 0.5: at phi = 90 deg, phi held, the robot pivots about its inner wheel (v - b/2 w = 0,
     # w = v / L): 1 - k gain = 0, and the trailer's axle pivots too (L cos(phi) + d = 0). Nothing raises, ds is 0.

@@ -116,10 +116,11 @@ class Ipec(EstimatorBase):
                 ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
                 dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
             elif tl is not None and tr is not None:
-                dthr = (tr - tl) / self._b_t
-                ds = self._distance(dl, dr, tl, tr, dthr, self._phi_out)
+                ds, dthr = self._one_wheel_and_trailer(dl, dr, tl, tr)
             else:
                 dthr, ds = 0.0, self._distance(dl, dr, None, None, 0.0, 0.0)
+            if tl is not None and tr is not None:  # the hitch angle the two vehicles' turns carry on
+                self._phi_out = wrap_angle(self._phi_out + dthr - (tr - tl) / self._b_t)
             self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
             self._thr += dthr
             travel = abs(ds) + 0.5 * self._b_r * abs(dthr)  # the wheels': a turn in place is travel too
@@ -163,6 +164,28 @@ class Ipec(EstimatorBase):
         corr_r = dthr - (dr - dl) / self._b_r if dl is not None and dr is not None else 0.0
         corr_t = dtht - (tr - tl) / self._b_t if tl is not None and tr is not None else 0.0
         return self._output(sample, phi, corr_r, corr_t)
+
+    def _one_wheel_and_trailer(self, dl: float | None, dr: float | None, tl: float, tr: float) -> tuple[float, float]:
+        """(ds, dtheta_r) without a hitch angle from one robot wheel w and the trailer's distance v_t, both
+        linear in the robot's ds and dtheta_r (phi the last one, carried on by the turns):
+
+            w = ds + k dtheta_r   (k = -b/2 left, +b/2 right),   v_t = ds cos(phi) + d sin(phi) dtheta_r
+
+        The trailer's own turn is not the robot's: at a corner's exit the trailer swings back while the
+        robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good). A
+        determinant below MIN_LEVERAGE of |k| (phi near atan(k/d)) leaves only that: the trailer's turn,
+        and the good wheel for the distance. With no good robot wheel, the same."""
+        phi = self._phi_out
+        w = dl if dl is not None else dr
+        if w is not None:
+            k = -0.5 * self._b_r if dl is not None else 0.5 * self._b_r
+            c, s = math.cos(phi), math.sin(phi)
+            det = self._d * s - k * c
+            if abs(det) >= MIN_LEVERAGE * abs(k):
+                v_t = 0.5 * (tl + tr)
+                return (w * self._d * s - k * v_t) / det, (v_t - w * c) / det
+        dthr = (tr - tl) / self._b_t
+        return self._distance(dl, dr, tl, tr, dthr, phi), dthr
 
     def _distance(self, dl: float | None, dr: float | None, tl: float | None, tr: float | None,
                   dthr: float, phi: float) -> float:
