@@ -267,18 +267,25 @@ def test_ipec_through_one_robot_wheel_faulted_in_a_corner(square, bit, max_m, ma
     assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(max_deg)
 
 
-@pytest.mark.parametrize("bit", [WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT], ids=["left", "right"])
-def test_ipec_through_the_joint_and_one_robot_wheel_lost_together_at_a_corner_exit(square, bit):
-    """Review V, finding 2: 0.25 s without the hitch angle and one robot wheel, just after the first
+@pytest.mark.parametrize(("bit", "until", "max_m", "max_deg"),
+                         [(WHEEL_LEFT_FAULT, 7.25, 0.01, 0.2), (WHEEL_RIGHT_FAULT, 7.25, 0.01, 0.2),
+                          (WHEEL_LEFT_FAULT, 9.0, 0.01, 0.2), (WHEEL_RIGHT_FAULT, 9.0, 0.15, 3.0)],
+                         ids=["left-0.25s", "right-0.25s", "left-2s", "right-2s"])
+def test_ipec_through_the_joint_and_one_robot_wheel_lost_together_at_a_corner_exit(square, bit, until, max_m,
+                                                                                    max_deg):
+    """Review V, finding 2: without the hitch angle and one robot wheel from 7 s, just after the first
     corner, where the trailer swings back while the robot drives straight. The trailer's own turn was
-    taken as the robot's: 57.4 cm / 11.3 deg (left), 50.9 cm / 11.3 deg (right) at the end, for good.
-    Solved from the good wheel and the trailer's distance: 1.05 cm / 0.14 deg and 0.37 cm / 0.02 deg."""
+    taken as the robot's: 57.4 cm / 11.3 deg at the end after 0.25 s (left wheel lost), 249 cm / 51 deg
+    after 2 s. A hitch angle carried on by the turns into a linear solve (review W) diverged after 1.5 s
+    with the left wheel lost: 471 cm / 103 deg. Observed each sample from the good wheel and the
+    trailer's motion: 0.38 cm / 0.08 deg and 0.32 cm / 0.07 deg; with the right wheel lost (the left,
+    which is good, rolls the bumps and nothing sees them) 0.42 cm / 0.10 deg and 9.7 cm / 2.0 deg."""
     samples, truth = split(square)
     lost = [s._replace(robot=s.robot._replace(status=bit), joint=s.joint._replace(status=JOINT_SENSOR_FAULT))
-            if 7.0 <= s.stamp < 7.25 else s for s in samples]
+            if 7.0 <= s.stamp < until else s for s in samples]
     est, _, err = drive("ipec", lost, truth)
-    assert est.stats.joint_faults == 25 and est.stats.wheel_faults == 1
-    assert err.distance_m < 0.02 and abs(err.dtheta_rad) < math.radians(0.5)
+    assert est.stats.joint_faults == round((until - 7.0) * 100) and est.stats.wheel_faults == 1
+    assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(max_deg)
 
 
 def test_ipec_one_wheel_distance_falls_back_where_that_wheel_cannot_see_it():

@@ -51,6 +51,7 @@ ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance 
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
 _PI = math.pi
 MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
+MIN_HITCH_COUNTS = 4  # of the trailer's wheel: below this the hitch's motion shows no direction (quantisation)
 MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
 
@@ -70,6 +71,7 @@ class Ipec(EstimatorBase):
         self._p = [0.0] * 6  # xx, xy, yy, xt, yt, tt
         # since the hitch angle was lost: the robot's distance (signed), its wheels' travel and its turn
         self._gap_ds = self._gap_m = self._gap_rad = 0.0
+        self._min_hitch_m = MIN_HITCH_COUNTS * self._trailer_odo.m_per_tick
 
     @property
     def learned_systematic(self) -> tuple[float, float]:
@@ -107,6 +109,7 @@ class Ipec(EstimatorBase):
             c, s = math.cos(pm), math.sin(pm)
             lever = self._L + self._d * c
 
+        seen = None
         if abs(lever) < MIN_LINK_LEVER * self._L:
             # no hitch angle to hold the headings together: the robot's own (calibrated) wheels carry
             # the heading; a short gap is bridged afterwards by the kinematics over the whole gap. Also
@@ -116,11 +119,11 @@ class Ipec(EstimatorBase):
                 ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
                 dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
             elif tl is not None and tr is not None:
-                ds, dthr = self._one_wheel_and_trailer(dl, dr, tl, tr)
+                ds, dthr, seen = self._one_wheel_and_trailer(dl, dr, tl, tr, phi)
             else:
                 dthr, ds = 0.0, self._distance(dl, dr, None, None, 0.0, 0.0)
-            if tl is not None and tr is not None:  # the hitch angle the two vehicles' turns carry on
-                self._phi_out = wrap_angle(self._phi_out + dthr - (tr - tl) / self._b_t)
+            if phi is None:  # the hitch angle the trailer's motion shows, or that the two vehicles' turns carry on
+                self._phi_out = seen if seen is not None else self._carried_phi(ds, dthr, tl, tr)
             self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
             self._thr += dthr
             travel = abs(ds) + 0.5 * self._b_r * abs(dthr)  # the wheels': a turn in place is travel too
@@ -165,27 +168,62 @@ class Ipec(EstimatorBase):
         corr_t = dtht - (tr - tl) / self._b_t if tl is not None and tr is not None else 0.0
         return self._output(sample, phi, corr_r, corr_t)
 
-    def _one_wheel_and_trailer(self, dl: float | None, dr: float | None, tl: float, tr: float) -> tuple[float, float]:
-        """(ds, dtheta_r) without a hitch angle from one robot wheel w and the trailer's distance v_t, both
-        linear in the robot's ds and dtheta_r (phi the last one, carried on by the turns):
+    def _one_wheel_and_trailer(self, dl: float | None, dr: float | None, tl: float, tr: float,
+                               phi: float | None) -> tuple[float, float, float | None]:
+        """(ds, dtheta_r, the hitch angle they show or None) without a usable hitch angle, from one robot
+        wheel w and the trailer's wheels. The hitch's velocity is (ds, -d dtheta_r) in the robot's frame
+        and (v_t, L dtheta_t) in the trailer's (the trailer's distance and L times its turn), so
 
-            w = ds + k dtheta_r   (k = -b/2 left, +b/2 right),   v_t = ds cos(phi) + d sin(phi) dtheta_r
+            w = ds + k dtheta_r   (k = -b/2 left, +b/2 right),   ds^2 + d^2 dtheta_r^2 = v_t^2 + (L dtheta_t)^2
 
+        a quadratic in dtheta_r; phi is the angle between the two velocities, and of the two roots the one
+        whose phi is nearer the last is taken. Nothing but that choice is carried from sample to sample.
         The trailer's own turn is not the robot's: at a corner's exit the trailer swings back while the
-        robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good). A
-        determinant below MIN_LEVERAGE of |k| (phi near atan(k/d)) leaves only that: the trailer's turn,
-        and the good wheel for the distance. With no good robot wheel, the same."""
-        phi = self._phi_out
+        robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good); and
+        a phi carried on by the turns into the linear solve below fed its own error back and diverged
+        within 2 s of a corner (review W). The root is least certain on the circle of radius d^2 / k
+        (0.53 m towards the good wheel with the default geometry), where the two roots meet.
+
+        With a measured phi (the end of a long gap, a jackknifed link), or while the hitch moves less
+        than MIN_HITCH_COUNTS (its direction is then quantisation), the linear solve of w and
+        v_t = ds cos(phi) + d sin(phi) dtheta_r; where its determinant is below MIN_LEVERAGE of |k|, or
+        with no good robot wheel, the trailer's turn, and the good wheel for the distance."""
         w = dl if dl is not None else dr
+        v_t = 0.5 * (tl + tr)
         if w is not None:
             k = -0.5 * self._b_r if dl is not None else 0.5 * self._b_r
-            c, s = math.cos(phi), math.sin(phi)
+            lateral = self._L * (tr - tl) / self._b_t
+            if phi is None and math.hypot(v_t, lateral) >= self._min_hitch_m:
+                return self._observe(w, k, v_t, lateral)
+            known = self._phi_out if phi is None else phi
+            c, s = math.cos(known), math.sin(known)
             det = self._d * s - k * c
             if abs(det) >= MIN_LEVERAGE * abs(k):
-                v_t = 0.5 * (tl + tr)
-                return (w * self._d * s - k * v_t) / det, (v_t - w * c) / det
+                return (w * self._d * s - k * v_t) / det, (v_t - w * c) / det, None
         dthr = (tr - tl) / self._b_t
-        return self._distance(dl, dr, tl, tr, dthr, phi), dthr
+        return self._distance(dl, dr, tl, tr, dthr, self._phi_out), dthr, None
+
+    def _observe(self, w: float, k: float, v_t: float, lateral: float) -> tuple[float, float, float]:
+        """The quadratic of `_one_wheel_and_trailer` solved: (ds, dtheta_r, phi) of the root nearer the
+        last phi."""
+        a = k * k + self._d * self._d
+        root = math.sqrt(max((w * k) ** 2 - a * (w * w - v_t * v_t - lateral * lateral), 0.0))
+        towards = math.atan2(lateral, v_t)  # the hitch's velocity in the trailer's frame
+        roots = []
+        for dthr in ((w * k + root) / a, (w * k - root) / a):
+            ds = w - k * dthr
+            roots.append((ds, dthr, wrap_angle(towards - math.atan2(-self._d * dthr, ds))))
+        return min(roots, key=lambda r: abs(wrap_angle(r[2] - self._phi_out)))
+
+    def _carried_phi(self, ds: float, dthr: float, tl: float | None, tr: float | None) -> float:
+        """The last hitch angle carried on by the two vehicles' turns: the trailer's from its wheels, or
+        from its kinematics (L dtheta_t = ds sin(phi) - d cos(phi) dtheta_r) when they are out."""
+        phi = self._phi_out
+        if tl is not None and tr is not None:
+            dtht = (tr - tl) / self._b_t
+        else:
+            dtht = (ds * math.sin(phi) - self._d * math.cos(phi) * dthr) / self._L
+        return wrap_angle(phi + dthr - dtht)
 
     def _distance(self, dl: float | None, dr: float | None, tl: float | None, tr: float | None,
                   dthr: float, phi: float) -> float:
