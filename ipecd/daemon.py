@@ -107,7 +107,7 @@ class Daemon:
         config.check_for_daemon(cfg)
         self.cfg = cfg
         self._reload_config = reload
-        self._zenoh_file_digest = hot_reload.file_digest(cfg.zenoh.config_file)  # a reload tells a changed content
+        self._zenoh_file_digest: str | None = None  # of the zenoh.config_file the open session read
         self.notifier = notifier or Notifier()
         self.bus = bus or ManagedBus(cfg.can, cfg.can.ids)
         self._link_factory = link_factory or _zenoh_link
@@ -688,6 +688,7 @@ class Daemon:
         self._link_thread.start()
 
     def _open_link(self) -> None:
+        digest = hot_reload.file_digest(self.cfg.zenoh.config_file)  # the file each attempt reads anew
         try:
             link = self._link_factory(self.cfg)
         except IpecdError as exc:
@@ -705,7 +706,7 @@ class Daemon:
         if self._stop.is_set():
             link.close()
             return
-        self._link = link
+        self._link, self._zenoh_file_digest = link, digest
 
     def _link_failed(self, exc: IpecdError) -> None:
         if self._link_error != str(exc):
@@ -755,6 +756,10 @@ class Daemon:
             return
         try:
             found = state_file.read(self.state_path)
+        except state_file.StateFileUnreadable as exc:  # its content never judged: neither moved nor saved over
+            self._save_refused = self.save_error = f"not saved: {exc}; fix it and restart"
+            log.error("resume: %s; starting at the origin, and saving nothing over it", exc)
+            return
         except state_file.StateFileError as exc:
             self._refuse(self.state_path, f"{exc}; starting at the origin")
             return

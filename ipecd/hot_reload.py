@@ -41,7 +41,8 @@ def file_digest(path: str | None) -> str | None:
 
 def changes(running: Config, new: Config, zenoh_file_digest: str | None = None) -> tuple[dict[str, Any], list[str]]:
     """(the safe changes as dotted key -> new value, the dotted keys that changed but need a restart).
-    `zenoh_file_digest`: the running zenoh.config_file's `file_digest` at the start; the same name with
+    `zenoh_file_digest`: the `file_digest` of the zenoh.config_file the open session read (None: no session
+    yet, and the next attempt reads the file anew, so nothing to tell); the same name with
     other bytes now is `zenoh.config_file (its content)` among those that need a restart."""
     old_keys, new_keys = _flatten(config.to_mapping(running)), _flatten(config.to_mapping(new))
     changed = [k for k in new_keys if new_keys[k] != old_keys.get(k)]

@@ -35,6 +35,10 @@ class StateFileError(IpecdError):
     """The state file exists but cannot be read or does not hold a pose."""
 
 
+class StateFileUnreadable(StateFileError):
+    """The state file exists but reading it failed (EACCES, EIO, a directory): what it holds is not known."""
+
+
 def default_path(configured: str | None, environ: Mapping[str, str] | None = None) -> Path | None:
     """`state_file` if set, else $STATE_DIRECTORY/pose.json under systemd (StateDirectory=), else None."""
     if configured:
@@ -145,16 +149,16 @@ def load(path: Path) -> dict[str, Any] | None:
 
 
 def read(path: Path) -> Saved | None:
-    """The saved pose message and identity, or None if there is no file; StateFileError if it is
-    unusable: not JSON (however broken: a RecursionError too), a `version` other than this one, no
-    finite robot pose, a stamp that is neither a finite number nor null (null: a pose set before the
-    first sample), an identity that is not an object."""
+    """The saved pose message and identity, or None if there is no file; StateFileUnreadable if reading
+    it failed, StateFileError if it is unusable: not JSON (however broken: a RecursionError too), a
+    `version` other than this one, no finite robot pose, a stamp that is neither a finite number nor
+    null (null: a pose set before the first sample), an identity that is not an object."""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
         return None
     except OSError as exc:
-        raise StateFileError(f"{path}: cannot read the saved pose: {exc.strerror}") from exc
+        raise StateFileUnreadable(f"{path}: cannot read the saved pose: {exc.strerror}") from exc
     try:
         # bytes: json finds the encoding, and bytes that are no text are a ValueError; so is a number
         # that is not finite (NaN, Infinity, 1e999), which ipecd never writes

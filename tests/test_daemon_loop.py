@@ -287,21 +287,34 @@ def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint,
 def test_a_reload_names_a_zenoh_config_file_whose_content_changed_as_needing_a_restart(zenoh_endpoint, tmp_path,
                                                                                        caplog):
     """The operator points zenoh.config_file's content at a router and sends SIGHUP: the key's value
-    was the same, so the log said "nothing to apply", as if the running session used the new file."""
+    was the same, so the log said "nothing to apply", as if the running session used the new file. The
+    content compared is the one the open session read (review W): while no session is open, each
+    attempt reads the file anew, and an edit then needs no restart."""
     zfile, f = tmp_path / "zenoh.json5", tmp_path / "ipecd.yaml"
-    zfile.write_text('{mode: "peer", scouting: {multicast: {enabled: false}}}')
+    peer = '{mode: "peer", scouting: {multicast: {enabled: false}}}'
+    zfile.write_text('{mode: "peer"}')
     data = config.to_mapping(make_cfg("reload-zenoh-file", zenoh_endpoint))
     data["zenoh"]["config_file"] = "zenoh.json5"
     f.write_text(yaml.safe_dump(data))
     d = Daemon(config.load(f, daemon=True), reload=lambda: config.load(f, daemon=True))
     caplog.set_level("INFO")
+    zfile.write_text(peer)  # before any session: the first attempt reads this
     d._reload()
-    assert "SIGHUP: nothing to apply" in caplog.text and "restart" not in caplog.text  # the same bytes
-    zfile.write_text('{mode: "client", connect: {endpoints: ["tcp/192.0.2.1:7447"]}}')
-    caplog.clear()
-    d._reload()
-    assert [r.getMessage() for r in caplog.records] == [
-        "SIGHUP: zenoh.config_file (its content) changed but need a restart; not applied", "SIGHUP: nothing to apply"]
+    assert "SIGHUP: nothing to apply" in caplog.text and "restart" not in caplog.text
+    d._open_link()
+    assert d._link is not None
+    try:
+        caplog.clear()
+        d._reload()
+        assert "SIGHUP: nothing to apply" in caplog.text and "restart" not in caplog.text  # the same bytes
+        zfile.write_text('{mode: "client", connect: {endpoints: ["tcp/192.0.2.1:7447"]}}')
+        caplog.clear()
+        d._reload()
+        assert [r.getMessage() for r in caplog.records] == [
+            "SIGHUP: zenoh.config_file (its content) changed but need a restart; not applied",
+            "SIGHUP: nothing to apply"]
+    finally:
+        d._link.close()
 
 
 def test_a_shorter_save_interval_reloaded_counts_from_the_reload(zenoh_endpoint, tmp_path):
@@ -560,6 +573,24 @@ def test_a_refused_state_file_that_cannot_be_moved_aside_is_never_saved_over(zen
     assert status["last_error"] == why and status["saves"] == 0
     assert d.status()["state_file"]["last_error"] == why  # after the stop's save too
     assert f"(it reads version 1); starting at the origin; {why}" in caplog.text
+
+
+def test_a_state_file_that_cannot_be_read_is_neither_moved_aside_nor_saved_over(zenoh_endpoint, tmp_path, caplog):
+    """Review W: a read that failed (EIO, EACCES, a directory at the path) made a file whose content was
+    never judged a 'refused' one and moved it aside, and the run then saved over the path: after the
+    card or the permissions were mended, the next start resumed this run's pose, the good one left under
+    `.refused-`. The failure here is real: a directory where the file should be (EISDIR)."""
+    path = tmp_path / "pose.json"
+    path.mkdir()
+    (path / "keep").write_text("mine")
+    cfg = make_cfg("unreadable", zenoh_endpoint, state_file=str(path), resume=True, state_save_interval_s=0.1)
+    with Nodes({"interface": "virtual", "channel": "unreadable"}), running(Daemon(cfg)) as d:
+        assert wait_until(lambda: d.poses >= 30)
+        d._apply_set_pose(Pose2D(1.0, 2.0, 0.0))
+    status = d.status()["state_file"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pose.json"] and (path / "keep").read_text() == "mine"
+    assert status["saves"] == 0 and status["last_error"].startswith(f"not saved: {path}: cannot read the saved pose")
+    assert "starting at the origin, and saving nothing over it" in caplog.text
 
 
 def test_a_state_file_of_another_version_or_nested_too_deep_is_a_start_at_the_origin(zenoh_endpoint, tmp_path):
