@@ -288,6 +288,21 @@ def test_ipec_through_the_joint_and_one_robot_wheel_lost_together_at_a_corner_ex
     assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(max_deg)
 
 
+@pytest.mark.parametrize(("start", "max_m"), [(12.0, 0.3), (30.0, 0.3)])
+def test_ipec_through_the_joint_and_the_right_wheel_lost_on_random_50m_uses_the_learned_wheel_errors(start, max_m):
+    """4 s without the hitch angle and the right robot wheel on random-50m, whose robot has E_d 1.01 and
+    E_b 1.03: the left wheel and its lever b/2, taken as they read, turned the robot 3 % wrong. With the
+    learned alpha and beta 17.6 cm and 15.7 cm at the end, 137 cm and 222 cm without (479 cm and 107 cm
+    with the trailer's turn taken as the robot's)."""
+    scenario = list(WorldSim(load_scenario("random-50m", CFG), CFG))
+    samples, truth = split(scenario)
+    lost = [s._replace(robot=s.robot._replace(status=WHEEL_RIGHT_FAULT),
+                       joint=s.joint._replace(status=JOINT_SENSOR_FAULT)) if start <= s.stamp < start + 4.0 else s
+            for s in samples]
+    _, _, err = drive("ipec", lost, truth)
+    assert err.distance_m < max_m
+
+
 def test_ipec_one_wheel_distance_falls_back_where_that_wheel_cannot_see_it():
     # b 1 m, d 0, L 0.5: at phi = 90 deg, phi held, the robot pivots about its inner wheel (v - b/2 w = 0,
     # w = v / L): 1 - k gain = 0, and the trailer's axle pivots too (L cos(phi) + d = 0). Nothing raises, ds is 0.

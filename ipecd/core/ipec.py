@@ -178,6 +178,8 @@ class Ipec(EstimatorBase):
 
         a quadratic in dtheta_r; phi is the angle between the two velocities, and of the two roots the one
         whose phi is nearer the last is taken. Nothing but that choice is carried from sample to sample.
+        w and k are calibrated by the learned E_d and E_b (w / (1 -+ alpha/2), k (1 + beta)): random-50m's
+        robot, E_b 1.03, otherwise turns 3 % too much or too little on its one wheel.
         The trailer's own turn is not the robot's: at a corner's exit the trailer swings back while the
         robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good); and
         a phi carried on by the turns into the linear solve below fed its own error back and diverged
@@ -191,7 +193,10 @@ class Ipec(EstimatorBase):
         w = dl if dl is not None else dr
         v_t = 0.5 * (tl + tr)
         if w is not None:
-            k = -0.5 * self._b_r if dl is not None else 0.5 * self._b_r
+            side = -1.0 if dl is not None else 1.0
+            alpha, beta = self._bumps.alpha, self._bumps.beta
+            w /= 1.0 + 0.5 * side * alpha
+            k = side * 0.5 * self._b_r * (1.0 + beta)
             lateral = self._L * (tr - tl) / self._b_t
             if phi is None and math.hypot(v_t, lateral) >= self._min_hitch_m:
                 return self._observe(w, k, v_t, lateral)
