@@ -1,13 +1,15 @@
 """Cost and accuracy of the estimators: CPU microseconds per step, and the comparison table.
 
-    python bench/bench_estimator.py [--repeat N] [--no-accuracy] [--composite]
+    python bench/bench_estimator.py [--repeat N] [--no-accuracy] [--composite] [--double-faults]
 
 The step cost is the best of N passes (the least disturbed by the other processes on the machine)
 over the samples of random-50m (bumps on all four wheels, so every branch runs), CPU time of this
 process divided by the number of samples. Target: one `ipec` step <= 20 us. Then, unless
 --no-accuracy, every shipped comparison scenario through every method (docs/estimator.md's table);
 --composite adds `ipec-1994` with section 3.4's composite translational correction, which is off in
-the daemon (docs/estimator.md says why), as a row of its own.
+the daemon (docs/estimator.md says why), as a row of its own. --double-faults: `ipec`'s final error
+after the hitch angle and one robot wheel lost together over a window (DOUBLE_FAULTS; docs/estimator.md,
+the faults paragraph, has the same windows measured on the code before).
 """
 
 from __future__ import annotations
@@ -65,12 +67,76 @@ def _accuracy(cfg, composite: bool) -> None:
             print(line)
 
 
+# (name, scenario: shipped or a path/speed spec, hitch offset d, window of both faults in s)
+_SLOW = {"cruise_mps": 0.3, "accel_mps2": 0.5, "hold_start_s": 0.2, "hold_end_s": 0.2}
+DOUBLE_FAULTS = [
+    ("paper-square, corner exit 0.25 s", "paper-square", 0.3, (7.0, 7.25)),
+    ("paper-square, corner exit 2 s", "paper-square", 0.3, (7.0, 9.0)),
+    ("paper-square, through the corner", "paper-square", 0.3, (5.0, 7.0)),
+    ("paper-square, third corner exit 2 s", "paper-square", 0.3, (16.0, 18.0)),
+    ("stop and go, 3 x 1 m", {"path": [{"arc": {"radius_m": 3.0, "angle_deg": 10}}] + [{"straight": 1.0}] * 3,
+                              "speed": {**_SLOW, "stop_between": True}}, 0.3, (2.5, 30.0)),
+    ("90 deg arc of 3 m at 5 cm/s", {"path": [{"straight": 1.0}, {"arc": {"radius_m": 3.0, "angle_deg": 90}},
+                                              {"straight": 1.0}], "speed": {**_SLOW, "cruise_mps": 0.05}},
+     0.3, (20.2, 115.0)),
+    ("reverse, then a turn in place", {"path": [{"straight": 1.0}, {"arc": {"radius_m": 2.0, "angle_deg": 20,
+                                                                          "reverse": True}},
+                                                {"straight": -0.5}, {"arc": {"radius_m": 0.0, "angle_deg": 45}},
+                                                {"straight": 1.0}], "speed": _SLOW}, 0.3, (9.6, 11.5)),
+    ("random-50m, 4 s from 12 s", "random-50m", 0.3, (12.0, 16.0)),
+    ("random-50m, 4 s from 30 s", "random-50m", 0.3, (30.0, 34.0)),
+    ("d = 0.8 m, 1 m corner", {"path": [{"straight": 1.0}, {"arc": {"radius_m": 1.0, "angle_deg": 90}},
+                                         {"straight": 1.5}], "speed": {**_SLOW, "cruise_mps": 0.4}}, 0.8,
+     (3.1, 3.1 + 1.0 * math.pi / 2 / 0.4 + 2.0)),
+    ("d = 0.8 m, 3 m corner", {"path": [{"straight": 1.0}, {"arc": {"radius_m": 3.0, "angle_deg": 90}},
+                                         {"straight": 1.5}], "speed": {**_SLOW, "cruise_mps": 0.4}}, 0.8,
+     (3.1, 3.1 + 3.0 * math.pi / 2 / 0.4 + 2.0)),
+]
+
+
+def _double_faults(cfg) -> None:
+    import dataclasses
+    import tempfile
+    from pathlib import Path
+
+    import yaml
+
+    from ipecd.core import make_estimator
+    from ipecd.core.types import JOINT_SENSOR_FAULT, WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT
+    from ipecd.world import WorldSim, load_scenario, metrics
+
+    print("\nipec, the hitch angle and one robot wheel lost together: final position / heading error")
+    print(f"  {'case':38s} {'left wheel lost':>22s} {'right wheel lost':>22s}")
+    with tempfile.TemporaryDirectory() as scratch:
+        for name, scenario, offset, (start, stop) in DOUBLE_FAULTS:
+            here = dataclasses.replace(cfg, hitch=dataclasses.replace(cfg.hitch, offset_m=offset))
+            if isinstance(scenario, dict):
+                path = Path(scratch) / "case.yaml"
+                path.write_text(yaml.safe_dump({"description": name, "seed": 1, **scenario}))
+                scenario = str(path)
+            run = list(WorldSim(load_scenario(scenario, here), here))
+            line = f"  {name:38s}"
+            for bit in (WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT):
+                est = make_estimator(here, "ipec", start=run[0][1].robot)
+                pairs = []
+                for sample, truth in run:
+                    if start <= sample.stamp < stop:
+                        sample = sample._replace(robot=sample.robot._replace(status=bit),
+                                                 joint=sample.joint._replace(status=JOINT_SENSOR_FAULT))
+                    pairs.append((est.step(sample), truth))
+                err = metrics.final_error(pairs)
+                line += f" {err.distance_m * 100:9.2f} cm {math.degrees(err.dtheta_rad):7.2f} deg"
+            print(line)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="passes per figure, best kept (default: 5)")
     parser.add_argument("--no-accuracy", action="store_true", help="only the step cost")
     parser.add_argument("--composite", action="store_true",
                         help=f"also the accuracy of {COMPOSITE}: ipec-1994 with section 3.4's composite correction")
+    parser.add_argument("--double-faults", action="store_true",
+                        help="also ipec through the hitch angle and one robot wheel lost together (DOUBLE_FAULTS)")
     args = parser.parse_args(argv)
 
     from ipecd import config
@@ -84,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {method:15s} {_step_us(cfg, method, samples, args.repeat):6.2f} us per step")
     if not args.no_accuracy:
         _accuracy(cfg, args.composite)
+    if args.double_faults:
+        _double_faults(cfg)
     return 0
 
 

@@ -276,16 +276,52 @@ def test_ipec_through_the_joint_and_one_robot_wheel_lost_together_at_a_corner_ex
     """Review V, finding 2: without the hitch angle and one robot wheel from 7 s, just after the first
     corner, where the trailer swings back while the robot drives straight. The trailer's own turn was
     taken as the robot's: 57.4 cm / 11.3 deg at the end after 0.25 s (left wheel lost), 249 cm / 51 deg
-    after 2 s. A hitch angle carried on by the turns into a linear solve (review W) diverged after 1.5 s
-    with the left wheel lost: 471 cm / 103 deg. Observed each sample from the good wheel and the
-    trailer's motion: 0.38 cm / 0.08 deg and 0.32 cm / 0.07 deg; with the right wheel lost (the left,
-    which is good, rolls the bumps and nothing sees them) 0.42 cm / 0.10 deg and 9.7 cm / 2.0 deg."""
+    after 2 s. A hitch angle carried on by the turns into the linear pair alone (review W) diverged after
+    1.5 s with the left wheel lost: 471 cm / 103 deg. With the observed turn: 0.37 cm / 0.1 deg and
+    0.31 cm / 0.1 deg; with the right wheel lost (the left, which is good, rolls the bumps and nothing
+    sees them) 0.41 cm / 0.1 deg and 9.7 cm / 2.0 deg."""
     samples, truth = split(square)
     lost = [s._replace(robot=s.robot._replace(status=bit), joint=s.joint._replace(status=JOINT_SENSOR_FAULT))
             if 7.0 <= s.stamp < until else s for s in samples]
     est, _, err = drive("ipec", lost, truth)
     assert est.stats.joint_faults == round((until - 7.0) * 100) and est.stats.wheel_faults == 1
     assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(max_deg)
+
+
+SLOW_PATHS = {  # review X's: where the observed turn alone latched onto the wrong root of its quadratic
+    "stop-and-go": ({"path": [{"arc": {"radius_m": 3.0, "angle_deg": 10}}, {"straight": 1.0}, {"straight": 1.0},
+                              {"straight": 1.0}],
+                     "speed": {"cruise_mps": 0.3, "accel_mps2": 0.5, "stop_between": True, "hold_start_s": 0.2,
+                               "hold_end_s": 0.2}}, 2.5, 30.0),
+    "slow-arc": ({"path": [{"straight": 1.0}, {"arc": {"radius_m": 3.0, "angle_deg": 90}}, {"straight": 1.0}],
+                  "speed": {"cruise_mps": 0.05, "accel_mps2": 0.5, "hold_start_s": 0.2, "hold_end_s": 0.2}},
+                 20.2, 115.0),
+    "reverse-then-spin": ({"path": [{"straight": 1.0}, {"arc": {"radius_m": 2.0, "angle_deg": 20, "reverse": True}},
+                                    {"straight": -0.5}, {"arc": {"radius_m": 0.0, "angle_deg": 45}},
+                                    {"straight": 1.0}],
+                           "speed": {"cruise_mps": 0.3, "accel_mps2": 0.5, "hold_start_s": 0.2,
+                                     "hold_end_s": 0.2}}, 9.6, 11.5),
+}
+
+
+@pytest.mark.parametrize("bit", [WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT], ids=["left", "right"])
+@pytest.mark.parametrize("name", list(SLOW_PATHS))
+def test_ipec_through_the_joint_and_one_robot_wheel_lost_while_slowing_stopping_or_spinning(tmp_path, name, bit):
+    """Review X: the observed turn alone, its root picked by the last phi, took the wrong one of its
+    quadratic as the robot slowed (the hitch's travel a few counts a sample) and kept it: stop-and-go
+    209.7 / 102.0 cm (left / right wheel lost), the slow arc 471.8 / 291.0 cm, reverse-then-spin 91.0 /
+    0.2 cm. The root nearer the linear pair's turn, and no observation where the hitch moves less than
+    OBSERVE_COUNTS: 0.20 / 0.11, 0.02 / 0.03, 0.10 / 0.69 cm."""
+    import yaml
+
+    spec, start, stop = SLOW_PATHS[name]
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump({"description": name, "seed": 1, **spec}))
+    samples, truth = split(list(WorldSim(load_scenario(str(path), CFG), CFG)))
+    lost = [s._replace(robot=s.robot._replace(status=bit), joint=s.joint._replace(status=JOINT_SENSOR_FAULT))
+            if start <= s.stamp < stop else s for s in samples]
+    _, _, err = drive("ipec", lost, truth)
+    assert err.distance_m < 0.02 and abs(err.dtheta_rad) < math.radians(1.0)
 
 
 @pytest.mark.parametrize(("start", "max_m"), [(12.0, 0.3), (30.0, 0.3)])

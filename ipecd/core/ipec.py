@@ -51,7 +51,9 @@ ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance 
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
 _PI = math.pi
 MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
-MIN_HITCH_COUNTS = 4  # of the trailer's wheel: below this the hitch's motion shows no direction (quantisation)
+OBSERVE_COUNTS = 20  # of the trailer's wheel a sample: the hitch's speed observed only beyond quantisation ...
+MIN_ROOT_SLOPE = 0.1  # ... and where its quadratic's root is not too near the other (see _one_wheel_and_trailer)
+PHI_PULL = 0.2  # an observed hitch angle pulls the carried one this much a sample (it is noisy: one sample's counts)
 MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
 
@@ -71,7 +73,7 @@ class Ipec(EstimatorBase):
         self._p = [0.0] * 6  # xx, xy, yy, xt, yt, tt
         # since the hitch angle was lost: the robot's distance (signed), its wheels' travel and its turn
         self._gap_ds = self._gap_m = self._gap_rad = 0.0
-        self._min_hitch_m = MIN_HITCH_COUNTS * self._trailer_odo.m_per_tick
+        self._observe_m = OBSERVE_COUNTS * self._trailer_odo.m_per_tick
 
     @property
     def learned_systematic(self) -> tuple[float, float]:
@@ -122,8 +124,9 @@ class Ipec(EstimatorBase):
                 ds, dthr, seen = self._one_wheel_and_trailer(dl, dr, tl, tr, phi)
             else:
                 dthr, ds = 0.0, self._distance(dl, dr, None, None, 0.0, 0.0)
-            if phi is None:  # the hitch angle the trailer's motion shows, or that the two vehicles' turns carry on
-                self._phi_out = seen if seen is not None else self._carried_phi(ds, dthr, tl, tr)
+            if phi is None:  # the hitch angle the two vehicles' turns carry on, pulled towards what the trailer shows
+                carried = self._carried_phi(ds, dthr, tl, tr)
+                self._phi_out = carried if seen is None else wrap_angle(carried + PHI_PULL * wrap_angle(seen - carried))
             self._x, self._y, _ = integrate_arc(self._x, self._y, self._thr, ds, dthr)
             self._thr += dthr
             travel = abs(ds) + 0.5 * self._b_r * abs(dthr)  # the wheels': a turn in place is travel too
@@ -170,55 +173,70 @@ class Ipec(EstimatorBase):
 
     def _one_wheel_and_trailer(self, dl: float | None, dr: float | None, tl: float, tr: float,
                                phi: float | None) -> tuple[float, float, float | None]:
-        """(ds, dtheta_r, the hitch angle they show or None) without a usable hitch angle, from one robot
-        wheel w and the trailer's wheels. The hitch's velocity is (ds, -d dtheta_r) in the robot's frame
-        and (v_t, L dtheta_t) in the trailer's (the trailer's distance and L times its turn), so
+        """(ds, dtheta_r, the hitch angle the trailer's motion shows or None) without a usable hitch angle,
+        from one robot wheel w and the trailer's wheels, w and its lever k calibrated by the learned E_d
+        and E_b (w / (1 -+ alpha/2), k = -+ b (1 + beta) / 2 for the left and the right wheel).
 
-            w = ds + k dtheta_r   (k = -b/2 left, +b/2 right),   ds^2 + d^2 dtheta_r^2 = v_t^2 + (L dtheta_t)^2
-
-        a quadratic in dtheta_r; phi is the angle between the two velocities, and of the two roots the one
-        whose phi is nearer the last is taken. Nothing but that choice is carried from sample to sample.
-        w and k are calibrated by the learned E_d and E_b (w / (1 -+ alpha/2), k (1 + beta)): random-50m's
-        robot, E_b 1.03, otherwise turns 3 % too much or too little on its one wheel.
-        The trailer's own turn is not the robot's: at a corner's exit the trailer swings back while the
-        robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good); and
-        a phi carried on by the turns into the linear solve below fed its own error back and diverged
-        within 2 s of a corner (review W). The root is least certain on the circle of radius d^2 / k
-        (0.53 m towards the good wheel with the default geometry), where the two roots meet.
-
-        With a measured phi (the end of a long gap, a jackknifed link), or while the hitch moves less
-        than MIN_HITCH_COUNTS (its direction is then quantisation), the linear solve of w and
-        v_t = ds cos(phi) + d sin(phi) dtheta_r; where its determinant is below MIN_LEVERAGE of |k|, or
-        with no good robot wheel, the trailer's turn, and the good wheel for the distance."""
+        Two views of the hitch's velocity. Linear: w = ds + k dtheta_r and the trailer's distance
+        v_t = ds cos(phi) + d sin(phi) dtheta_r, with the last phi (carried on by the turns). Its error
+        feeds back: an error e of phi becomes e (1 + L dtheta_t / (d sin phi - k cos phi)) at the next
+        sample, which grows without bound in some corners (review W: 471 cm after 2 s). Observed: the
+        hitch's speed is the same in both frames, ds^2 + d^2 dtheta_r^2 = v_t^2 + (L dtheta_t)^2, a
+        quadratic in dtheta_r whose roots give phi too (the angle between the two velocities), nothing
+        carried; but it needs the hitch to move well beyond quantisation, and its two roots meet on the
+        circle of radius d^2 / k (0.53 m towards the faulted wheel with the default geometry; it grows as
+        d^2), where it cannot tell them apart (review X: picked by the last phi, it latched onto the wrong
+        root in a stop and turned the robot 49 deg/s). So: the observed turn where the hitch moved
+        OBSERVE_COUNTS or more and the root's slope is at least MIN_ROOT_SLOPE of a straight's, the root
+        taken nearer the linear turn; the linear pair otherwise; the trailer's own turn, and the good wheel
+        for the distance, where the pair's determinant is below MIN_LEVERAGE of |k| or no robot wheel is
+        good. The trailer's turn is not the robot's: at a corner's exit the trailer swings back while the
+        robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good). With
+        a measured phi (the end of a long gap, a jackknifed link) the linear pair alone."""
         w = dl if dl is not None else dr
         v_t = 0.5 * (tl + tr)
         if w is not None:
             side = -1.0 if dl is not None else 1.0
-            alpha, beta = self._bumps.alpha, self._bumps.beta
-            w /= 1.0 + 0.5 * side * alpha
-            k = side * 0.5 * self._b_r * (1.0 + beta)
-            lateral = self._L * (tr - tl) / self._b_t
-            if phi is None and math.hypot(v_t, lateral) >= self._min_hitch_m:
-                return self._observe(w, k, v_t, lateral)
+            w /= 1.0 + 0.5 * side * self._bumps.alpha
+            k = side * 0.5 * self._b_r * (1.0 + self._bumps.beta)
             known = self._phi_out if phi is None else phi
             c, s = math.cos(known), math.sin(known)
             det = self._d * s - k * c
-            if abs(det) >= MIN_LEVERAGE * abs(k):
-                return (w * self._d * s - k * v_t) / det, (v_t - w * c) / det, None
+            pair = ((w * self._d * s - k * v_t) / det, (v_t - w * c) / det) if abs(det) >= MIN_LEVERAGE * abs(k) \
+                else None
+            lateral = self._L * (tr - tl) / self._b_t
+            if phi is None and math.hypot(v_t, lateral) >= self._observe_m:
+                seen = self._observe(w, k, v_t, lateral, None if pair is None else pair[1])
+                if seen is not None:
+                    return seen
+            if pair is not None:
+                return pair[0], pair[1], None
         dthr = (tr - tl) / self._b_t
         return self._distance(dl, dr, tl, tr, dthr, self._phi_out), dthr, None
 
-    def _observe(self, w: float, k: float, v_t: float, lateral: float) -> tuple[float, float, float]:
-        """The quadratic of `_one_wheel_and_trailer` solved: (ds, dtheta_r, phi) of the root nearer the
-        last phi."""
+    def _observe(self, w: float, k: float, v_t: float, lateral: float,
+                 predicted: float | None) -> tuple[float, float, float] | None:
+        """The quadratic of `_one_wheel_and_trailer`: (ds, dtheta_r, phi) of the root nearer the
+        `predicted` turn (without one, of the root whose phi is nearer the last), or None where the roots
+        meet or nearly: no real root, or a slope |d^2 dtheta_r - k ds| below MIN_ROOT_SLOPE of |k| times
+        the hitch's travel (its value on a straight)."""
         a = k * k + self._d * self._d
-        root = math.sqrt(max((w * k) ** 2 - a * (w * w - v_t * v_t - lateral * lateral), 0.0))
+        disc = (w * k) ** 2 - a * (w * w - v_t * v_t - lateral * lateral)
+        if disc <= 0.0:
+            return None
+        root = math.sqrt(disc)
         towards = math.atan2(lateral, v_t)  # the hitch's velocity in the trailer's frame
         roots = []
         for dthr in ((w * k + root) / a, (w * k - root) / a):
             ds = w - k * dthr
             roots.append((ds, dthr, wrap_angle(towards - math.atan2(-self._d * dthr, ds))))
-        return min(roots, key=lambda r: abs(wrap_angle(r[2] - self._phi_out)))
+        if predicted is None:
+            ds, dthr, phi = min(roots, key=lambda r: abs(wrap_angle(r[2] - self._phi_out)))
+        else:
+            ds, dthr, phi = min(roots, key=lambda r: abs(r[1] - predicted))
+        if abs(self._d * self._d * dthr - k * ds) < MIN_ROOT_SLOPE * abs(k) * math.hypot(v_t, lateral):
+            return None
+        return ds, dthr, phi
 
     def _carried_phi(self, ds: float, dthr: float, tl: float | None, tr: float | None) -> float:
         """The last hitch angle carried on by the two vehicles' turns: the trailer's from its wheels, or
