@@ -105,7 +105,8 @@ def _double_faults(cfg) -> None:
     from ipecd.core.types import JOINT_SENSOR_FAULT, WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT
     from ipecd.world import WorldSim, load_scenario, metrics
 
-    print("\nipec, the hitch angle and one robot wheel lost together: final position / heading error")
+    print(f"\nipec, the hitch angle and one robot wheel lost together, at {cfg.sync.rate_hz:g} Hz: final position / "
+          "heading error")
     print(f"  {'case':38s} {'left wheel lost':>22s} {'right wheel lost':>22s}")
     with tempfile.TemporaryDirectory() as scratch:
         for name, scenario, offset, (start, stop) in DOUBLE_FAULTS:
@@ -137,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"also the accuracy of {COMPOSITE}: ipec-1994 with section 3.4's composite correction")
     parser.add_argument("--double-faults", action="store_true",
                         help="also ipec through the hitch angle and one robot wheel lost together (DOUBLE_FAULTS)")
+    parser.add_argument("--rate", type=float, default=None,
+                        help="sync.rate_hz of the --double-faults runs (default: the configuration's, 100)")
     args = parser.parse_args(argv)
 
     from ipecd import config
@@ -151,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_accuracy:
         _accuracy(cfg, args.composite)
     if args.double_faults:
-        _double_faults(cfg)
+        _double_faults(cfg if args.rate is None else config.from_mapping({"sync": {"rate_hz": args.rate}}))
     return 0
 
 

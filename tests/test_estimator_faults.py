@@ -311,7 +311,7 @@ def test_ipec_through_the_joint_and_one_robot_wheel_lost_while_slowing_stopping_
     quadratic as the robot slowed (the hitch's travel a few counts a sample) and kept it: stop-and-go
     209.7 / 102.0 cm (left / right wheel lost), the slow arc 471.8 / 291.0 cm, reverse-then-spin 91.0 /
     0.2 cm. The root nearer the linear pair's turn, and no observation where the hitch moves less than
-    OBSERVE_COUNTS: 0.20 / 0.11, 0.02 / 0.03, 0.10 / 0.69 cm."""
+    OBSERVE_COUNTS: 0.20 / 0.11, 0.02 / 0.03, 0.19 / 0.69 cm."""
     import yaml
 
     spec, start, stop = SLOW_PATHS[name]
@@ -322,6 +322,31 @@ def test_ipec_through_the_joint_and_one_robot_wheel_lost_while_slowing_stopping_
             if start <= s.stamp < stop else s for s in samples]
     _, _, err = drive("ipec", lost, truth)
     assert err.distance_m < 0.02 and abs(err.dtheta_rad) < math.radians(1.0)
+
+
+@pytest.mark.parametrize(("speed", "radius"), [(0.3, 0.9), (0.2, 1.2)])
+def test_ipec_through_the_joint_and_the_left_wheel_lost_in_a_left_turn_keeps_the_right_root(tmp_path, speed, radius):
+    """Review Y: in a turn towards the faulted wheel the hitch angle crosses atan(k/d), where the linear
+    pair has no solution; the observation took the wrong root there, its phi pulled the carried one
+    over, and the linear turn made from it then chose the same wrong root: the robot kept turning
+    48 deg/s on the straight after the corner, 180 cm / 107 deg and 174 cm / 95 deg off (the trailer's
+    turn before b330dd9: 131 and 132 cm). An observed phi more than 8 deg from the carried one is not
+    used: 4.7 and 1.5 cm."""
+    import yaml
+
+    path = tmp_path / "corner.yaml"
+    path.write_text(yaml.safe_dump({
+        "description": "left corner", "seed": 1,
+        "path": [{"straight": 1.0}, {"arc": {"radius_m": radius, "angle_deg": 90}}, {"straight": 1.0}],
+        "speed": {"cruise_mps": speed, "accel_mps2": 0.5, "hold_start_s": 0.2, "hold_end_s": 0.2}}))
+    samples, truth = split(list(WorldSim(load_scenario(str(path), CFG), CFG)))
+    arc_at = 0.2 + speed / 0.5 + (1.0 - speed * speed) / speed  # accelerated at 0.5 m/s^2, then cruising
+    start, stop = arc_at - 0.3, arc_at + radius * math.pi / 2 / speed + 1.0
+    lost = [s._replace(robot=s.robot._replace(status=WHEEL_LEFT_FAULT),
+                       joint=s.joint._replace(status=JOINT_SENSOR_FAULT)) if start <= s.stamp < stop else s
+            for s in samples]
+    _, _, err = drive("ipec", lost, truth)
+    assert err.distance_m < 0.1 and abs(err.dtheta_rad) < math.radians(3.0)
 
 
 @pytest.mark.parametrize(("start", "max_m"), [(12.0, 0.3), (30.0, 0.3)])

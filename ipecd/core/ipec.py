@@ -53,6 +53,7 @@ _PI = math.pi
 MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
 OBSERVE_COUNTS = 20  # of the trailer's wheel a sample: the hitch's speed observed only beyond quantisation ...
 MIN_ROOT_SLOPE = 0.1  # ... and where its quadratic's root is not too near the other (see _one_wheel_and_trailer)
+MAX_OBSERVED_JUMP_RAD = 0.14  # 8 deg: an observed hitch angle further than this from the carried one is not used
 PHI_PULL = 0.2  # an observed hitch angle pulls the carried one this much a sample (it is noisy: one sample's counts)
 MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
@@ -218,8 +219,11 @@ class Ipec(EstimatorBase):
                  predicted: float | None) -> tuple[float, float, float] | None:
         """The quadratic of `_one_wheel_and_trailer`: (ds, dtheta_r, phi) of the root nearer the
         `predicted` turn (without one, of the root whose phi is nearer the last), or None where the roots
-        meet or nearly: no real root, or a slope |d^2 dtheta_r - k ds| below MIN_ROOT_SLOPE of |k| times
-        the hitch's travel (its value on a straight)."""
+        meet or nearly (no real root, or a slope |d^2 dtheta_r - k ds| below MIN_ROOT_SLOPE of |k| times
+        the hitch's travel, its value on a straight) and where its phi is more than MAX_OBSERVED_JUMP_RAD
+        from the carried one. Both roots are consistent sample by sample; a wrong one, once its phi had
+        pulled the carried one over, was the root nearest the linear turn made from that phi, and kept
+        the robot turning 48 deg/s on a straight after a corner towards the faulted wheel (review Y)."""
         a = k * k + self._d * self._d
         disc = (w * k) ** 2 - a * (w * w - v_t * v_t - lateral * lateral)
         if disc <= 0.0:
@@ -236,6 +240,8 @@ class Ipec(EstimatorBase):
             ds, dthr, phi = min(roots, key=lambda r: abs(r[1] - predicted))
         if abs(self._d * self._d * dthr - k * ds) < MIN_ROOT_SLOPE * abs(k) * math.hypot(v_t, lateral):
             return None
+        if abs(wrap_angle(phi - self._phi_out)) > MAX_OBSERVED_JUMP_RAD:
+            return None  # the other root, more likely than a hitch angle that jumped (review Y)
         return ds, dthr, phi
 
     def _carried_phi(self, ds: float, dthr: float, tl: float | None, tr: float | None) -> float:
