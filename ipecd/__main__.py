@@ -1,7 +1,5 @@
 """`python -m ipecd` is the `ipecd` command."""
 
-import sys
+from ipecd.cli import entry
 
-from ipecd.cli import main
-
-sys.exit(main())
+entry()

@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -345,3 +346,26 @@ def test_a_daemon_stalled_behind_its_bus_says_behind_with_the_age_then_caught_up
         stop(daemon)
     text = log.read_text()
     assert "behind the bus: poses leave" in text and "caught up with the bus: poses leave" in text, text
+
+
+@pytest.mark.parametrize("with_zenoh", [True, False], ids=["zenoh-loaded", "no-zenoh"])
+def test_the_command_exits_with_mains_code_and_its_output_flushed(with_zenoh):
+    """`ipecd` (ipecd.cli.entry) leaves without the interpreter's finalization once Zenoh is loaded:
+    before 3.14 CPython ends with pthread_exit a thread that takes the GIL then, and one of Zenoh's
+    Rust threads doing so aborted a daemon that had stopped cleanly (exit -6, "FATAL: exception not
+    rethrown", once in the soak). That race cannot be made to happen on purpose; what is checked is
+    that the exit keeps main's code and what was printed and logged, buffered in a pipe."""
+    code = textwrap.dedent(f"""
+        import logging, sys
+        {'import zenoh' if with_zenoh else ''}
+        from ipecd import cli
+        def main():
+            print("printed", end="")
+            logging.basicConfig(stream=sys.stderr, format="%(message)s")
+            logging.getLogger("t").warning("logged")
+            return 3
+        cli.main = main
+        cli.entry()
+        """)
+    done = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stdout, done.stderr) == (3, "printed", "logged\n")

@@ -11,6 +11,7 @@ import importlib
 import logging
 import os
 import sys
+from typing import NoReturn
 
 from ipecd import __version__
 from ipecd.cli import common
@@ -58,3 +59,23 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `ipecd replay run.log | head`: the reader has all it wanted
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush is quiet
         return 141  # 128 + SIGPIPE, as a shell reports a command killed by it
+
+
+def entry() -> NoReturn:
+    """The console script and `python -m ipecd`: `main`, then, once Zenoh was loaded, an exit that skips
+    the interpreter's finalization. CPython before 3.14 ends with pthread_exit any thread that takes
+    the GIL during finalization (cpython gh-87135); Zenoh's Rust threads take it to run or drop a
+    callback, and that forced unwind through Rust aborts the process ("FATAL: exception not rethrown",
+    exit -6: seen once in `bench/soak.py --short`, after the daemon had stopped cleanly and saved its
+    state). By then every file is closed (the commands open them in `with`), and the session and the
+    bus too; the log and the standard streams are flushed here, and the process leaves with its code."""
+    code = main()
+    if "zenoh" not in sys.modules:
+        sys.exit(code)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a reader gone (`| head`), a stream closed: nothing more to say
+            pass
+    os._exit(code)
