@@ -188,10 +188,11 @@ class Ipec(EstimatorBase):
         circle of radius d^2 / k (0.53 m towards the faulted wheel with the default geometry; it grows as
         d^2), where it cannot tell them apart (review X: picked by the last phi, it latched onto the wrong
         root in a stop and turned the robot 49 deg/s). So: the observed turn where the hitch moved
-        OBSERVE_COUNTS or more and the root's slope is at least MIN_ROOT_SLOPE of a straight's, the root
-        taken nearer the linear turn; the linear pair otherwise; the trailer's own turn, and the good wheel
-        for the distance, where the pair's determinant is below MIN_LEVERAGE of |k| or no robot wheel is
-        good. The trailer's turn is not the robot's: at a corner's exit the trailer swings back while the
+        OBSERVE_COUNTS or more, the root's slope is at least MIN_ROOT_SLOPE of a straight's and its phi near
+        the carried one (`_observe`), the root taken nearer the linear turn; the linear pair otherwise;
+        where neither gives a turn (the pair's determinant below MIN_LEVERAGE of |k|), or no robot wheel
+        is good, the trailer's own turn, and the good wheel for the distance. The trailer's turn is not the
+        robot's: at a corner's exit the trailer swings back while the
         robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good). With
         a measured phi (the end of a long gap, a jackknifed link) the linear pair alone."""
         w = dl if dl is not None else dr
