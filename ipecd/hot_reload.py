@@ -3,7 +3,8 @@
 Safe: publish.rate_hz (decimation), sync.stale_after_s (the stale timer), state_save_interval_s.
 Everything else would change the bus, the SYNC schedule, the geometry or the estimator under a
 running estimate, so a changed value is named in a warning and left for a restart; so is a
-`zenoh.config_file` whose content changed under the same name (the session read it at the start).
+`zenoh.config_file` whose content changed under the same name since the session opened (it read the
+file then).
 """
 
 from __future__ import annotations

@@ -112,12 +112,12 @@ class Ipec(EstimatorBase):
             c, s = math.cos(pm), math.sin(pm)
             lever = self._L + self._d * c
 
-        seen = None
         if abs(lever) < MIN_LINK_LEVER * self._L:
             # no hitch angle to hold the headings together: the robot's own (calibrated) wheels carry
             # the heading; a short gap is bridged afterwards by the kinematics over the whole gap. Also
             # a link whose kinematics are singular (a hitch offset d > L, jackknifed to cos phi near -L/d:
             # the lever L + d cos phi near 0): the trailer is then placed behind the robot
+            seen = None  # the hitch angle the trailer's motion shows (one robot wheel out)
             if dl is not None and dr is not None:
                 ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
                 dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
@@ -207,8 +207,9 @@ class Ipec(EstimatorBase):
             pair = ((w * self._d * s - k * v_t) / det, (v_t - w * c) / det) if abs(det) >= MIN_LEVERAGE * abs(k) \
                 else None
             lateral = self._L * (tr - tl) / self._b_t
-            if phi is None and math.hypot(v_t, lateral) >= self._observe_m:
-                seen = self._observe(w, k, v_t, lateral, None if pair is None else pair[1])
+            hitch = math.hypot(v_t, lateral)  # the hitch's travel this sample
+            if phi is None and hitch >= self._observe_m:
+                seen = self._observe(w, k, v_t, lateral, hitch, None if pair is None else pair[1])
                 if seen is not None:
                     return seen
             if pair is not None:
@@ -216,7 +217,7 @@ class Ipec(EstimatorBase):
         dthr = (tr - tl) / self._b_t
         return self._distance(dl, dr, tl, tr, dthr, self._phi_out), dthr, None
 
-    def _observe(self, w: float, k: float, v_t: float, lateral: float,
+    def _observe(self, w: float, k: float, v_t: float, lateral: float, hitch: float,
                  predicted: float | None) -> tuple[float, float, float] | None:
         """The quadratic of `_one_wheel_and_trailer`: (ds, dtheta_r, phi) of the root nearer the
         `predicted` turn (without one, of the root whose phi is nearer the last), or None where the roots
@@ -239,7 +240,7 @@ class Ipec(EstimatorBase):
             ds, dthr, phi = min(roots, key=lambda r: abs(wrap_angle(r[2] - self._phi_out)))
         else:
             ds, dthr, phi = min(roots, key=lambda r: abs(r[1] - predicted))
-        if abs(self._d * self._d * dthr - k * ds) < MIN_ROOT_SLOPE * abs(k) * math.hypot(v_t, lateral):
+        if abs(self._d * self._d * dthr - k * ds) < MIN_ROOT_SLOPE * abs(k) * hitch:
             return None
         if abs(wrap_angle(phi - self._phi_out)) > MAX_OBSERVED_JUMP_RAD:
             return None  # the other root, more likely than a hitch angle that jumped (review Y)
