@@ -7,8 +7,8 @@ watchdog. After its own SYNC the loop sleeps for a learnt hold (ipecd.coalesce) 
 has arrived at once, instead of waking once per answer. Other threads only hand work to it:
 Zenoh's callback puts each `set_pose` request on a queue, in the order they came, and a thread of
 its own waits briefly for the answer (zenoh_io); the Zenoh session is opened in a helper thread
-so that a slow or absent router never holds the loop; the state file is written by a one-thread
-executor so that an fsync on slow storage never delays a frame.
+so that a slow or absent router never holds the loop; the state file is written on a thread of
+its own (ipecd.state_keeper) so that an fsync on slow storage never delays a frame.
 
 Behaviour the operator sees (README reliability section):
 - SYNC (sync.produce true) is sent at start + k * period on the monotonic clock: no drift. A slot the
@@ -44,7 +44,6 @@ Behaviour the operator sees (README reliability section):
 
 from __future__ import annotations
 
-import concurrent.futures
 import functools
 import logging
 import queue
@@ -54,7 +53,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
 
 from ipecd import config, health, hot_reload, pose, signals, state_file
@@ -66,6 +64,7 @@ from ipecd.core.types import Estimate, Pose2D
 from ipecd.errors import ConfigError, IpecdError
 from ipecd.pipeline import Pipeline, frame_id_name
 from ipecd.sampler import NODES
+from ipecd.state_keeper import StateKeeper, saved_when
 from ipecd.systemd import Notifier
 
 log = logging.getLogger(__name__)
@@ -82,8 +81,6 @@ RX_DROPS_QUIET_S = 60  # a minute without receive-queue drops ends an episode of
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
-SAVE_STOP_WAIT_S = 2.0  # at the stop, the longest wait for the saves (the units' TimeoutStopSec is 5 s)
-SAVE_OVERDUE_S = 2.0  # a save running longer is said and shown in the status (state_file.overdue_s)
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
 KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
@@ -125,7 +122,8 @@ class Daemon:
         # cold at 100 Hz, a quarter of the send; docs/performance.md)
         self._sync_frames = [self.pipeline.codec.encode_sync(k) for k in range(256)]
         self.bus.on_controller_restart = self._controller_restarted
-        self.state_path = state_file.default_path(cfg.state_file)
+        self.state_keeper = StateKeeper(state_file.default_path(cfg.state_file),
+                                        {"name": cfg.name, "channel": cfg.can.channel})
 
         self._stop = threading.Event()
         self._reload_requested = False
@@ -138,14 +136,9 @@ class Daemon:
         self._zenoh_reach: dict[str, int] | None = None  # routers and peers at the last status
         self._zenoh_lost_at: float | None = None  # when the last router or peer went away
         self._next_link_attempt = 0.0
-        self._save_future: _Save | None = None
-        self.saves = self.save_failures = 0  # written by the save threads, read by the status
-        self.save_error: str | None = None
-        self._save_refused: str | None = None  # why nothing may be saved (a refused file that could not be moved)
 
         self.latest_json: str | None = None
         self._latest_msg: dict[str, Any] | None = None
-        self._saved_msg: dict[str, Any] | None = None  # what the file holds: set by a save that succeeded
         self.poses = 0
         self.decimated = 0
         self.unpublished = 0  # estimated while Zenoh was not up
@@ -194,7 +187,7 @@ class Daemon:
     def run(self) -> int:
         """Run until stop(); returns 0 after a clean shutdown, 1 if a step of it failed (logged)."""
         self._install_signals()
-        self._remove_temporaries()
+        self.state_keeper.remove_temporaries()
         self._resume()
         self._started = time.monotonic()
         self._next_status = self._next_save = time.monotonic()
@@ -307,7 +300,7 @@ class Daemon:
             self._publish_status(now)
         if now >= self._next_save:
             self._next_save = now + self.cfg.state_save_interval_s
-            self._save_state(wait=False)
+            self.state_keeper.save(self._latest_msg, wait=False)
         self._maybe_ready()
 
     def _wait_s(self, now: float) -> float:
@@ -480,7 +473,7 @@ class Daemon:
         msg.pop("covariance", None)  # the estimator's starts again from zero: the last one is not this pose's
         text = pose.dumps(msg)
         self.latest_json, self._latest_msg = text, msg
-        self._save_state(wait=False)
+        self.state_keeper.save(self._latest_msg, wait=False)
         log.info("pose set to x=%.3f y=%.3f theta=%.4f", *new_pose)
         return text
 
@@ -562,9 +555,7 @@ class Daemon:
             "decimated": self.decimated,
             "unpublished": self.unpublished,
             "internal_errors": self.internal_errors,
-            "state_file": {"path": None if self.state_path is None else str(self.state_path), "saves": self.saves,
-                           "save_failures": self.save_failures, "last_error": self.save_error,
-                           "overdue_s": self._save_overdue_s(now)},
+            "state_file": self.state_keeper.status(now),
             "method": self.cfg.estimator.method,
             **counters,
         }
@@ -740,137 +731,23 @@ class Daemon:
         self._next_save = min(self._next_save, time.monotonic() + self.cfg.state_save_interval_s)
         log.info("SIGHUP: applied %s", ", ".join(f"{k}={v!r}" for k, v in safe.items()))
 
-    def _remove_temporaries(self) -> None:
-        """A save killed between create and rename (SIGKILL, power cut) leaves its temporary: one per kill."""
-        if self.state_path is not None:
-            removed = state_file.remove_temporaries(self.state_path)
-            if removed:
-                log.info("state file %s: removed %d temporary file(s) left by saves cut short", self.state_path,
-                         removed)
-
     def _resume(self) -> None:
         if not self.cfg.resume:
             return
-        if self.state_path is None:
-            log.warning("resume: true but no state_file (and no $STATE_DIRECTORY): starting at the origin")
+        saved = self.state_keeper.resume()
+        if saved is None:
             return
-        try:
-            found = state_file.read(self.state_path)
-        except state_file.StateFileUnreadable as exc:  # its content never judged: neither moved nor saved over
-            self._save_refused = self.save_error = f"not saved: {exc}; fix it and restart"
-            log.error("resume: %s; starting at the origin, and saving nothing over it", exc)
-            return
-        except state_file.StateFileError as exc:
-            self._refuse(self.state_path, f"{exc}; starting at the origin")
-            return
-        if found is None:
-            log.info("resume: no saved pose at %s yet: starting at the origin", self.state_path)
-            return
-        saved, identity = found
-        if identity is not None:  # None: written by an ipecd that saved no identity, resumed as before
-            ours = self._identity()
-            differ = [f"{key} {identity.get(key)!r} (this daemon: {mine!r})" for key, mine in ours.items()
-                      if identity.get(key) != mine]
-            if differ:
-                self._refuse(self.state_path, f"resume: {self.state_path} was saved by another daemon: "
-                             f"{', '.join(differ)}; not resumed, starting at the origin (give each daemon its "
-                             f"own state_file)")
-                return
         robot = state_file.robot_pose(saved)
         robot = Pose2D(robot.x, robot.y, wrap_angle(robot.theta))  # as every pose: (-pi, pi]
         self.estimator.set_pose(robot)
-        self.resumed_from = self._saved_msg = saved
+        self.resumed_from = saved
         # what `<p>/state` answers until the first pose: not the last run's stale nodes, decimation or
         # covariance (the estimator's starts again from zero), which this run has not seen
         resumed = {k: v for k, v in saved.items() if k not in ("stale", "covariance", "decimation")}
         resumed["robot"] = {**saved["robot"], "theta": robot.theta}
         self._latest_msg, self.latest_json = resumed, pose.dumps(resumed)
-        log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f (seq %s, %s)", self.state_path, *robot,
-                 saved.get("seq"), _saved_when(saved.get("stamp")))
-
-    def _refuse(self, path: Path, why: str) -> None:
-        """A file resume refused is moved aside before the first save, which would overwrite the pose in
-        it (another daemon's, another version's); one that cannot be moved is never saved over."""
-        try:
-            moved = state_file.move_aside(path, time.time())
-        except OSError as exc:
-            self._save_refused = self.save_error = (
-                f"not saved: {path}, refused at the start, could not be moved aside ({exc.strerror}); move "
-                f"it away and restart")
-            log.error("%s; %s", why, self._save_refused)
-            return
-        log.error("%s; the file is moved to %s", why, moved)
-
-    def _identity(self) -> dict[str, str]:
-        """Who saves the state file: a file another daemon saved is not resumed (ipecd.state_file)."""
-        return {"name": self.cfg.name, "channel": self.cfg.can.channel}
-
-    def _save_state(self, wait: bool) -> None:
-        """Save the last pose, on a thread of its own, unless the file holds it already but for its stamp
-        and seq (a parked robot: a write and an fsync each interval, for ever, to say the same); a save
-        that failed is tried again at the next interval and at the stop. `wait` (the stop): wait for a save
-        still running, then for this one, SAVE_STOP_WAIT_S at most in all; one not done by then is
-        logged and left (its thread never holds the exit). Not waiting: a save still running is left
-        to run, and once overdue (SAVE_OVERDUE_S) it is said, once, and shown in the status."""
-        deadline = time.monotonic() + SAVE_STOP_WAIT_S
-        running = self._save_future
-        if running is not None and not running.done():
-            if not wait:
-                self._say_overdue(running)
-                return
-            if not self._wait_for_save(running, deadline):
-                return
-        msg = self._latest_msg
-        if self.state_path is None or msg is None or self._save_refused:
-            return
-        if state_file.same_but_when(self._saved_msg, msg):
-            return
-        self._save_future = _Save(functools.partial(self._save, self.state_path, msg))
-        if wait:
-            self._wait_for_save(self._save_future, deadline)
-
-    def _wait_for_save(self, save: _Save, deadline: float) -> bool:
-        done, _ = concurrent.futures.wait([save], timeout=max(0.0, deadline - time.monotonic()))
-        if done:
-            return True
-        log.error("the save of the pose to %s has not finished after %s: not waited for, the stop goes on "
-                  "(a disk or card that hangs in fsync?); a restart with resume: true would start from the "
-                  "last pose saved", self.state_path, _running_for(save))
-        return False
-
-    def _say_overdue(self, save: _Save) -> None:
-        if not save.overdue_said and self._save_overdue_s() is not None:
-            save.overdue_said = True
-            log.error("the save of the pose to %s has not finished after %s: no pose is saved until it does "
-                      "(a disk or card that hangs in fsync?)", self.state_path, _running_for(save))
-
-    def _save_overdue_s(self, now: float | None = None) -> float | None:
-        """How long the save in progress has run, once longer than SAVE_OVERDUE_S; else None."""
-        save = self._save_future
-        if save is None or save.done():
-            return None
-        running_s = (time.monotonic() if now is None else now) - save.started
-        return round(running_s, 1) if running_s > SAVE_OVERDUE_S else None
-
-    def _save(self, path: Path, msg: dict[str, Any]) -> None:
-        """One save, on its own thread; counted there, before the job ends, so that whoever waited
-        for it sees the count. A failure is logged when its reason changes, and never raised (the
-        shutdown waits for saves)."""
-        try:
-            state_file.save(path, msg, self._identity())
-        except Exception as exc:  # OSError mostly (a full disk, a read-only directory); ValueError: a NaN
-            error = exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc)
-            self.save_failures += 1
-            if error != self.save_error:
-                log.error("cannot save the pose to %s: %s (a restart with resume: true would start from the "
-                          "last pose saved)", path, error)
-            self.save_error = error
-            return
-        self._saved_msg = msg  # before the job ends: whoever waited for it finds it saved
-        self.saves += 1
-        if self.save_error is not None:
-            self.save_error = None
-            log.info("state file %s: saved again", path)
+        log.info("resumed from %s: x=%.3f y=%.3f theta=%.4f (seq %s, %s)", self.state_keeper.path, *robot,
+                 saved.get("seq"), saved_when(saved.get("stamp")))
 
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():
@@ -886,7 +763,7 @@ class Daemon:
         ok &= step("ending the kernel's SYNC cycle", self.bus.stop_cycle)
         ok &= step("taking the answers already on their way", self._drain)
         ok &= step("estimating the samples still open", self._flush_samples)
-        ok &= step("saving the pose", lambda: self._save_state(wait=True))
+        ok &= step("saving the pose", lambda: self.state_keeper.save(self._latest_msg, wait=True))
         if self._link_thread is not None:
             link_thread = self._link_thread
             ok &= step("waiting for the Zenoh session being opened", lambda: link_thread.join(timeout=0.5))
@@ -932,37 +809,6 @@ class Daemon:
         final["final"] = True
         self._link.put_status(pose.dumps(final))
 
-
-
-class _Save(concurrent.futures.Future[None]):
-    """One save of the pose, run on a daemon thread of its own: a save that hangs (an fsync stuck on a
-    failing card) is left behind at the stop, where a pool's thread would be joined at the exit."""
-
-    def __init__(self, job: Callable[[], None]) -> None:
-        super().__init__()
-        self.started = time.monotonic()
-        self.overdue_said = False
-        threading.Thread(target=self._run, args=(job,), name="ipecd-state", daemon=True).start()
-
-    def _run(self, job: Callable[[], None]) -> None:
-        self.set_running_or_notify_cancel()
-        try:
-            job()
-        except BaseException as exc:  # _save raises nothing; whatever escapes is the waiter's to see
-            self.set_exception(exc)
-        else:
-            self.set_result(None)
-
-
-def _running_for(save: _Save) -> str:
-    return f"{time.monotonic() - save.started:.1f} s"
-
-
-def _saved_when(stamp: Any) -> str:
-    """How old a saved pose is, when its stamp is on the wall clock (SocketCAN's and udp_multicast's are)."""
-    if isinstance(stamp, (int, float)) and 0.0 <= time.time() - stamp < 10 * 365 * 86400.0:
-        return f"saved {time.time() - stamp:.0f} s ago"
-    return f"stamp {stamp!r}"
 
 
 class _ZenohLink:

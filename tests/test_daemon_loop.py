@@ -28,7 +28,7 @@ from daemon_support import (
     zenoh_keys,
 )
 
-from ipecd import config, state_file, zenoh_io
+from ipecd import config, state_file, state_keeper, zenoh_io
 from ipecd import daemon as daemon_module
 from ipecd.bus import BusIOError, ManagedBus, open_bus
 from ipecd.core import make_estimator
@@ -507,7 +507,7 @@ def test_a_state_file_saved_by_another_daemon_is_not_resumed_and_an_older_ipecds
     path = tmp_path / "pose.json"
     saver = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True))
     saver._latest_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 4.0, "y": 2.0, "theta": 0.5}}
-    saver._save_state(wait=True)
+    saver.state_keeper.save(saver._latest_msg, wait=True)
     assert state_file.read(path).identity == {"name": "robot1", "channel": "resume-can0"}
 
     same = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True))
@@ -518,7 +518,7 @@ def test_a_state_file_saved_by_another_daemon_is_not_resumed_and_an_older_ipecds
     renamed = Daemon(make_cfg("resume-can0", zenoh_endpoint, state_file=str(path), resume=True, name="robot2"))
     for d, differ in ((other_bus, "channel 'resume-can0' (this daemon: 'resume-can1')"),
                       (renamed, "name 'robot1' (this daemon: 'robot2')")):
-        state_file.save(path, saver._latest_msg, saver._identity())  # the one before was moved aside
+        state_file.save(path, saver._latest_msg, saver.state_keeper.identity)  # the one before was moved aside
         caplog.clear()
         d._resume()
         assert d.resumed_from is None and d.latest_json is None
@@ -546,7 +546,7 @@ def test_a_state_file_resume_refuses_is_moved_aside_before_the_first_save(zenoh_
     channel = f"refused-{refused.split()[-1][:7]}"
     cfg = make_cfg(channel, zenoh_endpoint, state_file=str(path), resume=True, state_save_interval_s=0.1)
     with Nodes({"interface": "virtual", "channel": channel}), running(Daemon(cfg)) as d:
-        assert wait_until(lambda: d.saves >= 2)
+        assert wait_until(lambda: d.state_keeper.saves >= 2)
     aside = [p for p in tmp_path.iterdir() if p.name.startswith("pose.json.refused-")]
     assert len(aside) == 1 and aside[0].read_text() == text
     assert re.fullmatch(r"pose\.json\.refused-\d{8}T\d{6}Z", aside[0].name)
@@ -613,7 +613,7 @@ def test_the_start_removes_the_temporaries_that_saves_cut_short_left_and_says_ho
     (tmp_path / ".pose.json.keep").write_text("")  # not the pattern: not the daemon's
     d = Daemon(make_cfg("start-temporaries", zenoh_endpoint, state_file=str(path)))
     caplog.set_level("INFO")
-    d._remove_temporaries()
+    d.state_keeper.remove_temporaries()
     assert [p.name for p in tmp_path.iterdir()] == [".pose.json.keep"]
     assert f"state file {path}: removed 3 temporary file(s) left by saves cut short" in caplog.text
 
@@ -631,7 +631,7 @@ def test_saves_that_fail_are_in_the_status_and_the_daemon_still_stops_cleanly(ze
         thread.start()
         try:
             deadline = time.monotonic() + 10
-            while d.save_failures < 2 and time.monotonic() < deadline:
+            while d.state_keeper.save_failures < 2 and time.monotonic() < deadline:
                 time.sleep(0.02)
             saving = d.status()["state_file"]
         finally:
@@ -660,21 +660,21 @@ def test_a_save_failing_while_the_stop_waits_for_it_does_not_end_the_shutdown(ze
         real_save(where, msg, *identity)
 
     monkeypatch.setattr(state_file, "save", first_slow_and_failing)
-    info = daemon_module.log.info
+    info = state_keeper.log.info
 
     def slow_saved_again(text, *args):  # widens the window a done-callback's counting left open
         if "saved again" in text:
             time.sleep(0.2)
         info(text, *args)
 
-    monkeypatch.setattr(daemon_module.log, "info", slow_saved_again)
+    monkeypatch.setattr(state_keeper.log, "info", slow_saved_again)
     d._latest_msg = {"seq": 3, "stamp": 1.0, "robot": {"x": 1.0, "y": 2.0, "theta": 0.5}}
-    d._save_state(wait=False)  # in flight
+    d.state_keeper.save(d._latest_msg, wait=False)  # in flight
     d._latest_msg = {**d._latest_msg, "seq": 4}
-    d._save_state(wait=True)  # what the shutdown does
+    d.state_keeper.save(d._latest_msg, wait=True)  # what the shutdown does
     assert calls == [3, 4]
     # counted by the saver before its job ends, so the waiter sees the counts at once
-    assert (d.save_failures, d.saves, d.save_error) == (1, 1, None)
+    assert (d.state_keeper.save_failures, d.state_keeper.saves, d.state_keeper.last_error) == (1, 1, None)
     assert real_save is not state_file.save and state_file.load(path)["seq"] == 4
 
 
@@ -697,12 +697,12 @@ def test_a_save_that_failed_is_tried_again_when_no_new_pose_comes_and_at_the_sto
     d = Daemon(make_cfg("save-retried", zenoh_endpoint, state_file=str(path), state_save_interval_s=0.2))
     with running(d):
         with Nodes({"interface": "virtual", "channel": "save-retried"}):
-            assert wait_until(lambda: d.saves >= 1 and d.poses >= 30)
+            assert wait_until(lambda: d.state_keeper.saves >= 1 and d.poses >= 30)
             failing.set()
         # the nodes are silent: the last pose is the one whose save fails
         assert wait_until(lambda: failed and failed[-1] is d._latest_msg)
         failing.clear()  # space freed; the stop comes at once, perhaps before the next interval
-    assert state_file.load(path) == d._latest_msg and d.save_error is None
+    assert state_file.load(path) == d._latest_msg and d.state_keeper.last_error is None
 
 
 def test_a_parked_robot_is_not_saved_again_until_it_moves(zenoh_endpoint, tmp_path, monkeypatch):
@@ -714,13 +714,13 @@ def test_a_parked_robot_is_not_saved_again_until_it_moves(zenoh_endpoint, tmp_pa
     path = tmp_path / "pose.json"
     d = Daemon(make_cfg("parked", zenoh_endpoint, state_file=str(path), state_save_interval_s=0.2))
     with Nodes({"interface": "virtual", "channel": "parked"}), running(d):
-        assert wait_until(lambda: d.saves >= 1)
+        assert wait_until(lambda: d.state_keeper.saves >= 1)
         poses = d.poses
         assert wait_until(lambda: d.poses >= poses + 60)  # 0.6 s of samples at 100 Hz: three intervals or more
-        assert d.saves == 1 and d.status()["state_file"]["saves"] == 1
+        assert d.state_keeper.saves == 1 and d.status()["state_file"]["saves"] == 1
         assert state_file.load(path)["robot"] == {"x": 0.0, "y": 0.0, "theta": 0.0}
         monkeypatch.setattr(daemon_support, "TICKS_PER_SAMPLE", 1)  # drives off (a first delta of seq ticks: < 3 m/s)
-        assert wait_until(lambda: d.saves >= 2 and state_file.load(path)["robot"]["x"] > 0)
+        assert wait_until(lambda: d.state_keeper.saves >= 2 and state_file.load(path)["robot"]["x"] > 0)
 
 
 class FailingEstimator:
@@ -768,7 +768,7 @@ def test_a_step_of_the_stop_that_fails_is_logged_and_the_others_are_still_done(z
     finally:
         sub.close()
     assert not d.bus.is_open and d._link is None
-    assert state_file.load(path) == d._latest_msg and d.saves == 1
+    assert state_file.load(path) == d._latest_msg and d.state_keeper.saves == 1
     assert sub.statuses[-1]["internal_errors"] == d.internal_errors >= 1
     failed = [r for r in caplog.records if r.getMessage().startswith("stop: ")]
     assert [r.getMessage() for r in failed] == ["stop: estimating the samples still open failed; the stop goes on"]
@@ -807,7 +807,7 @@ def test_a_save_that_hangs_is_overdue_in_the_status_and_the_stop_waits_for_it_2_
                 assert wait_until(lambda: d.poses >= 10) and not entered.is_set()
             d.stop()
             thread.join(10)  # the stop waits SAVE_STOP_WAIT_S (2 s) for the save
-            stopped, saves = not thread.is_alive(), d.saves
+            stopped, saves = not thread.is_alive(), d.state_keeper.saves
         assert stopped and returned == [0] and saves == 0  # a save that failed or hung leaves the stop clean
         assert sub.wait_for(lambda: sub.statuses and sub.statuses[-1].get("final") is True)
     finally:
