@@ -1,11 +1,11 @@
-"""What this machine's scheduler gives any program: a bare periodic timer, no ipecd, no I/O.
+"""What this machine's scheduler gives any program: a bare periodic timer, none of ipecd's work, no I/O.
 
     python bench/bench_timer.py [--rate HZ] [--seconds S] [--priority default|fifo] [--spin] [--short]
 
 The daemon as SYNC master wakes at k x period (a monotonic schedule) and misses a slot when it wakes
 a whole period or more after it. This loop does exactly that and nothing else: `select()` with a
-timeout up to the next k x period, then the same slot arithmetic as the daemon (`ipecd/daemon.py`,
-`_produce_sync`). What it misses is what the machine takes away, not what ipecd costs: a lower
+timeout up to the next k x period, then the daemon's own slot arithmetic (`ipecd.sync_timing`,
+`SyncSchedule`). What it misses is what the machine takes away, not what ipecd costs: a lower
 bound for the live daemon's missed slots in the same conditions. Also printed: the wake-up lateness
 percentiles and the vCPU time the host stole from this VM during the window (/proc/stat).
 
@@ -27,6 +27,8 @@ import select
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from ipecd.sync_timing import SyncSchedule
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -61,22 +63,22 @@ class TimerResult:
 
 def run(rate_hz: float, seconds: float, spin: bool = False) -> TimerResult:
     """One window of the bare loop in this thread (its scheduling is the caller's); `spin`: never sleep."""
-    period = 1.0 / rate_hz
     result = TimerResult(rate_hz, seconds)
+    schedule = SyncSchedule(1.0 / rate_hz)  # the daemon's own
     steal0, cpu0 = steal_s(), time.thread_time()
     start = time.monotonic()
-    k = 0
+    schedule.take(start)
+    result.late_us.append(0.0)
     while (now := time.monotonic()) - start < seconds:
-        due = start + k * period
+        due = schedule.due_at()
+        assert due is not None  # started above
         if now < due:
             if not spin:
                 select.select((), (), (), due - now)
             continue
-        k_now = max(k, int((now - start) / period))  # as the daemon: float rounding must not count -1
-        result.missed_slots += k_now - k
+        schedule.take(now)
         result.late_us.append(1e6 * (now - due))
-        k = k_now + 1
-    result.slots = k
+    result.slots, result.missed_slots = schedule.k, schedule.missed_slots
     result.steal_ms = 1e3 * (steal_s() - steal0)
     result.cpu_pct = 100.0 * (time.thread_time() - cpu0) / seconds
     return result

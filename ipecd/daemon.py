@@ -48,7 +48,6 @@ import functools
 import logging
 import queue
 import signal
-import statistics
 import threading
 import time
 from collections import deque
@@ -65,6 +64,7 @@ from ipecd.errors import ConfigError, IpecdError
 from ipecd.pipeline import Pipeline, frame_id_name
 from ipecd.sampler import NODES
 from ipecd.state_keeper import StateKeeper, saved_when
+from ipecd.sync_timing import KernelIntervalTuner, SyncSchedule
 from ipecd.systemd import Notifier
 
 log = logging.getLogger(__name__)
@@ -83,9 +83,6 @@ DRAIN_MAX_FRAMES = 1000  # at shutdown
 DRAIN_WAIT_S = 0.3  # at SIGTERM, the longest wait for answers to SYNCs already sent
 RECV_BATCH = 16  # frames read at once; the next SYNC's time is looked at between batches
 HOUSEKEEPING_S = 0.01  # status, stale check, requests: at most this often
-KERNEL_TUNE_GAIN = 0.5  # sync.timer kernel: the share of the measured excess period taken off per second
-KERNEL_TUNE_STEP = 0.05  # and at most this share of the period at once
-KERNEL_TUNE_WINDOWS = 3  # the latency is the median of the last this many windows': a stall in one moves nothing
 # behind: the poses of a status interval left a median of more than BEHIND_PERIODS SYNC periods, and
 # BEHIND_MIN_S, after their frames (below ~10 ms an age is the scheduler's time slice, not a queue)
 BEHIND_PERIODS = 2.0
@@ -150,17 +147,13 @@ class Daemon:
         self._configure_runtime(cfg)
 
         self.sync_sent = 0
-        self.sync_missed_slots = 0
         self.sync_send_failed = 0
         self._sync_counter = 0
-        self._sync_k = 0
-        self._sync_start: float | None = None
         self._next_link_probe = 0.0
         self._next_cycle_attempt = 0.0
-        self._kernel_interval_s = 1.0 / cfg.sync.rate_hz  # what the kernel's timer is set to (tuned)
-        self._tune_from: tuple[tuple[int, float], int, int] | None = None  # (last SYNC, gaps, opens)
-        self._timer_latencies: deque[float] = deque(maxlen=KERNEL_TUNE_WINDOWS)  # seconds, one per window
         self._period_s = 1.0 / cfg.sync.rate_hz
+        self.schedule = SyncSchedule(self._period_s)  # the own timer's slots
+        self.kernel_tuner = KernelIntervalTuner(cfg.sync.rate_hz)  # sync.timer kernel: its interval
         self._coalescer = AnswerCoalescer(self._period_s)
         self._hold_until = 0.0  # after an own SYNC: the bus is not watched before this (ipecd.coalesce)
 
@@ -307,29 +300,24 @@ class Daemon:
         # the status is due at _next_status, but only a housekeeping publishes it: waking before the
         # next one would find nothing to do, again and again, a spin of up to HOUSEKEEPING_S a second
         wait = min(MAX_WAIT_S, max(self._next_status, self._next_housekeeping) - now)
-        if self._sync_start is not None:
-            wait = min(wait, self._sync_start + self._sync_k * self._period_s - now)
+        due = self.schedule.due_at()
+        if due is not None:
+            wait = min(wait, due - now)
         elif self._own_timer and self.bus.link_down:  # no schedule while the link is down: the next probe
             wait = min(wait, self._next_link_probe - now)
         return max(0.0, wait)
 
     def _produce_sync(self, now: float) -> None:
         if not self.bus.is_open:
-            self._sync_start = None  # restart the schedule when the bus is back
+            self.schedule.restart()  # when the bus is back
             return
         if self.bus.link_down:  # a SYNC now and then is the probe: its success says the link is back
-            self._sync_start = None  # the schedule restarts from the probe that finds the link up
+            self.schedule.restart()  # from the probe that finds the link up
             if now < self._next_link_probe:
                 return
             self._next_link_probe = now + LINK_PROBE_S
-        if self._sync_start is None:
-            self._sync_start, self._sync_k = now, 0
-        due = self._sync_start + self._sync_k * self._period_s
-        if now < due:
+        if not self.schedule.take(now):
             return
-        k_now = max(self._sync_k, int((now - self._sync_start) / self._period_s))  # rounding: now >= due
-        self.sync_missed_slots += k_now - self._sync_k
-        self._sync_k = k_now + 1
         # Answers the kernel queued before this SYNC go first, so the sampler sees the bus order
         # (the order a candump of the same bus shows, and so `ipecd replay` of it).
         self._receive(0.0, now + 0.5 * self._period_s)
@@ -355,42 +343,18 @@ class Daemon:
         last = self.pipeline.sampler.last_counter
         first = 0 if last is None else (last + 1) % 256
         frames = self._sync_frames[first:] + self._sync_frames[:first]
-        if self.bus.start_cycle(frames, self._kernel_interval_s):
-            self._tune_from = None
+        if self.bus.start_cycle(frames, self.kernel_tuner.interval_s):
+            self.kernel_tuner.restart()
             log.info("SYNC: the kernel sends it every %.3f ms from counter %d on (sync.timer kernel)",
-                     1e3 * self._kernel_interval_s, first)
+                     1e3 * self.kernel_tuner.interval_s, first)
 
     def _tune_kernel_cycle(self) -> None:
-        """sync.timer kernel: the broadcast manager re-arms its timer from each expiry, so SYNCs come
-        every interval plus the timer's latency (docs/sync-timer.md). At each status (once a second)
-        the timer's latency is measured on the loop-back stamps over the SYNCs since the last correction
-        (a window), and the interval corrected by KERNEL_TUNE_GAIN of the excess period the median
-        latency of the last KERNEL_TUNE_WINDOWS windows gives (the smallest, while there are fewer), at
-        most KERNEL_TUNE_STEP of a period at once: the rate is sync.rate_hz on average, and a stall of
-        the host within one window, which the kernel does not make up, moves nothing from the second
-        window on. A window with a counter gap or jump, a reopen or the link down (an outage) says
-        nothing about the timer: a new one starts."""
+        """sync.timer kernel, at each status: the kernel timer's interval tuned (ipecd.sync_timing)."""
         sampler = self.pipeline.sampler
-        mark = sampler.last_sync
-        if mark is None or self.bus.link_down:
-            self._tune_from = None
-            return
-        start, marks = self._tune_from, (mark, sampler.stats.counter_gaps + sampler.stats.sync_jumps, self.bus.opens)
-        if start is None or start[1:] != marks[1:] or not self.bus.cycling:
-            self._tune_from = marks
-            return
-        (seq0, stamp0), (seq1, stamp1) = start[0], mark
-        if seq1 - seq0 < 0.5 * self.cfg.sync.rate_hz:
-            return  # too few SYNCs yet (a status out of turn, on a change of state): the window goes on
-        self._tune_from = marks
-        self._timer_latencies.append((stamp1 - stamp0) / (seq1 - seq0) - self._kernel_interval_s)
-        latencies = self._timer_latencies  # the smallest while fewer than three: a stall only adds
-        latency = statistics.median(latencies) if len(latencies) == latencies.maxlen else min(latencies)
-        excess = self._kernel_interval_s + latency - self._period_s
-        step = max(-KERNEL_TUNE_STEP, min(KERNEL_TUNE_STEP, KERNEL_TUNE_GAIN * excess / self._period_s))
-        interval = min(self._period_s, max(0.5 * self._period_s, self._kernel_interval_s - step * self._period_s))
-        if abs(interval - self._kernel_interval_s) >= 0.5e-6 and self.bus.retune_cycle(interval):
-            self._kernel_interval_s = interval
+        interval = self.kernel_tuner.look(sampler.last_sync, (sampler.stats.counter_gaps + sampler.stats.sync_jumps,
+                                                              self.bus.opens), self.bus.link_down, self.bus.cycling)
+        if interval is not None and self.bus.retune_cycle(interval):
+            self.kernel_tuner.interval_s = interval
 
     def _controller_restarted(self, why: str) -> None:
         """Called by the bus, on this thread, before the frames that came after the restart are worked:
@@ -546,9 +510,10 @@ class Daemon:
             "stale_nodes": self.stale_nodes,
             "sync": {"produce": self.cfg.sync.produce, "timer": self.cfg.sync.timer, "rate_hz": self.cfg.sync.rate_hz,
                      "sent": self._kernel_sent() if self._kernel_timer else self.sync_sent,
-                     "missed_slots": self.sync_missed_slots, "send_failed": self.sync_send_failed,
+                     "missed_slots": self.schedule.missed_slots, "send_failed": self.sync_send_failed,
                      "kernel_cycle": self.bus.cycling,
-                     "kernel_interval_us": round(1e6 * self._kernel_interval_s, 1) if self._kernel_timer else None},
+                     "kernel_interval_us": (round(1e6 * self.kernel_tuner.interval_s, 1) if self._kernel_timer
+                                            else None)},
             "sampler": sampler,
             "zenoh": {"up": self._link is not None, "error": self._link_error,
                       **(self._zenoh_reach or {"routers": None, "peers": None}), **self._zenoh_failures()},

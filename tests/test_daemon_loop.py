@@ -952,9 +952,9 @@ def test_an_error_on_every_frame_is_counted_and_the_sync_kept_on_time(zenoh_endp
     daemon = Daemon(make_cfg("loop-frame-errors", zenoh_endpoint), estimator_factory=failing)
     with Nodes({"interface": "virtual", "channel": "loop-frame-errors"}), running(daemon):
         assert wait_until(lambda: daemon.ready and daemon.sync_sent > 10, 30)
-        sent0, missed0 = daemon.sync_sent, daemon.sync_missed_slots
+        sent0, missed0 = daemon.sync_sent, daemon.schedule.missed_slots
         time.sleep(2.0)
-        sent, missed = daemon.sync_sent - sent0, daemon.sync_missed_slots - missed0
+        sent, missed = daemon.sync_sent - sent0, daemon.schedule.missed_slots - missed0
     assert daemon.internal_errors >= sent / 2 and daemon.poses == 0
     assert missed < sent, (sent, missed)  # the old loop missed four slots in five
 
@@ -1022,7 +1022,7 @@ def test_enobufs_on_every_sync_send_never_blocks_the_loop(zenoh_endpoint):
     assert d.sync_sent == 0 and d.sync_send_failed >= 50  # ~100 slots a second; loose bound
     assert d.bus.send_retries > 0
     # the retry budget is a tenth of the period, so the slots are attempted on time, not skipped
-    assert d.sync_missed_slots < d.sync_send_failed
+    assert d.schedule.missed_slots < d.sync_send_failed
 
 
 def test_an_absent_zenoh_router_at_start_estimation_goes_on_and_poses_flow_once_it_is_up(
@@ -1225,9 +1225,9 @@ def test_a_sync_due_exactly_now_is_sent_and_float_rounding_counts_no_negative_mi
     assert int((start + k * 1e-3 - start) / 1e-3) == k - 1  # the case under test
     try:
         d.bus.ensure_open()
-        d._sync_start, d._sync_k = start, k
+        d.schedule.start, d.schedule.k = start, k
         d._produce_sync(start + k * 1e-3)
-        assert (d.sync_sent, d.sync_missed_slots, d._sync_k) == (1, 0, k + 1)
+        assert (d.sync_sent, d.schedule.missed_slots, d.schedule.k) == (1, 0, k + 1)
     finally:
         d.bus.close()
 

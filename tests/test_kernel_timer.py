@@ -44,7 +44,7 @@ class Timer:
         self.counter += skip
         self.stamp += stall_s
         for _ in range(n):
-            self.stamp += self.daemon._kernel_interval_s + latency_s
+            self.stamp += self.daemon.kernel_tuner.interval_s + latency_s
             self.daemon.pipeline.sampler.on_sync(self.counter % 256, self.stamp)
             self.counter += 1
 
@@ -55,7 +55,7 @@ class Timer:
             self.daemon._tune_kernel_cycle()
 
     def rate_hz(self, latency_s: float) -> float:
-        return 1.0 / (self.daemon._kernel_interval_s + latency_s)
+        return 1.0 / (self.daemon.kernel_tuner.interval_s + latency_s)
 
 
 @pytest.fixture
@@ -75,7 +75,7 @@ def test_each_second_the_interval_loses_half_the_excess_the_loop_back_shows(rig)
     assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * latency)]
     timer.seconds(1, latency)
     assert bus.retuned[-1] == pytest.approx(PERIOD_S - 0.75 * latency)
-    assert daemon._kernel_interval_s == bus.retuned[-1]
+    assert daemon.kernel_tuner.interval_s == bus.retuned[-1]
     timer.seconds(10, latency)
     assert timer.rate_hz(latency) == pytest.approx(RATE_HZ, rel=1e-4)
     done = len(bus.retuned)
@@ -100,13 +100,13 @@ def test_a_stall_within_one_window_moves_nothing(rig) -> None:
     daemon, bus, timer = rig
     latency = 0.01 * PERIOD_S
     timer.seconds(15, latency)
-    tuned = daemon._kernel_interval_s
+    tuned = daemon.kernel_tuner.interval_s
     assert abs(tuned - (PERIOD_S - latency)) <= 1e-6  # on the rate, within the 1 µs the kernel resolves
     timer.run(1, latency, stall_s=0.3)  # the host stopped the VM for 0.3 s within one second
     timer.seconds(1, latency)
-    assert daemon._kernel_interval_s == tuned
+    assert daemon.kernel_tuner.interval_s == tuned
     timer.seconds(1, latency)
-    assert daemon._kernel_interval_s == tuned
+    assert daemon.kernel_tuner.interval_s == tuned
 
 
 def test_a_stall_in_the_second_window_after_the_start_moves_nothing_either(rig) -> None:
@@ -125,7 +125,7 @@ def test_a_timer_that_slows_for_good_is_followed(rig) -> None:
     daemon, bus, timer = rig
     timer.seconds(15, 0.01 * PERIOD_S)
     timer.seconds(15, 0.03 * PERIOD_S)
-    assert abs(daemon._kernel_interval_s - 0.97 * PERIOD_S) <= 1e-6
+    assert abs(daemon.kernel_tuner.interval_s - 0.97 * PERIOD_S) <= 1e-6
 
 
 @pytest.mark.parametrize("what", ["a counter gap", "the link down", "a reopen"])
@@ -162,9 +162,9 @@ def test_a_status_out_of_turn_does_not_cut_the_window_short(rig) -> None:
 def test_the_interval_stays_within_half_a_period_and_a_period(rig) -> None:
     daemon, bus, timer = rig
     timer.seconds(30, 0.8 * PERIOD_S)  # a timer far slower than any latency
-    assert daemon._kernel_interval_s == pytest.approx(0.5 * PERIOD_S)
+    assert daemon.kernel_tuner.interval_s == pytest.approx(0.5 * PERIOD_S)
     timer.seconds(30, -0.5 * PERIOD_S)  # and one that runs fast
-    assert daemon._kernel_interval_s == pytest.approx(PERIOD_S)
+    assert daemon.kernel_tuner.interval_s == pytest.approx(PERIOD_S)
 
 
 def test_the_daemon_timer_is_the_default_and_the_kernel_timer_is_shown_in_the_status() -> None:
