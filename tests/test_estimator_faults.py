@@ -364,6 +364,41 @@ def test_ipec_through_the_joint_and_the_right_wheel_lost_on_random_50m_uses_the_
     assert err.distance_m < max_m
 
 
+@pytest.fixture(scope="module")
+def umbmark():
+    """UMBmark's square (E_d 1.01, E_b 1.02, no bumps), its first clockwise and first counter-clockwise run."""
+    scenario = load_scenario("umbmark", CFG)
+    return {sense: list(WorldSim(scenario, CFG, run=run)) for sense, run in (("cw", 0), ("ccw", 5))}
+
+
+@pytest.mark.parametrize("bit", [WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT], ids=["left", "right"])
+@pytest.mark.parametrize("sense", ["cw", "ccw"])
+def test_ipec_one_robot_wheel_out_with_the_hitch_angle_uses_the_learned_wheel_errors(umbmark, sense, bit):
+    """30 s from 20 s on one robot wheel, the hitch angle good (ds solved with the kinematic heading), over
+    two turns in place, alpha and beta learned by then. The good wheel and its lever b/2 taken as they
+    read: 14.8 / 10.4 cm, 2.5 / 2.0 deg (left / right wheel out) clockwise, 1.5 / 4.7 cm
+    counter-clockwise; calibrated: 0.5 / 0.1 and 0.1 / 0.5 cm, 0.04 deg (0.24 cm without the fault)."""
+    samples, truth = split(umbmark[sense])
+    _, _, err = drive("ipec", [s._replace(robot=s.robot._replace(status=bit)) if 20.0 <= s.stamp < 50.0 else s
+                               for s in samples], truth)
+    assert err.distance_m < 0.01 and abs(err.dtheta_rad) < math.radians(0.2)
+
+
+@pytest.mark.parametrize("bit", [WHEEL_LEFT_FAULT, WHEEL_RIGHT_FAULT], ids=["left", "right"])
+def test_ipec_one_robot_wheel_out_without_hitch_angle_or_trailer_uses_the_learned_wheel_diameters(umbmark, bit):
+    """2 s of UMBmark's first straight with one robot wheel, no hitch angle and no trailer frames: the
+    heading held, ds the good wheel alone. Taken as it reads (E_d 1.01: 0.5 % off) the end was 4.0 mm from
+    the clean run's; calibrated by the learned alpha, 0.07 mm."""
+    samples, truth = split(umbmark["cw"])
+    _, clean, _ = drive("ipec", samples, truth)
+    lost = [s._replace(robot=s.robot._replace(status=bit), trailer=None,
+                       joint=s.joint._replace(status=JOINT_SENSOR_FAULT)) if 8.0 <= s.stamp < 10.0 else s
+            for s in samples]
+    _, pairs, _ = drive("ipec", lost, truth)
+    dist, dth = pose_gap(pairs[-1][0], clean[-1][0])
+    assert dist < 0.001 and dth < math.radians(0.01)
+
+
 def test_ipec_one_wheel_distance_falls_back_where_that_wheel_cannot_see_it():
     # b 1 m, d 0, L 0.5: at phi = 90 deg, phi held, the robot pivots about its inner wheel (v - b/2 w = 0,
     # w = v / L): 1 - k gain = 0, and the trailer's axle pivots too (L cos(phi) + d = 0). Nothing raises, ds is 0.

@@ -21,7 +21,8 @@ on its own wheels, corrected by the learned E_d and E_b; a gap shorter than BRID
 bridged by the kinematics over the whole gap (phi is absolute), after a longer one the trailer is
 re-placed behind the robot (no jump of the robot). A lost robot frame defers the sample: the next one's
 deltas cover it. Robot wheels not trusted this sample: the centre's distance comes from the good
-wheel and the kinematic heading, or from the trailer's wheels if both robot wheels are out.
+wheel (calibrated by the learned E_d and E_b) and the kinematic heading, or from the trailer's wheels
+if both robot wheels are out.
 
 The covariance is a simple propagated model (robot x, y, theta): heading random walk per metre from
 the hitch encoder's half-step bias seen over L + d, along-track random walk from bumps too small to
@@ -195,12 +196,10 @@ class Ipec(EstimatorBase):
         robot's: at a corner's exit the trailer swings back while the
         robot drives straight (review V: taken as the robot's, 0.25 s of it cost 11 deg for good). With
         a measured phi (the end of a long gap, a jackknifed link) the linear pair alone."""
-        w = dl if dl is not None else dr
+        good = self._good_wheel(dl, dr)
         v_t = 0.5 * (tl + tr)
-        if w is not None:
-            side = -1.0 if dl is not None else 1.0
-            w /= 1.0 + 0.5 * side * self._bumps.alpha
-            k = side * 0.5 * self._b_r * (1.0 + self._bumps.beta)
+        if good is not None:
+            w, k = good
             known = self._phi_out if phi is None else phi
             c, s = math.cos(known), math.sin(known)
             det = self._d * s - k * c
@@ -256,14 +255,27 @@ class Ipec(EstimatorBase):
             dtht = (ds * math.sin(phi) - self._d * math.cos(phi) * dthr) / self._L
         return wrap_angle(phi + dthr - dtht)
 
+    def _good_wheel(self, dl: float | None, dr: float | None) -> tuple[float, float] | None:
+        """The one good robot wheel as (w, k), w = ds + k dtheta_r, calibrated by the learned E_d and E_b
+        as the two-wheel formulas are: w / (1 -+ alpha/2), k = -+ b (1 + beta)/2 for the left and the
+        right wheel (the model dR - dL = alpha ds + b (1 + beta) dtheta_r, the left wheel reading
+        1 - alpha/2 of its travel, the right 1 + alpha/2). None without one."""
+        if dl is not None:
+            side, w = -1.0, dl
+        elif dr is not None:
+            side, w = 1.0, dr
+        else:
+            return None
+        return w / (1.0 + 0.5 * side * self._bumps.alpha), side * 0.5 * self._b_r * (1.0 + self._bumps.beta)
+
     def _distance(self, dl: float | None, dr: float | None, tl: float | None, tr: float | None,
                   dthr: float, phi: float) -> float:
-        """The robot centre's distance with at most one good robot wheel: that wheel and the heading
-        change; with none, the trailer's distance through the link (v_t = v cos(phi) + d w sin(phi))."""
-        if dl is not None:
-            return dl + 0.5 * self._b_r * dthr
-        if dr is not None:
-            return dr - 0.5 * self._b_r * dthr
+        """The robot centre's distance with at most one good robot wheel: that wheel (calibrated,
+        `_good_wheel`) and the heading change, ds = w - k dtheta_r; with none, the trailer's distance
+        through the link (v_t = v cos(phi) + d w sin(phi))."""
+        good = self._good_wheel(dl, dr)
+        if good is not None:
+            return good[0] - good[1] * dthr
         c = math.cos(phi)
         if tl is not None and tr is not None and abs(c) > 0.2:
             return (0.5 * (tl + tr) - self._d * dthr * math.sin(phi)) / c
@@ -276,20 +288,20 @@ class Ipec(EstimatorBase):
         dtheta_r = ds gain - link_turn + dphi (gain = s/lever, link_turn = d c dphi/lever) is linear in
         ds, and so is what each wheel measures; solved together, exactly:
 
-            one good wheel w (dL = ds - b/2 dtheta_r, dR = ds + b/2 dtheta_r), k = +b/2 (left), -b/2:
-                ds = (w + k (dphi - link_turn)) / (1 - k gain)
+            one good wheel w = ds + k dtheta_r, both calibrated (`_good_wheel`; k = -b/2 left, +b/2 right):
+                ds = (w - k (dphi - link_turn)) / (1 + k gain)
             the trailer's wheels (v_t = v c + d w s):
                 ds = ((tL + tR)/2 lever - d L s dphi) / (L c + d)
 
         A denominator near 0 means that wheel's motion hardly depends on ds (the robot pivots about the
         good wheel; the trailer's axle pivots): below MIN_LEVERAGE (of 1, of `lever`: the wheel's error
         amplified more than 5-fold) the next source is used, and with none the sample's distance is 0."""
-        w = dl if dl is not None else dr
-        if w is not None:
-            k = 0.5 * self._b_r if dl is not None else -0.5 * self._b_r
-            lever_w = 1.0 - k * s / lever
+        good = self._good_wheel(dl, dr)
+        if good is not None:
+            w, k = good
+            lever_w = 1.0 + k * s / lever
             if abs(lever_w) >= MIN_LEVERAGE:
-                return (w + k * (dphi - self._d * c * dphi / lever)) / lever_w
+                return (w - k * (dphi - self._d * c * dphi / lever)) / lever_w
         if tl is None or tr is None:
             return 0.0
         den = self._L * c + self._d
