@@ -44,13 +44,10 @@ Behaviour the operator sees (README reliability section):
 
 from __future__ import annotations
 
-import functools
 import logging
-import queue
 import signal
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -63,6 +60,7 @@ from ipecd.core.types import Estimate, Pose2D
 from ipecd.errors import ConfigError, IpecdError
 from ipecd.pipeline import Pipeline, frame_id_name
 from ipecd.sampler import NODES
+from ipecd.set_pose_queue import SetPoseQueue
 from ipecd.state_keeper import StateKeeper, saved_when
 from ipecd.sync_timing import KernelIntervalTuner, SyncSchedule
 from ipecd.systemd import Notifier
@@ -73,10 +71,6 @@ MAX_WAIT_S = 0.05  # longest the loop sleeps in recv: bounds the reaction to sig
 STATUS_INTERVAL_S = 1.0
 ZENOH_RETRY_S = 2.0
 ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, then estimation goes on without
-# half the querier's 2 s (zenoh_io.query): the daemon's own "not applied" reaches the querier before it gives
-# up, so that no request is applied after its querier was told it timed out. Each request waits in a
-# thread of its own (zenoh_io), from when it arrived, however many arrive within one stall of the loop
-SET_POSE_WAIT_S = 1.0
 RX_DROPS_QUIET_S = 60  # a minute without receive-queue drops ends an episode of them (logged anew)
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
 DRAIN_MAX_FRAMES = 1000  # at shutdown
@@ -124,9 +118,7 @@ class Daemon:
 
         self._stop = threading.Event()
         self._reload_requested = False
-        # set_pose requests from Zenoh threads: deque.append and popleft are atomic, and an empty deque
-        # is one truth test for the loop (a Queue takes a lock and raises Empty on every look)
-        self._requests: deque[tuple[Pose2D, queue.Queue[str | Exception], threading.Lock]] = deque()
+        self.set_poses = SetPoseQueue()  # from Zenoh's threads
         self._link: Any = None
         self._link_error: str | None = None
         self._link_thread: threading.Thread | None = None
@@ -211,28 +203,8 @@ class Daemon:
     def set_pose(self, request: Mapping[str, float]) -> Callable[[], str]:
         """The `<p>/set_pose` handler, called in Zenoh's callback, in the order the requests came: the
         request is queued for the loop now, and what is returned waits for the loop's answer (zenoh_io
-        runs it in a thread of its own)."""
-        reply: queue.Queue[str | Exception] = queue.Queue(maxsize=1)
-        claim = threading.Lock()  # taken by the loop to apply it, or by the waiting thread to give up: never both
-        self._requests.append((Pose2D(request["x"], request["y"], request["theta"]), reply, claim))
-        return functools.partial(self._await_set_pose, reply, claim)
-
-    @staticmethod
-    def _await_set_pose(reply: queue.Queue[str | Exception], claim: threading.Lock) -> str:
-        """The loop's answer to one set_pose, or a ValueError after SET_POSE_WAIT_S: not applied, ever."""
-        try:
-            answer = reply.get(timeout=SET_POSE_WAIT_S)
-        except queue.Empty:
-            if claim.acquire(blocking=False):
-                raise ValueError(f"the daemon did not apply set_pose within {SET_POSE_WAIT_S:g} s; "
-                                 "it will not be applied") from None
-            try:  # the loop took it just now: its answer is coming, unless the loop failed in between
-                answer = reply.get(timeout=SET_POSE_WAIT_S)
-            except queue.Empty:
-                raise ValueError("the daemon took set_pose but did not answer") from None
-        if isinstance(answer, Exception):
-            raise ValueError(f"set_pose failed: {answer}") from answer
-        return answer
+        runs it in a thread of its own; ipecd.set_pose_queue)."""
+        return self.set_poses.submit(Pose2D(request["x"], request["y"], request["theta"]))
 
     # --- the loop --------------------------------------------------------------------------------
 
@@ -285,7 +257,7 @@ class Daemon:
 
     def _housekeeping(self, now: float) -> None:
         """What does not need doing per frame: requests, the link, stale nodes, status, state file, READY."""
-        self._serve_requests()
+        self.set_poses.serve(self._apply_set_pose)
         self.bus.check_link()
         self._check_stale(now)
         self._check_foreign_syncs()
@@ -411,16 +383,6 @@ class Daemon:
             self.poses += 1
         else:
             self.unpublished += 1
-
-    def _serve_requests(self) -> None:
-        while self._requests:  # only this thread takes from it: non-empty here means popleft succeeds
-            new_pose, reply, claim = self._requests.popleft()
-            if not claim.acquire(blocking=False):
-                continue  # the querier was told it timed out: applying it now would contradict that
-            try:
-                reply.put(self._apply_set_pose(new_pose))
-            except (ValueError, IpecdError) as exc:
-                reply.put(exc)
 
     def _apply_set_pose(self, new_pose: Pose2D) -> str:
         """Set the robot pose; the answer is the pose message as it now stands (trailer from phi)."""

@@ -115,8 +115,8 @@ def test_a_set_pose_that_timed_out_is_not_applied_later(zenoh_endpoint):
     d = Daemon(make_cfg("loop-late-pose", zenoh_endpoint))  # no loop runs: nothing takes the request in time
     with pytest.raises(ValueError, match="did not apply set_pose within 1 s; it will not be applied"):
         d.set_pose({"x": 5.0, "y": 0.0, "theta": 0.0})()  # queued; waiting for the loop's answer
-    d._serve_requests()
-    assert d.latest_json is None and not d._requests
+    d.set_poses.serve(d._apply_set_pose)
+    assert d.latest_json is None and not d.set_poses
 
 
 def test_a_set_pose_answer_is_a_pose_message_theta_wrapped_and_without_the_last_covariance(zenoh_endpoint):
@@ -165,14 +165,14 @@ def test_set_poses_queued_in_one_stall_of_the_loop_are_all_refused_before_their_
             asker.start()
         for asker in askers:
             asker.join(10)
-        d._serve_requests()
+        d.set_poses.serve(d._apply_set_pose)
     finally:
         session.close()
         d._link.close()
     assert sorted(answers) == [0, 1, 2, 3]
     for answer in answers.values():
         assert "did not apply set_pose within 1 s; it will not be applied" in answer, answers
-    assert d.latest_json is None and not d._requests
+    assert d.latest_json is None and not d.set_poses
 
 
 @pytest.mark.parametrize("fault", ["silent", "off_counter"])
