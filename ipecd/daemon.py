@@ -25,8 +25,8 @@ Behaviour the operator sees (README reliability section):
   flags (housekeeping). SYNC production starts once Zenoh is up (at most ZENOH_START_GRACE_S after
   start), so that every SYNC'd sample is published.
 - Zenoh that cannot be opened (client mode without its router): estimation goes on, the status says
-  why, the session is retried every ZENOH_RETRY_S in a helper thread; poses estimated meanwhile are
-  counted as `unpublished`.
+  why, the session is retried every ZENOH_RETRY_S in a helper thread (ipecd.zenoh_keeper); poses
+  estimated meanwhile are counted as `unpublished`.
 - A node none of whose answers was used for sync.stale_after_s (silent, or every frame an orphan, late
   or a duplicate): status `stale`, `stale_nodes` names it. Poses keep flowing
   (IPEC without a joint reading is dead reckoning; lost wheel frames cost no distance because the
@@ -57,19 +57,19 @@ from ipecd.coalesce import AnswerCoalescer
 from ipecd.config import Config
 from ipecd.core.geometry import trailer_from_robot, wrap_angle
 from ipecd.core.types import Estimate, Pose2D
-from ipecd.errors import ConfigError, IpecdError
+from ipecd.errors import ConfigError
 from ipecd.pipeline import Pipeline, frame_id_name
 from ipecd.sampler import NODES
 from ipecd.set_pose_queue import SetPoseQueue
 from ipecd.state_keeper import StateKeeper, saved_when
 from ipecd.sync_timing import KernelIntervalTuner, SyncSchedule
 from ipecd.systemd import Notifier
+from ipecd.zenoh_keeper import ZenohKeeper
 
 log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.05  # longest the loop sleeps in recv: bounds the reaction to signals and requests
 STATUS_INTERVAL_S = 1.0
-ZENOH_RETRY_S = 2.0
 ZENOH_START_GRACE_S = 5.0  # SYNC waits this long at most for Zenoh at start, then estimation goes on without
 RX_DROPS_QUIET_S = 60  # a minute without receive-queue drops ends an episode of them (logged anew)
 LINK_PROBE_S = 0.2  # while the link is down, one SYNC this often tells when it is up again
@@ -95,10 +95,8 @@ class Daemon:
         config.check_for_daemon(cfg)
         self.cfg = cfg
         self._reload_config = reload
-        self._zenoh_file_digest: str | None = None  # of the zenoh.config_file the open session read
         self.notifier = notifier or Notifier()
         self.bus = bus or ManagedBus(cfg.can, cfg.can.ids)
-        self._link_factory = link_factory or _zenoh_link
         if estimator_factory is None:
             from ipecd.core import make_estimator
 
@@ -119,12 +117,7 @@ class Daemon:
         self._stop = threading.Event()
         self._reload_requested = False
         self.set_poses = SetPoseQueue()  # from Zenoh's threads
-        self._link: Any = None
-        self._link_error: str | None = None
-        self._link_thread: threading.Thread | None = None
-        self._zenoh_reach: dict[str, int] | None = None  # routers and peers at the last status
-        self._zenoh_lost_at: float | None = None  # when the last router or peer went away
-        self._next_link_attempt = 0.0
+        self.zenoh = ZenohKeeper(link_factory, lambda: self.latest_json, self.set_pose, self._stop)
 
         self.latest_json: str | None = None
         self._latest_msg: dict[str, Any] | None = None
@@ -214,10 +207,10 @@ class Daemon:
             if self._reload_requested:
                 self._reload_requested = False
                 self._reload()
-            self._ensure_link()
+            self.zenoh.ensure(self.cfg)
             self.bus.ensure_open()
             now = time.monotonic()
-            if self.cfg.sync.produce and (self._link is not None or now - self._started > ZENOH_START_GRACE_S):
+            if self.cfg.sync.produce and (self.zenoh.link is not None or now - self._started > ZENOH_START_GRACE_S):
                 # once poses can go out, so that every SYNC'd sample is published
                 if self._kernel_timer:
                     self._keep_kernel_cycle(now)
@@ -378,8 +371,9 @@ class Daemon:
             self.decimated += 1
             return
         self._last_published_seq = est.seq
-        if self._link is not None:
-            self._link.put_pose(text)
+        link = self.zenoh.link
+        if link is not None:
+            link.put_pose(text)
             self.poses += 1
         else:
             self.unpublished += 1
@@ -438,7 +432,7 @@ class Daemon:
         return health.state(bus_open=self.bus.is_open, bus_ever_opened=self.bus.opens > 0,
                             link_down=self.bus.link_down, controller=self.pipeline.bus_state.state,
                             any_node_heard=any(self.pipeline.node_frames.values()), stale_nodes=self.stale_nodes,
-                            zenoh_up=self._link is not None)
+                            zenoh_up=self.zenoh.link is not None)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """The `<p>/status` message."""
@@ -477,8 +471,7 @@ class Daemon:
                      "kernel_interval_us": (round(1e6 * self.kernel_tuner.interval_s, 1) if self._kernel_timer
                                             else None)},
             "sampler": sampler,
-            "zenoh": {"up": self._link is not None, "error": self._link_error,
-                      **(self._zenoh_reach or {"routers": None, "peers": None}), **self._zenoh_failures()},
+            "zenoh": self.zenoh.status(),
             "decimated": self.decimated,
             "unpublished": self.unpublished,
             "internal_errors": self.internal_errors,
@@ -491,14 +484,14 @@ class Daemon:
         if self._kernel_timer:
             self._tune_kernel_cycle()
         self._update_fps(now)
-        self._watch_reach(now)
+        self.zenoh.watch_reach(now)
         self._judge_age()
         self._watch_drops()
         message = self.status(now)
         self._last_state = message["state"]
         self._next_status = now + STATUS_INTERVAL_S
-        if self._link is not None:
-            self._link.put_status(pose.dumps(message))
+        if self.zenoh.link is not None:
+            self.zenoh.link.put_status(pose.dumps(message))
         self.notifier.status(f"{message['state']}: {message['samples']} samples, {message['poses']} poses, "
                              f"{message['counter_gaps']} gaps" + (f", stale {','.join(self.stale_nodes)}"
                                                                   if self.stale_nodes else ""))
@@ -532,29 +525,6 @@ class Daemon:
                         "with drops)", dropped - self._rx_dropped_seen, self.bus.receive_buffer_bytes, dropped)
         self._rx_dropped_seen = dropped
 
-    def _zenoh_failures(self) -> dict[str, int]:
-        failures = getattr(self._link, "failures", None)  # the link is opened once and kept to the end
-        return failures() if failures is not None else {"put_failures": 0, "query_failures": 0}
-
-    def _watch_reach(self, now: float) -> None:
-        """Who the Zenoh session reaches, once a second: a router killed or a network gone is logged
-        when the last router or peer goes, and again when one is back (Zenoh itself says nothing).
-        Losing a router is a warning; the last peer leaving (a subscriber closed) is only a notice."""
-        connections = getattr(self._link, "connections", None)
-        if connections is None:
-            return
-        before, reach = self._zenoh_reach or {"routers": 0, "peers": 0}, connections()
-        self._zenoh_reach = reach
-        reached, reached_before = sum(reach.values()) > 0, sum(before.values()) > 0
-        if reached_before and not reached:
-            self._zenoh_lost_at = now
-            log.log(logging.WARNING if before["routers"] else logging.INFO,
-                    "Zenoh: no router or peer reached any more (had %d router(s), %d peer(s)); estimating on, "
-                    "poses go to nobody until one is back", before["routers"], before["peers"])
-        elif reached and not reached_before:
-            again = "" if self._zenoh_lost_at is None else f" again after {now - self._zenoh_lost_at:.1f} s"
-            log.info("Zenoh: reaching %d router(s), %d peer(s)%s", reach["routers"], reach["peers"], again)
-
     def _update_fps(self, now: float) -> None:
         counts = {frame_id_name(k): v for k, v in self.pipeline.frames_by_id.items()}
         if self._own_timer:  # socketcan does not loop a socket's own frames back; the kernel's it does
@@ -570,7 +540,7 @@ class Daemon:
         at boot or a daemon-reload) drops the datagram: it is sent again at the next pass until it
         goes, since a READY=1 lost would leave the unit "activating" for good (TimeoutStartSec=infinity).
         A socket that refuses it (gone, or not a socket) is said once, and not tried again."""
-        if self._ready_sent or not self.bus.is_open or self._link is None:
+        if self._ready_sent or not self.bus.is_open or self.zenoh.link is None:
             return
         if self.notifier.enabled and not self.notifier.ready(
                 f"running on {self.cfg.can.interface} {self.cfg.can.channel}"):
@@ -593,44 +563,6 @@ class Daemon:
         if now - self._last_watchdog >= interval and self.notifier.watchdog_ping():
             self._last_watchdog = now  # only a ping that went: one a full notify socket dropped goes next pass
 
-    # --- Zenoh -----------------------------------------------------------------------------------
-
-    def _ensure_link(self) -> None:
-        """Open the Zenoh side in a helper thread, retrying; the loop never waits for it."""
-        if self._link is not None or (self._link_thread is not None and self._link_thread.is_alive()):
-            return
-        if time.monotonic() < self._next_link_attempt:
-            return
-        self._next_link_attempt = time.monotonic() + ZENOH_RETRY_S
-        self._link_thread = threading.Thread(target=self._open_link, name="ipecd-zenoh-open", daemon=True)
-        self._link_thread.start()
-
-    def _open_link(self) -> None:
-        digest = hot_reload.file_digest(self.cfg.zenoh.config_file)  # the file each attempt reads anew
-        try:
-            link = self._link_factory(self.cfg)
-        except IpecdError as exc:
-            self._link_failed(exc)
-            return
-        try:
-            link.serve_state(lambda: self.latest_json)
-            link.serve_set_pose(self.set_pose)
-            link.announce()  # `alive` after the queryables: a client that sees it finds them
-        except IpecdError as exc:  # the session is open: closed here, or every retry would leave one more
-            link.close()
-            self._link_failed(exc)
-            return
-        self._link_error = None
-        if self._stop.is_set():
-            link.close()
-            return
-        self._link, self._zenoh_file_digest = link, digest
-
-    def _link_failed(self, exc: IpecdError) -> None:
-        if self._link_error != str(exc):
-            log.warning("%s; retrying every %.0f s, estimating meanwhile", exc, ZENOH_RETRY_S)
-        self._link_error = str(exc)
-
     # --- configuration, state, signals -------------------------------------------------------------
 
     def _configure_runtime(self, cfg: Config) -> None:
@@ -642,7 +574,7 @@ class Daemon:
             return
         try:
             new = self._reload_config()
-            safe, unsafe = hot_reload.changes(self.cfg, new, self._zenoh_file_digest)
+            safe, unsafe = hot_reload.changes(self.cfg, new, self.zenoh.file_digest)
             applied = hot_reload.apply(self.cfg, safe) if safe else self.cfg  # checked with the running rate
         except ConfigError as exc:
             log.error("SIGHUP: configuration not reloaded, keeping the running one: %s", exc)
@@ -691,12 +623,12 @@ class Daemon:
         ok &= step("taking the answers already on their way", self._drain)
         ok &= step("estimating the samples still open", self._flush_samples)
         ok &= step("saving the pose", lambda: self.state_keeper.save(self._latest_msg, wait=True))
-        if self._link_thread is not None:
-            link_thread = self._link_thread
+        if self.zenoh.thread is not None:
+            link_thread = self.zenoh.thread
             ok &= step("waiting for the Zenoh session being opened", lambda: link_thread.join(timeout=0.5))
-        if self._link is not None:
+        if self.zenoh.link is not None:
             ok &= step("sending the final status", self._put_final_status)
-            link, self._link = self._link, None
+            link, self.zenoh.link = self.zenoh.link, None
             ok &= step("closing Zenoh", link.close)
         ok &= step("closing the bus", self.bus.close)
         ok &= step("closing the systemd notify socket", self.notifier.close)
@@ -734,37 +666,8 @@ class Daemon:
     def _put_final_status(self) -> None:
         final = self.status()
         final["final"] = True
-        self._link.put_status(pose.dumps(final))
+        self.zenoh.link.put_status(pose.dumps(final))
 
-
-
-class _ZenohLink:
-    """DaemonLink plus the session it lives on, closed together."""
-
-    def __init__(self, cfg: Config) -> None:
-        from ipecd import zenoh_io
-
-        self._session = zenoh_io.open_session(cfg.zenoh)
-        try:
-            self._link = zenoh_io.DaemonLink(self._session, cfg.key_prefix)
-        except IpecdError:
-            self._session.close()
-            raise
-        self.put_pose = self._link.put_pose
-        self.put_status = self._link.put_status
-        self.serve_state = self._link.serve_state
-        self.serve_set_pose = self._link.serve_set_pose
-        self.announce = self._link.announce
-        self.connections = self._link.connections
-        self.failures = self._link.failures
-
-    def close(self) -> None:
-        self._link.close()
-        self._session.close()
-
-
-def _zenoh_link(cfg: Config) -> _ZenohLink:
-    return _ZenohLink(cfg)
 
 
 def run(cfg: Config, reload: Callable[[], Config] | None = None) -> int:

@@ -137,9 +137,9 @@ def test_set_poses_queued_in_one_stall_of_the_loop_are_all_refused_before_their_
     have applied it. Each request now waits in its own thread, from when it arrived: all are refused
     with the daemon's own answer, and the loop applies none."""
     d = Daemon(make_cfg("loop-queued-poses", zenoh_endpoint))  # no loop runs: the loop is stalled
-    d._ensure_link()
-    d._link_thread.join(30)
-    assert d._link is not None
+    d.zenoh.ensure(d.cfg)
+    d.zenoh.thread.join(30)
+    assert d.zenoh.link is not None
     session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[zenoh_endpoint], multicast_scouting=False))
     answers: dict[int, str] = {}
 
@@ -168,7 +168,7 @@ def test_set_poses_queued_in_one_stall_of_the_loop_are_all_refused_before_their_
         d.set_poses.serve(d._apply_set_pose)
     finally:
         session.close()
-        d._link.close()
+        d.zenoh.link.close()
     assert sorted(answers) == [0, 1, 2, 3]
     for answer in answers.values():
         assert "did not apply set_pose within 1 s; it will not be applied" in answer, answers
@@ -301,8 +301,8 @@ def test_a_reload_names_a_zenoh_config_file_whose_content_changed_as_needing_a_r
     zfile.write_text(peer)  # before any session: the first attempt reads this
     d._reload()
     assert "SIGHUP: nothing to apply" in caplog.text and "restart" not in caplog.text
-    d._open_link()
-    assert d._link is not None
+    d.zenoh.open(d.cfg)
+    assert d.zenoh.link is not None
     try:
         caplog.clear()
         d._reload()
@@ -314,7 +314,7 @@ def test_a_reload_names_a_zenoh_config_file_whose_content_changed_as_needing_a_r
             "SIGHUP: zenoh.config_file (its content) changed but need a restart; not applied",
             "SIGHUP: nothing to apply"]
     finally:
-        d._link.close()
+        d.zenoh.link.close()
 
 
 def test_a_shorter_save_interval_reloaded_counts_from_the_reload(zenoh_endpoint, tmp_path):
@@ -368,9 +368,9 @@ def test_a_link_whose_queryables_cannot_be_declared_is_closed_before_the_retry(z
             HalfOpenLink.closed += 1
 
     d = Daemon(make_cfg("loop-half-open", zenoh_endpoint), link_factory=lambda cfg: HalfOpenLink())
-    d._open_link()
-    d._open_link()
-    assert HalfOpenLink.closed == 2 and d._link is None and "state queryable" in d._link_error
+    d.zenoh.open(d.cfg)
+    d.zenoh.open(d.cfg)
+    assert HalfOpenLink.closed == 2 and d.zenoh.link is None and "state queryable" in d.zenoh.error
 
 
 def test_the_liveliness_token_is_declared_after_the_queryables(zenoh_endpoint):
@@ -398,12 +398,12 @@ def test_the_liveliness_token_is_declared_after_the_queryables(zenoh_endpoint):
 
     d = Daemon(cfg, link_factory=lambda c: WatchedLink(session, c.key_prefix))
     try:
-        d._open_link()
+        d.zenoh.open(d.cfg)
         assert seen == [("state", 0), ("set_pose", 0)]
         assert tokens() == 1
     finally:
-        if d._link is not None:
-            d._link.close()
+        if d.zenoh.link is not None:
+            d.zenoh.link.close()
         session.close()
 
 
@@ -767,7 +767,7 @@ def test_a_step_of_the_stop_that_fails_is_logged_and_the_others_are_still_done(z
         assert sub.wait_for(lambda: sub.statuses[-1].get("final") is True)
     finally:
         sub.close()
-    assert not d.bus.is_open and d._link is None
+    assert not d.bus.is_open and d.zenoh.link is None
     assert state_file.load(path) == d._latest_msg and d.state_keeper.saves == 1
     assert sub.statuses[-1]["internal_errors"] == d.internal_errors >= 1
     failed = [r for r in caplog.records if r.getMessage().startswith("stop: ")]
@@ -1058,7 +1058,7 @@ def test_the_status_counts_the_peers_reached_and_the_last_one_leaving_is_a_notic
     """A subscriber that closes is normal for a peer daemon: logged at INFO, not WARNING (losing a
     router is the warning; tests/test_daemon_process.py kills one)."""
     cfg = make_cfg("loop-reach", zenoh_endpoint)
-    caplog.set_level("INFO", logger="ipecd.daemon")
+    caplog.set_level("INFO", logger="ipecd.zenoh_keeper")
     with Nodes({"interface": "virtual", "channel": "loop-reach"}), running(Daemon(cfg)) as d:
         sub = Subscriber(zenoh_endpoint)
         try:
@@ -1309,15 +1309,15 @@ def test_puts_that_zenoh_refuses_are_counted_in_the_status(zenoh_endpoint):
     from ipecd.core.types import Estimate, Pose2D
 
     d = Daemon(make_cfg("loop-put-failures", zenoh_endpoint))
-    d._open_link()
-    assert d._link is not None and d.status()["zenoh"]["put_failures"] == 0
-    d._link._session.close()
+    d.zenoh.open(d.cfg)
+    assert d.zenoh.link is not None and d.status()["zenoh"]["put_failures"] == 0
+    d.zenoh.link._session.close()
     d._publish(Estimate(1, 1.0, Pose2D(0.0, 0.0, 0.0), Pose2D(-0.8, 0.0, 0.0), 0.0, 0.0, 0.0, "dead-reckoning"))
-    d._link.put_status("{}")
+    d.zenoh.link.put_status("{}")
     zenoh_status = d.status()["zenoh"]
     assert zenoh_status["put_failures"] == 2 and zenoh_status["query_failures"] == 0
     assert d.poses == 1  # counted as put, as docs/status.md says
-    d._link._link.close()
+    d.zenoh.link._link.close()
     d.bus.close()
 
 
@@ -1327,7 +1327,7 @@ def test_latency_is_taken_for_the_poses_put_only(zenoh_endpoint):
     from ipecd.core.types import Estimate, Pose2D
 
     d = Daemon(make_cfg("loop-latency-decimated", zenoh_endpoint, publish={"rate_hz": 10.0}))
-    d._open_link()
+    d.zenoh.open(d.cfg)
     try:
         for seq in range(1, 51):
             est = Estimate(seq, seq / 100, Pose2D(0.0, 0.0, 0.0), Pose2D(-0.8, 0.0, 0.0), 0.0, 0.0, 0.0,
@@ -1336,6 +1336,6 @@ def test_latency_is_taken_for_the_poses_put_only(zenoh_endpoint):
         assert d.poses == 5 and d.decimated == 45
         assert d.latency.as_dict()["n"] == d.age.as_dict()["n"] == 5
     finally:
-        assert d._link is not None
-        d._link.close()
+        assert d.zenoh.link is not None
+        d.zenoh.link.close()
         d.bus.close()
