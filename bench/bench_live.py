@@ -103,12 +103,12 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 # the daemon, its main thread profiled between SIGUSR1 and SIGUSR2 (bench_live.py --profile)
 PROFILED_DAEMON = """
 import cProfile, signal, sys, time
-from ipecd.cli import main
+from ipecd.cli import entry
 out = sys.argv[1]
 profile = cProfile.Profile(time.thread_time)
 signal.signal(signal.SIGUSR1, lambda *_: profile.enable())
 signal.signal(signal.SIGUSR2, lambda *_: (profile.disable(), profile.dump_stats(out)))
-sys.exit(main(sys.argv[2:]))
+entry(sys.argv[2:])  # the daemon's own exit (ipecd.cli.entry: no finalization once Zenoh is loaded)
 """
 # how the three measured processes are scheduled: as any process, at a higher CFS weight, or real-time
 # (what a deployment does with systemd's Nice= or CPUSchedulingPolicy=fifo); the last two need root

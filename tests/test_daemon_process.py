@@ -359,7 +359,7 @@ def test_the_command_exits_with_mains_code_and_its_output_flushed(with_zenoh):
         import logging, sys
         {'import zenoh' if with_zenoh else ''}
         from ipecd import cli
-        def main():
+        def main(argv=None):
             print("printed", end="")
             logging.basicConfig(stream=sys.stderr, format="%(message)s")
             logging.getLogger("t").warning("logged")

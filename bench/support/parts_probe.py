@@ -129,9 +129,9 @@ def main(argv: list[str]) -> int:
         probe.wrap(label, target)
     signal.signal(signal.SIGUSR1, probe.start)
     signal.signal(signal.SIGUSR2, lambda *_: probe.stop(out))
-    from ipecd.cli import main as ipecd_main
+    from ipecd.cli import entry
 
-    return int(ipecd_main(ipecd_args))
+    entry(ipecd_args)  # the daemon's own exit (ipecd.cli.entry: no finalization once Zenoh is loaded)
 
 
 if __name__ == "__main__":

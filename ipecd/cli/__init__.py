@@ -61,15 +61,16 @@ def main(argv: list[str] | None = None) -> int:
         return 141  # 128 + SIGPIPE, as a shell reports a command killed by it
 
 
-def entry() -> NoReturn:
-    """The console script and `python -m ipecd`: `main`, then, once Zenoh was loaded, an exit that skips
-    the interpreter's finalization. CPython before 3.14 ends with pthread_exit any thread that takes
-    the GIL during finalization (cpython gh-87135); Zenoh's Rust threads take it to run or drop a
-    callback, and that forced unwind through Rust aborts the process ("FATAL: exception not rethrown",
-    exit -6: seen once in `bench/soak.py --short`, after the daemon had stopped cleanly and saved its
-    state). By then every file is closed (the commands open them in `with`), and the session and the
-    bus too; the log and the standard streams are flushed here, and the process leaves with its code."""
-    code = main()
+def entry(argv: list[str] | None = None) -> NoReturn:
+    """The console script and `python -m ipecd` (and the benchmarks' wrapped daemons): `main`, then,
+    once Zenoh was loaded, an exit that skips the interpreter's finalization. CPython before 3.14
+    ends with pthread_exit any thread that takes the GIL during finalization (cpython gh-87135);
+    Zenoh's Rust threads take it to run or drop a callback, and that forced unwind through Rust aborts
+    the process ("FATAL: exception not rethrown", exit -6: seen once in `bench/soak.py --short`, after
+    the daemon had stopped cleanly and saved its state). By then every file is closed (the commands
+    open them in `with`), and the session and the bus too; the log and the standard streams are
+    flushed here, and the process leaves with its code."""
+    code = main(argv)
     if "zenoh" not in sys.modules:
         sys.exit(code)
     logging.shutdown()
