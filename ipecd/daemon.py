@@ -147,6 +147,8 @@ class Daemon:
         self._silent_watch = health.StaleWatch(NODES)  # on the frames heard: tells silent from unusable
         self.stale_nodes: list[str] = []
         self._foreign_logged_at = 1  # the count of foreign SYNCs at which the log says so next (1, 2, 4, ...)
+        self._foreign_seen = 0  # foreign SYNCs counted at the last housekeeping
+        self._foreign_at: float | None = None  # when that count last grew: a second master is `degraded`
         self._ready_sent = False
         self._ready_congestion_logged = False  # the notify socket's full queue is said once
         self._rx_dropped_seen = 0  # bus.rx_dropped at the last status
@@ -253,8 +255,8 @@ class Daemon:
         self.set_poses.serve(self._apply_set_pose)
         self.bus.check_link()
         self._check_stale(now)
-        self._check_foreign_syncs()
-        if now >= self._next_status or self._state() != self._last_state:
+        self._check_foreign_syncs(now)
+        if now >= self._next_status or self._state(now) != self._last_state:
             self._publish_status(now)
         if now >= self._next_save:
             self._next_save = now + self.cfg.state_save_interval_s
@@ -415,11 +417,14 @@ class Daemon:
                 log.info("all nodes answering again")
             self.stale_nodes = stale
 
-    def _check_foreign_syncs(self) -> None:
+    def _check_foreign_syncs(self, now: float) -> None:
         """SYNCs this daemon did not send, while it sends them: a second master on the bus (a second
         ipecd on it, a node set up as master), whose counters interleave with ours and cost samples.
-        Said at the 1st, 2nd, 4th, 8th, ... so that a steady second master does not flood the log."""
+        Said at the 1st, 2nd, 4th, 8th, ... so that a steady second master does not flood the log, and
+        `degraded` until none came for sync.stale_after_s."""
         foreign = self.pipeline.foreign_syncs
+        if foreign > self._foreign_seen:
+            self._foreign_seen, self._foreign_at = foreign, now
         if foreign >= self._foreign_logged_at:
             late = (" or this daemon's own SYNCs echoed later than the echo window (a stalled host: compare "
                     "own_sync_echoes in the status)") if self.pipeline.own_echo else ""
@@ -428,11 +433,12 @@ class Daemon:
                         "interleave their counters and the samples lose answers", self.cfg.can.channel, foreign, late)
             self._foreign_logged_at = 2 * foreign
 
-    def _state(self) -> str:
+    def _state(self, now: float) -> str:
+        second_master = self._foreign_at is not None and now - self._foreign_at < self.cfg.sync.stale_after_s
         return health.state(bus_open=self.bus.is_open, bus_ever_opened=self.bus.opens > 0,
                             link_down=self.bus.link_down, controller=self.pipeline.bus_state.state,
                             any_node_heard=any(self.pipeline.node_frames.values()), stale_nodes=self.stale_nodes,
-                            zenoh_up=self.zenoh.link is not None)
+                            zenoh_up=self.zenoh.link is not None, second_master=second_master)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """The `<p>/status` message."""
@@ -440,7 +446,7 @@ class Daemon:
         counters = self.pipeline.counters()
         sampler = counters.pop("sampler")
         return {
-            "state": self._state(),
+            "state": self._state(now),
             "stamp": time.time(),
             "uptime_s": round(now - self._started, 3),
             "fps": self._rates.fps,

@@ -3,13 +3,14 @@
 Pure bookkeeping with the time passed in, so the rules can be read (and tested) apart from the loop.
 The states, as `<p>/status` reports them:
 - `waiting`: the bus has never been open, or no node has answered yet;
-- `degraded`: the bus was lost or its link is down, the controller is bus-off or error-passive, or
-  Zenoh is not up (poses are estimated but not published);
+- `degraded`: the bus was lost or its link is down, the controller is bus-off or error-passive,
+  Zenoh is not up (poses are estimated but not published), or SYNCs of a second master came within
+  sync.stale_after_s (its counters interleave with the daemon's, and samples lose answers);
 - `stale`: the bus works but no answer of a node has been used for sync.stale_after_s;
 - `ok`: otherwise.
 The first that holds, in the order of `state()`: bus-off and a link down come before the nodes,
-error-passive and Zenoh after them (an error-passive controller still carries frames: a silent node
-says more).
+error-passive, Zenoh and a second master after them (an error-passive controller still carries
+frames: a silent node says more).
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ class FrameRates:
 
 
 def state(*, bus_open: bool, bus_ever_opened: bool, link_down: bool, controller: str, any_node_heard: bool,
-          stale_nodes: list[str], zenoh_up: bool) -> str:
+          stale_nodes: list[str], zenoh_up: bool, second_master: bool) -> str:
     """The one-word state of the status message (see the module docstring)."""
     if not bus_open:
         return "degraded" if bus_ever_opened else "waiting"
@@ -144,7 +145,7 @@ def state(*, bus_open: bool, bus_ever_opened: bool, link_down: bool, controller:
         return "waiting"
     if stale_nodes:
         return "stale"
-    if controller == "error-passive" or not zenoh_up:
+    if controller == "error-passive" or not zenoh_up or second_master:
         return "degraded"
     return "ok"
 

@@ -687,7 +687,7 @@ def test_health_state_precedence():
     from ipecd.health import state
 
     ok = dict(bus_open=True, bus_ever_opened=True, link_down=False, controller="error-active",
-              any_node_heard=True, stale_nodes=[], zenoh_up=True)
+              any_node_heard=True, stale_nodes=[], zenoh_up=True, second_master=False)
     assert state(**ok) == "ok"
     assert state(**{**ok, "bus_open": False, "bus_ever_opened": False}) == "waiting"
     assert state(**{**ok, "bus_open": False}) == "degraded"
@@ -697,6 +697,8 @@ def test_health_state_precedence():
     assert state(**{**ok, "stale_nodes": ["joint"]}) == "stale"
     assert state(**{**ok, "controller": "error-passive"}) == "degraded"
     assert state(**{**ok, "zenoh_up": False}) == "degraded"
+    assert state(**{**ok, "second_master": True}) == "degraded"
+    assert state(**{**ok, "second_master": True, "stale_nodes": ["joint"]}) == "stale"  # the node says more
 
 
 def test_latency_percentiles_and_frame_rates():

@@ -264,6 +264,35 @@ def test_a_second_sync_master_on_the_bus_is_said_in_the_log(zenoh_endpoint, capl
     assert len(said) <= 4 and "another SYNC master on the bus?" in said[0], said
 
 
+def test_a_second_sync_master_makes_the_state_degraded_until_its_syncs_stop(zenoh_endpoint):
+    """Two masters interleave their counters and the samples lose answers, but the state said `ok`
+    while poses came from half-answered samples: it is `degraded` while the other master's SYNCs
+    come, and `ok` again sync.stale_after_s after the last."""
+    cfg = make_cfg("loop-second-master", zenoh_endpoint)
+    codec = Codec(cfg.can.ids, cfg.joint.bits)
+    with Nodes({"interface": "virtual", "channel": "loop-second-master"}), running(Daemon(cfg)) as d, \
+            can.Bus(interface="virtual", channel="loop-second-master") as other:
+        assert wait_until(lambda: d.status()["state"] == "ok")
+        stop = threading.Event()
+
+        def second_master() -> None:  # at 100 Hz, as the daemon
+            for counter in itertools.count():
+                if stop.wait(0.01):
+                    return
+                other.send(codec.encode_sync(counter % 256))
+
+        master = threading.Thread(target=second_master)
+        master.start()
+        try:
+            assert wait_until(lambda: d.status()["state"] == "degraded", 10)
+            assert d.status()["foreign_syncs"] > 0
+        finally:
+            stop.set()
+            master.join()
+        assert wait_until(lambda: d.status()["state"] == "ok", 10)
+        assert time.monotonic() - d._foreign_at >= cfg.sync.stale_after_s
+
+
 def test_reload_applies_the_publish_rate_and_refuses_unsafe_keys(zenoh_endpoint, caplog):
     cfg = make_cfg("loop-reload", zenoh_endpoint)
     new = make_cfg("loop-reload", zenoh_endpoint, publish={"rate_hz": 10.0}, hitch={"offset_m": 0.4})
