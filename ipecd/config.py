@@ -399,9 +399,9 @@ class _DuplicateKey(yaml.YAMLError):
         super().__init__(f"line {line}: duplicate key {key!r} (first at line {first})")
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """The safe loader, but a key given twice in one mapping is an error: plain YAML keeps the last,
-    so a second `can:` block silently replaced the first one whole."""
+class _NoDuplicateKeys(yaml.constructor.SafeConstructor):
+    """A safe loader's mappings, but a key given twice in one mapping is an error: plain YAML keeps the
+    last, so a second `can:` block silently replaced the first one whole."""
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         first: dict[Any, int] = {}
@@ -418,6 +418,17 @@ class _StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+class _StrictLoader(_NoDuplicateKeys, yaml.SafeLoader):
+    """Pure Python: its errors quote the line, with a caret under the fault."""
+
+
+# libyaml's parser where PyYAML has it: a tenth of the time (a SIGHUP's reload parses on the loop
+# thread: ~5 ms of pure-Python YAML for the shipped config, ~0.5 ms with libyaml); its errors say
+# where but not the line, so a file it refuses is read again by _StrictLoader for the message
+_FastStrictLoader: type = (type("_FastStrictLoader", (_NoDuplicateKeys, yaml.CSafeLoader), {})
+                           if yaml.__with_libyaml__ else _StrictLoader)
+
+
 def read_yaml(path: str | Path, what: str = "configuration") -> Any:
     """Parse a YAML file a user writes (a configuration, a scenario): ConfigError names the file and
     why it is not read, e.g. `F: line 6: duplicate key 'can' (first at line 1)`."""
@@ -428,6 +439,10 @@ def read_yaml(path: str | Path, what: str = "configuration") -> Any:
     except UnicodeDecodeError as exc:  # a comment saved in Latin-1 (a degree sign) is enough
         raise ConfigError(f"{path}: not UTF-8 text: byte {exc.start} ({exc.object[exc.start:exc.end]!r}) "
                           f"{exc.reason}; save the file as UTF-8") from exc
+    try:
+        return yaml.load(text, Loader=_FastStrictLoader)  # noqa: S506 (a SafeLoader)
+    except (yaml.YAMLError, RecursionError):
+        pass  # said below, by the loader whose messages quote the line
     try:
         return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader)
     except _DuplicateKey as exc:

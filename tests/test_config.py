@@ -191,6 +191,19 @@ def test_a_key_given_twice_is_refused_at_any_depth(tmp_path, text, said):
     assert res.returncode == 2 and said in res.stderr, res.stderr
 
 
+@pytest.mark.skipif(not yaml.__with_libyaml__, reason="PyYAML without libyaml: the pure-Python loader alone")
+def test_libyaml_reads_every_shipped_yaml_as_the_pure_python_loader_does_and_refuses_a_key_twice():
+    """Files are parsed by libyaml (a tenth of the time: a SIGHUP's reload parses on the loop thread),
+    refused ones again by the pure-Python loader for its message: the two must agree on what they read."""
+    shipped = [resources.default_config_path(), *sorted(resources.scenarios_dir().glob("*.yaml"))]
+    assert len(shipped) > 5 and config._FastStrictLoader is not config._StrictLoader
+    for path in shipped:
+        text = path.read_text(encoding="utf-8")
+        assert yaml.load(text, Loader=config._FastStrictLoader) == yaml.load(text, Loader=config._StrictLoader), path
+    with pytest.raises(config._DuplicateKey):
+        yaml.load("can: {channel: a}\ncan: {channel: b}\n", Loader=config._FastStrictLoader)
+
+
 def test_merge_keys_may_still_override_what_they_merge(tmp_path):
     f = tmp_path / "merge.yaml"
     f.write_text("robot: &wheels {wheelbase_m: 0.5, wheel_radius_m: 0.1}\n"
