@@ -67,8 +67,7 @@ def run(rate_hz: float, seconds: float, spin: bool = False) -> TimerResult:
     schedule = SyncSchedule(1.0 / rate_hz)  # the daemon's own
     steal0, cpu0 = steal_s(), time.thread_time()
     start = time.monotonic()
-    schedule.take(start)
-    result.late_us.append(0.0)
+    schedule.start = start
     while (now := time.monotonic()) - start < seconds:
         due = schedule.due_at()
         assert due is not None  # started above

@@ -252,7 +252,7 @@ class Daemon:
 
     def _housekeeping(self, now: float) -> None:
         """What does not need doing per frame: requests, the link, stale nodes, status, state file, READY."""
-        self.set_poses.serve(self._apply_set_pose)
+        self._serve_set_poses()
         self.bus.check_link()
         self._check_stale(now)
         self._check_foreign_syncs(now)
@@ -379,6 +379,9 @@ class Daemon:
             self.poses += 1
         else:
             self.unpublished += 1
+
+    def _serve_set_poses(self) -> None:
+        self.set_poses.serve(self._apply_set_pose)
 
     def _apply_set_pose(self, new_pose: Pose2D) -> str:
         """Set the robot pose; the answer is the pose message as it now stands (trailer from phi)."""
@@ -634,8 +637,7 @@ class Daemon:
             ok &= step("waiting for the Zenoh session being opened", lambda: link_thread.join(timeout=0.5))
         if self.zenoh.link is not None:
             ok &= step("sending the final status", self._put_final_status)
-            link, self.zenoh.link = self.zenoh.link, None
-            ok &= step("closing Zenoh", link.close)
+            ok &= step("closing Zenoh", self.zenoh.close)
         ok &= step("closing the bus", self.bus.close)
         ok &= step("closing the systemd notify socket", self.notifier.close)
         log.info("stopped: %d samples, %d poses%s", self.pipeline.sampler.stats.samples, self.poses,

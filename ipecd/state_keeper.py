@@ -28,7 +28,7 @@ from ipecd import state_file
 log = logging.getLogger(__name__)
 
 SAVE_STOP_WAIT_S = 2.0  # at the stop, the longest wait for the saves (the units' TimeoutStopSec is 5 s)
-SAVE_OVERDUE_S = 2.0  # a save running longer is said and shown in the status (state_file.overdue_s)
+SAVE_OVERDUE_S = 2.0  # a save running longer is said and shown in the status's `state_file.overdue_s`
 
 
 class StateKeeper:

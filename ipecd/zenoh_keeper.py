@@ -100,6 +100,12 @@ class ZenohKeeper:
             again = "" if self._lost_at is None else f" again after {now - self._lost_at:.1f} s"
             log.info("Zenoh: reaching %d router(s), %d peer(s)%s", reach["routers"], reach["peers"], again)
 
+    def close(self) -> None:
+        """At the stop: the open link closed (once: `link` is None from here on, even if closing fails)."""
+        link, self.link = self.link, None
+        if link is not None:
+            link.close()
+
     def status(self) -> dict[str, Any]:
         """The status's `zenoh` object (docs/status.md)."""
         failures = getattr(self.link, "failures", None)  # the link is opened once and kept to the end

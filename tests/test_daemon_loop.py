@@ -115,7 +115,7 @@ def test_a_set_pose_that_timed_out_is_not_applied_later(zenoh_endpoint):
     d = Daemon(make_cfg("loop-late-pose", zenoh_endpoint))  # no loop runs: nothing takes the request in time
     with pytest.raises(ValueError, match="did not apply set_pose within 1 s; it will not be applied"):
         d.set_pose({"x": 5.0, "y": 0.0, "theta": 0.0})()  # queued; waiting for the loop's answer
-    d.set_poses.serve(d._apply_set_pose)
+    d._serve_set_poses()
     assert d.latest_json is None and not d.set_poses
 
 
@@ -165,7 +165,7 @@ def test_set_poses_queued_in_one_stall_of_the_loop_are_all_refused_before_their_
             asker.start()
         for asker in askers:
             asker.join(10)
-        d.set_poses.serve(d._apply_set_pose)
+        d._serve_set_poses()
     finally:
         session.close()
         d.zenoh.link.close()
