@@ -52,10 +52,10 @@ ALONG_TRACK_M2_PER_M = (1e-3) ** 2  # undetected small bumps: ~1 mm of distance 
 ODOMETRY_HEADING_RAD2_PER_M = (0.01) ** 2  # heading on robot wheels alone (joint lost), per metre
 _PI = math.pi
 MIN_LEVERAGE = 0.2  # a distance solved from a wheel whose motion depends on ds less than this: not used
-OBSERVE_COUNTS = 20  # of the trailer's wheel a sample: the hitch's speed observed only beyond quantisation ...
+OBSERVE_COUNTS = 500  # of the trailer's wheel: the hitch's travel a window observes, far beyond quantisation ...
 MIN_ROOT_SLOPE = 0.1  # ... and where its quadratic's root is not too near the other (see _one_wheel_and_trailer)
 MAX_OBSERVED_JUMP_RAD = 0.14  # 8 deg: an observed hitch angle further than this from the carried one is not used
-PHI_PULL = 0.2  # an observed hitch angle pulls the carried one this much a sample (it is noisy: one sample's counts)
+PHI_PULL = 0.2  # an observed hitch angle pulls the carried one this much a window (it is noisy: a window's counts)
 MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
 
@@ -76,6 +76,10 @@ class Ipec(EstimatorBase):
         # since the hitch angle was lost: the robot's distance (signed), its wheels' travel and its turn
         self._gap_ds = self._gap_m = self._gap_rad = 0.0
         self._observe_m = OBSERVE_COUNTS * self._trailer_odo.m_per_tick
+        # the observation's window (hitch angle and one robot wheel lost): [the hitch angle's time when it
+        # opened, the good wheel's lever k, the carried phi at its start, the sums of w, v_t, L dtheta_t,
+        # ds and dtheta_r used, every sample's linear pair solved]; None: no window open
+        self._win: list[float] | None = None
 
     @property
     def learned_systematic(self) -> tuple[float, float]:
@@ -91,6 +95,7 @@ class Ipec(EstimatorBase):
         self._p = [0.0] * 6
         self._phi_prev = None
         self._gap_ds = self._gap_m = self._gap_rad = 0.0
+        self._win = None
 
     def step(self, sample: Sample) -> Estimate:
         t = self._clock(sample)
@@ -122,10 +127,12 @@ class Ipec(EstimatorBase):
             if dl is not None and dr is not None:
                 ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
                 dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
+                self._win = None
             elif tl is not None and tr is not None:
                 ds, dthr, seen = self._one_wheel_and_trailer(dl, dr, tl, tr, phi)
             else:
                 dthr, ds = 0.0, self._distance(dl, dr, None, None, 0.0, 0.0)
+                self._win = None
             if phi is None:  # the hitch angle the two vehicles' turns carry on, pulled towards what the trailer shows
                 carried = self._carried_phi(ds, dthr, tl, tr)
                 self._phi_out = carried if seen is None else wrap_angle(carried + PHI_PULL * wrap_angle(seen - carried))
@@ -188,9 +195,11 @@ class Ipec(EstimatorBase):
         carried; but it needs the hitch to move well beyond quantisation, and its two roots meet on the
         circle of radius d^2 / k (0.53 m towards the faulted wheel with the default geometry; it grows as
         d^2), where it cannot tell them apart (review X: picked by the last phi, it latched onto the wrong
-        root in a stop and turned the robot 49 deg/s). So: the observed turn where the hitch moved
-        OBSERVE_COUNTS or more, the root's slope is at least MIN_ROOT_SLOPE of a straight's and its phi near
-        the carried one (`_observe`), the root taken nearer the linear turn; the linear pair otherwise;
+        root in a stop and turned the robot 49 deg/s). So: the observed turn over a window of samples in
+        which the hitch moved OBSERVE_COUNTS (`_window`; a sample's counts alone made it depend on the SYNC
+        rate), where the root's slope is at least MIN_ROOT_SLOPE of a straight's and its phi near the
+        carried one (`_observe`), the root taken nearer the linear turn; the linear pair otherwise and
+        inside the window;
         where neither gives a turn (the pair's determinant below MIN_LEVERAGE of |k|), or no robot wheel
         is good, the trailer's own turn, and the good wheel for the distance. The trailer's turn is not the
         robot's: at a corner's exit the trailer swings back while the
@@ -198,52 +207,97 @@ class Ipec(EstimatorBase):
         a measured phi (the end of a long gap, a jackknifed link) the linear pair alone."""
         good = self._good_wheel(dl, dr)
         v_t = 0.5 * (tl + tr)
-        if good is not None:
-            w, k = good
-            known = self._phi_out if phi is None else phi
-            c, s = math.cos(known), math.sin(known)
-            det = self._d * s - k * c
-            pair = ((w * self._d * s - k * v_t) / det, (v_t - w * c) / det) if abs(det) >= MIN_LEVERAGE * abs(k) \
-                else None
-            lateral = self._L * (tr - tl) / self._b_t
-            hitch = math.hypot(v_t, lateral)  # the hitch's travel this sample
-            if phi is None and hitch >= self._observe_m:
-                seen = self._observe(w, k, v_t, lateral, hitch, None if pair is None else pair[1])
-                if seen is not None:
-                    return seen
-            if pair is not None:
-                return pair[0], pair[1], None
-        dthr = (tr - tl) / self._b_t
-        return self._distance(dl, dr, tl, tr, dthr, self._phi_out), dthr, None
+        dtht = (tr - tl) / self._b_t
+        if good is None:
+            self._win = None
+            return self._distance(dl, dr, tl, tr, dtht, self._phi_out), dtht, None
+        w, k = good
+        known = self._phi_out if phi is None else phi
+        c, s = math.cos(known), math.sin(known)
+        det = self._d * s - k * c
+        paired = abs(det) >= MIN_LEVERAGE * abs(k)
+        if paired:
+            ds, dthr = (w * self._d * s - k * v_t) / det, (v_t - w * c) / det
+        else:
+            dthr = dtht
+            ds = w - k * dthr
+        if phi is not None:
+            self._win = None
+            return ds, dthr, None
+        return self._window(w, k, v_t, self._L * dtht, ds, dthr, paired)
+
+    def _window(self, w: float, k: float, v_t: float, lateral: float, ds: float, dthr: float,
+                paired: bool) -> tuple[float, float, float | None]:
+        """This sample's (ds, dtheta_r, observed phi or None) with the observation's window: the sample's
+        w, v_t and L dtheta_t added to the window's sums (counts telescope: a sum is quantised by one count
+        however many samples it has), and (ds, dtheta_r) as given (the linear pair's or the trailer's turn)
+        until the hitch has moved `_observe_m` over the window. Then the window's sums are observed
+        (`_observe`) and this sample's increments are what the window's observed distance and turn leave
+        after those already integrated: the heading, the carried phi (phi += dtheta_r - dtheta_t) and a
+        gap's sums take the window's observed turn; the position keeps its sample-by-sample path inside the
+        window (about 3 cm of the hitch's travel; re-placed as one arc from the window's start instead, the
+        bench's figures moved by under 0.5 cm in all). The window closes there, observed or not; it opens
+        anew after a hitch angle seen since (`_phi_t`), with another good wheel, and wherever the phi-less
+        branch did not come here (set to None). A sample's counts alone (before) made the observation
+        depend on the SYNC rate: 20 counts a sample are 0.12 m/s at 100 Hz, 1.2 m/s at 1 kHz."""
+        win = self._win
+        if win is None or win[0] != self._phi_t or win[1] != k:
+            win = self._win = [self._phi_t, k, self._phi_out, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+        sum_w, sum_v, sum_lat = win[3] + w, win[4] + v_t, win[5] + lateral
+        hitch = math.hypot(sum_v, sum_lat)  # the hitch's travel over the window
+        if hitch < self._observe_m:
+            win[3], win[4], win[5] = sum_w, sum_v, sum_lat
+            win[6] += ds
+            win[7] += dthr
+            if not paired:
+                win[8] = 0.0
+            return ds, dthr, None
+        self._win = None
+        used_ds, used_dthr = win[6], win[7]
+        predicted = used_dthr + dthr if paired and win[8] else None
+        seen = self._observe(sum_w, k, sum_v, sum_lat, hitch, predicted, win[2])
+        if seen is None:
+            return ds, dthr, None
+        return seen[0] - used_ds, seen[1] - used_dthr, seen[2]
 
     def _observe(self, w: float, k: float, v_t: float, lateral: float, hitch: float,
-                 predicted: float | None) -> tuple[float, float, float] | None:
-        """The quadratic of `_one_wheel_and_trailer`: (ds, dtheta_r, phi) of the root nearer the
-        `predicted` turn (without one, of the root whose phi is nearer the last), or None where the roots
-        meet or nearly (no real root, or a slope |d^2 dtheta_r - k ds| below MIN_ROOT_SLOPE of |k| times
-        the hitch's travel, its value on a straight) and where its phi is more than MAX_OBSERVED_JUMP_RAD
-        from the carried one. Both roots are consistent sample by sample; a wrong one, once its phi had
-        pulled the carried one over, was the root nearest the linear turn made from that phi, and kept
-        the robot turning 48 deg/s on a straight after a corner towards the faulted wheel (review Y)."""
+                 predicted: float | None, start: float) -> tuple[float, float, float] | None:
+        """The quadratic of `_one_wheel_and_trailer` over a window (w, v_t, lateral = L dtheta_t: its sums;
+        hitch: the hitch's travel; start: the carried phi at its start): (ds, dtheta_r, phi at its end)
+        of the root nearer the `predicted` turn (without one, of the root whose phi is nearer the carried
+        one), or None where the roots meet or nearly (no real root, or a slope |d^2 dtheta_r - k ds| below
+        MIN_ROOT_SLOPE of |k| times the hitch's travel, its value on a straight) and where its phi is more
+        than MAX_OBSERVED_JUMP_RAD from the carried one. Over a window in which both vehicles turn: each
+        sample's hitch travel in the trailer's frame is its travel in the robot's rotated by that sample's
+        phi, so the sums (each in its own vehicle's frame) have the same length exactly where phi holds
+        over the window (whatever the two turns: a steady corner), and otherwise to second order in phi's
+        change over it if that is steady (about mid-window the first-order terms cancel; not if the hitch
+        reverses within it), with phi at mid-window: phi + (dtheta_r - dtheta_t)/2 at its end, the carried one
+        at mid-window start + (dtheta_r - dtheta_t)/2 for each root. Both roots are consistent sample by
+        sample; a wrong one, once its phi had pulled the carried one over, was the root nearest the
+        linear turn made from that phi, and kept the robot turning 48 deg/s on a straight after a corner
+        towards the faulted wheel (review Y)."""
         a = k * k + self._d * self._d
         disc = (w * k) ** 2 - a * (w * w - v_t * v_t - lateral * lateral)
         if disc <= 0.0:
             return None
         root = math.sqrt(disc)
-        towards = math.atan2(lateral, v_t)  # the hitch's velocity in the trailer's frame
+        towards = math.atan2(lateral, v_t)  # the hitch's displacement in the trailer's frame
+        half_t = 0.5 * lateral / self._L  # half the trailer's turn over the window
         roots = []
         for dthr in ((w * k + root) / a, (w * k - root) / a):
             ds = w - k * dthr
-            roots.append((ds, dthr, wrap_angle(towards - math.atan2(-self._d * dthr, ds))))
+            half = 0.5 * dthr - half_t  # half the change of phi over the window
+            roots.append((ds, dthr, wrap_angle(towards - math.atan2(-self._d * dthr, ds) - start - half), half))
         if predicted is None:
-            ds, dthr, phi = min(roots, key=lambda r: abs(wrap_angle(r[2] - self._phi_out)))
+            ds, dthr, off, half = min(roots, key=lambda r: abs(r[2]))
         else:
-            ds, dthr, phi = min(roots, key=lambda r: abs(r[1] - predicted))
+            ds, dthr, off, half = min(roots, key=lambda r: abs(r[1] - predicted))
         if abs(self._d * self._d * dthr - k * ds) < MIN_ROOT_SLOPE * abs(k) * hitch:
             return None
-        if abs(wrap_angle(phi - self._phi_out)) > MAX_OBSERVED_JUMP_RAD:
+        if abs(off) > MAX_OBSERVED_JUMP_RAD:
             return None  # the other root, more likely than a hitch angle that jumped (review Y)
-        return ds, dthr, phi
+        return ds, dthr, wrap_angle(start + half + off + half)
 
     def _carried_phi(self, ds: float, dthr: float, tl: float | None, tr: float | None) -> float:
         """The last hitch angle carried on by the two vehicles' turns: the trailer's from its wheels, or
