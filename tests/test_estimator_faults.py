@@ -24,6 +24,7 @@ from ipecd.core.types import (
     WheelReading,
 )
 from ipecd.world import WorldSim, load_scenario, metrics
+from ipecd.world.scenario import from_mapping as scenario_from_mapping
 
 CFG = config.Config()
 
@@ -279,7 +280,8 @@ def test_ipec_through_the_joint_and_one_robot_wheel_lost_together_at_a_corner_ex
     after 2 s. A hitch angle carried on by the turns into the linear pair alone (review W) diverged after
     1.5 s with the left wheel lost: 471 cm / 103 deg. With the observed turn: 0.37 cm / 0.1 deg and
     0.31 cm / 0.1 deg; with the right wheel lost (the left, which is good, rolls the bumps and nothing
-    sees them) 0.41 cm / 0.1 deg and 9.7 cm / 2.0 deg."""
+    sees them) 0.41 cm / 0.1 deg and 9.7 cm / 2.0 deg. Observed over windows of OBSERVE_COUNTS of the
+    hitch's travel: 0.36 and 0.57 cm (left), 0.39 and 9.6 cm (right)."""
     samples, truth = split(square)
     lost = [s._replace(robot=s.robot._replace(status=bit), joint=s.joint._replace(status=JOINT_SENSOR_FAULT))
             if 7.0 <= s.stamp < until else s for s in samples]
@@ -311,7 +313,8 @@ def test_ipec_through_the_joint_and_one_robot_wheel_lost_while_slowing_stopping_
     quadratic as the robot slowed (the hitch's travel a few counts a sample) and kept it: stop-and-go
     209.7 / 102.0 cm (left / right wheel lost), the slow arc 471.8 / 291.0 cm, reverse-then-spin 91.0 /
     0.2 cm. The root nearer the linear pair's turn, and no observation where the hitch moves less than
-    OBSERVE_COUNTS: 0.20 / 0.11, 0.02 / 0.03, 0.19 / 0.69 cm."""
+    OBSERVE_COUNTS: 0.20 / 0.11, 0.02 / 0.03, 0.19 / 0.69 cm; over windows of OBSERVE_COUNTS of the
+    hitch's travel: 0.12 / 0.13, 0.02 / 0.01, 0.23 / 0.07 cm."""
     import yaml
 
     spec, start, stop = SLOW_PATHS[name]
@@ -331,7 +334,7 @@ def test_ipec_through_the_joint_and_the_left_wheel_lost_in_a_left_turn_keeps_the
     over, and the linear turn made from it then chose the same wrong root: the robot kept turning
     48 deg/s on the straight after the corner, 180 cm / 107 deg and 174 cm / 95 deg off (the trailer's
     turn before b330dd9: 131 and 132 cm). An observed phi more than 8 deg from the carried one is not
-    used: 4.7 and 1.5 cm."""
+    used: 4.7 and 1.5 cm (observed over windows: 0.62 and 1.3 cm)."""
     import yaml
 
     path = tmp_path / "corner.yaml"
@@ -347,6 +350,51 @@ def test_ipec_through_the_joint_and_the_left_wheel_lost_in_a_left_turn_keeps_the
             for s in samples]
     _, _, err = drive("ipec", lost, truth)
     assert err.distance_m < 0.1 and abs(err.dtheta_rad) < math.radians(3.0)
+
+
+def _lost_together(cfg, data, start, stop, bit=WHEEL_LEFT_FAULT):
+    """The final error of `ipec` on `data` (the world's (sample, truth) pairs) with the hitch angle and
+    the robot wheel `bit` lost together from `start` to `stop` s."""
+    est = make_estimator(cfg, "ipec", start=data[0][1].robot)
+    pairs = [(est.step(s._replace(robot=s.robot._replace(status=bit), joint=s.joint._replace(status=JOINT_SENSOR_FAULT))
+                       if start <= s.stamp < stop else s), t) for s, t in data]
+    return metrics.final_error(pairs)
+
+
+CFG_1KHZ = config.from_mapping({"sync": {"rate_hz": 1000}})
+
+
+@pytest.fixture(scope="module")
+def square_1khz():
+    return list(WorldSim(load_scenario("paper-square", CFG_1KHZ), CFG_1KHZ))
+
+
+@pytest.mark.parametrize(("start", "stop"), [(7.0, 9.0), (5.0, 7.0), (16.0, 18.0)],
+                         ids=["corner-exit-2s", "through-the-corner", "third-corner-exit-2s"])
+def test_ipec_through_the_joint_and_the_left_wheel_lost_at_1_khz_observes_as_at_100_hz(square_1khz, start, stop):
+    """The observation of the hitch's travel was per sample, beyond 20 counts of the trailer's wheel:
+    0.12 m/s at 100 Hz but 1.2 m/s at 1 kHz, so at 1 kHz the turn was the linear pair's and its carried
+    phi's feedback diverged: paper-square's corner exit 2 s 138 cm / 26 deg (0.31 cm at 100 Hz),
+    through the first corner 158 cm, the third corner's exit 233 cm. Observed over a window of
+    samples until the hitch has moved OBSERVE_COUNTS: 0.6, 0.5 and 0.4 cm (0.6, 2.0, 0.3 at 100 Hz)."""
+    err = _lost_together(CFG_1KHZ, square_1khz, start, stop)
+    assert err.distance_m < 0.03 and abs(err.dtheta_rad) < math.radians(0.5)
+
+
+@pytest.mark.parametrize(("radius", "max_m"), [(1.0, 0.03), (3.0, 0.1)])
+@pytest.mark.parametrize("rate", [100, 1000])
+def test_ipec_through_the_joint_and_the_left_wheel_lost_in_a_corner_with_a_long_hitch_offset(rate, radius, max_m):
+    """d = 0.8 m, a 90 deg corner at 0.4 m/s, the hitch angle and the left wheel lost from 0.4 s before
+    it to 2 s after (bench/bench_estimator.py's DOUBLE_FAULTS). Observed per sample: 0.94 / 136 cm
+    (100 Hz / 1 kHz) for a radius of 1 m, 92 / 99 cm for 3 m (at 100 Hz the hitch moved 68 counts a
+    sample, each sample observed). Over windows of OBSERVE_COUNTS: 0.75 / 0.8 cm, 0.5 / 4.8 cm
+    (the first case was already bounded at 100 Hz: it guards the window there)."""
+    cfg = config.from_mapping({"sync": {"rate_hz": rate}, "hitch": {"offset_m": 0.8}})
+    path = [{"straight": 1.0}, {"arc": {"radius_m": radius, "angle_deg": 90}}, {"straight": 1.5}]
+    speed = {"cruise_mps": 0.4, "accel_mps2": 0.5, "hold_start_s": 0.2, "hold_end_s": 0.2}
+    sc = scenario_from_mapping({"seed": 1, "path": path, "speed": speed}, cfg)
+    err = _lost_together(cfg, list(WorldSim(sc, cfg)), 3.1, 3.1 + radius * math.pi / 2 / 0.4 + 2.0)
+    assert err.distance_m < max_m and abs(err.dtheta_rad) < math.radians(2.0)
 
 
 @pytest.mark.parametrize(("start", "max_m"), [(12.0, 0.3), (30.0, 0.3)])
