@@ -1,6 +1,7 @@
 """Cost and accuracy of the estimators: CPU microseconds per step, and the comparison table.
 
-    python bench/bench_estimator.py [--repeat N] [--no-accuracy] [--composite] [--double-faults]
+    python bench/bench_estimator.py [--repeat N] [--no-accuracy] [--composite]
+                                    [--double-faults [--rate HZ] [--observe-counts N]]
 
 The step cost is the best of N passes (the least disturbed by the other processes on the machine)
 over the samples of random-50m (bumps on all four wheels, so every branch runs), CPU time of this
@@ -9,7 +10,8 @@ process divided by the number of samples. Target: one `ipec` step <= 20 us. Then
 --composite adds `ipec-1994` with section 3.4's composite translational correction, which is off in
 the daemon (docs/estimator.md says why), as a row of its own. --double-faults: `ipec`'s final error
 after the hitch angle and one robot wheel lost together over a window (DOUBLE_FAULTS; docs/estimator.md,
-the faults paragraph, has the same windows measured on the code before).
+the faults paragraph, has the same windows measured on the code before), and their sum; --rate and
+--observe-counts set the SYNC rate and ipec's OBSERVE_COUNTS of those runs.
 """
 
 from __future__ import annotations
@@ -108,6 +110,7 @@ def _double_faults(cfg) -> None:
     print(f"\nipec, the hitch angle and one robot wheel lost together, at {cfg.sync.rate_hz:g} Hz: final position / "
           "heading error")
     print(f"  {'case':38s} {'left wheel lost':>22s} {'right wheel lost':>22s}")
+    total = 0.0
     with tempfile.TemporaryDirectory() as scratch:
         for name, scenario, offset, (start, stop) in DOUBLE_FAULTS:
             here = dataclasses.replace(cfg, hitch=dataclasses.replace(cfg.hitch, offset_m=offset))
@@ -127,7 +130,9 @@ def _double_faults(cfg) -> None:
                     pairs.append((est.step(sample), truth))
                 err = metrics.final_error(pairs)
                 line += f" {err.distance_m * 100:9.2f} cm {math.degrees(err.dtheta_rad):7.2f} deg"
+                total += err.distance_m
             print(line)
+    print(f"  sum of the {2 * len(DOUBLE_FAULTS)} final position errors: {total * 100:.1f} cm")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="also ipec through the hitch angle and one robot wheel lost together (DOUBLE_FAULTS)")
     parser.add_argument("--rate", type=float, default=None,
                         help="sync.rate_hz of the --double-faults runs (default: the configuration's, 100)")
+    parser.add_argument("--observe-counts", type=int, default=None,
+                        help="ipec's OBSERVE_COUNTS in the --double-faults runs (default: the estimator's)")
     args = parser.parse_args(argv)
 
     from ipecd import config
@@ -154,6 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_accuracy:
         _accuracy(cfg, args.composite)
     if args.double_faults:
+        if args.observe_counts is not None:
+            from ipecd.core import ipec
+
+            ipec.OBSERVE_COUNTS = args.observe_counts  # read by each Ipec when it is made
         _double_faults(cfg if args.rate is None else config.from_mapping({"sync": {"rate_hz": args.rate}}))
     return 0
 
