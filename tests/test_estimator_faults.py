@@ -7,6 +7,7 @@ left wheel) and are then altered the way the nodes or the bus would alter them; 
 from __future__ import annotations
 
 import math
+import random
 
 import pytest
 
@@ -379,6 +380,49 @@ def test_ipec_through_the_joint_and_the_left_wheel_lost_at_1_khz_observes_as_at_
     samples until the hitch has moved OBSERVE_COUNTS: 0.6, 0.5 and 0.4 cm (0.6, 2.0, 0.3 at 100 Hz)."""
     err = _lost_together(CFG_1KHZ, square_1khz, start, stop)
     assert err.distance_m < 0.03 and abs(err.dtheta_rad) < math.radians(0.5)
+
+
+@pytest.mark.parametrize("data", ["square", "square_1khz"])
+@pytest.mark.parametrize("glitch", ["the faulted wheel good two samples in five", "5 % of the trailer's frames lost"])
+def test_ipec_through_the_joint_and_the_left_wheel_lost_keeps_its_window_through_a_glitch(request, data, glitch):
+    """Review AA: a sample with both robot wheels good (a fault bit that flickers) or without the trailer's
+    frame reset the observation's window, and at 1 kHz a window is ~100 samples: paper-square's 2 s corner
+    exit ended 111 / 110 cm off (100 Hz / 1 kHz) with the fault bit clear two samples in five (the first
+    rebaselines the wheel, the second has both wheels), and 3.0 / 123 cm with 5 % of the trailer's frames
+    lost. The window now goes on through the both-wheels sample, and defers a sample without the
+    trailer's frame: 0.46 / 0.53 and 0.58 / 0.63 cm."""
+    data = request.getfixturevalue(data)
+    rng = random.Random(7)
+
+    def glitched(i, s):
+        if not 7.0 <= s.stamp < 9.0:
+            return s
+        joint = s.joint._replace(status=JOINT_SENSOR_FAULT)
+        if glitch.startswith("the faulted wheel") and i % 5 in (0, 1):  # the first good reading rebaselines it
+            return s._replace(joint=joint)
+        s = s._replace(robot=s.robot._replace(status=WHEEL_LEFT_FAULT), joint=joint)
+        return s._replace(trailer=None) if glitch.startswith("5 %") and rng.random() < 0.05 else s
+
+    cfg = CFG if data[1][0].stamp - data[0][0].stamp > 5e-3 else CFG_1KHZ
+    est = make_estimator(cfg, "ipec", start=data[0][1].robot)
+    err = metrics.final_error([(est.step(glitched(i, s)), t) for i, (s, t) in enumerate(data)])
+    assert err.distance_m < 0.03 and abs(err.dtheta_rad) < math.radians(0.5)
+
+
+def test_ipec_defers_a_few_samples_without_the_trailers_frame_in_a_window_and_not_a_trailer_gone():
+    """A trailer node gone in the double fault: the window ends after MAX_WINDOW_DEFERRALS samples in a row,
+    and the robot goes on on its good wheel, the heading held (it must not be held where it was)."""
+    samples, truth = split(list(WorldSim(load_scenario("paper-square", CFG), CFG)))
+    lost = [s._replace(robot=s.robot._replace(status=WHEEL_LEFT_FAULT), trailer=None if s.stamp >= 2.5 else s.trailer,
+                       joint=s.joint._replace(status=JOINT_SENSOR_FAULT)) if 2.0 <= s.stamp < 4.0 else s
+            for s in samples]
+    est, pairs, _ = drive("ipec", lost, truth)
+    gone = [i for i, s in enumerate(samples) if 2.5 <= s.stamp < 4.0]
+    first, last = gone[0], gone[-1]
+    moved = math.dist(pairs[last][0].robot[:2], pairs[first][0].robot[:2])
+    truly = math.dist(truth[last].robot[:2], truth[first].robot[:2])
+    assert truly > 0.3 and moved == pytest.approx(truly, rel=0.02)
+    assert est.stats.deferred_samples <= 3
 
 
 @pytest.mark.parametrize(("radius", "max_m"), [(1.0, 0.03), (3.0, 0.1)])

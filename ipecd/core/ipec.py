@@ -56,6 +56,7 @@ OBSERVE_COUNTS = 500  # of the trailer's wheel: the hitch's travel a window obse
 MIN_ROOT_SLOPE = 0.1  # ... and where its quadratic's root is not too near the other (see _one_wheel_and_trailer)
 MAX_OBSERVED_JUMP_RAD = 0.14  # 8 deg: an observed hitch angle further than this from the carried one is not used
 PHI_PULL = 0.2  # an observed hitch angle pulls the carried one this much a window (it is noisy: a window's counts)
+MAX_WINDOW_DEFERRALS = 3  # samples in a row without the trailer's frame deferred in an observation's window
 MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
 
@@ -78,7 +79,8 @@ class Ipec(EstimatorBase):
         self._observe_m = OBSERVE_COUNTS * self._trailer_odo.m_per_tick
         # the observation's window (hitch angle and one robot wheel lost): [the hitch angle's time when it
         # opened, the good wheel's lever k, the carried phi at its start, the sums of w, v_t, L dtheta_t,
-        # ds and dtheta_r used, every sample's linear pair solved]; None: no window open
+        # ds and dtheta_r used, every sample's linear pair solved, samples deferred in a row since the
+        # last added]; None: no window open
         self._win: list[float] | None = None
 
     @property
@@ -103,11 +105,23 @@ class Ipec(EstimatorBase):
         if sample.robot is None:
             self._defer(sample, t)
             return self._output(sample, phi)
-        dl, dr = self._robot_odo.update(sample.robot, t)
         if sample.trailer is None:
+            win = self._win
+            if phi is None and win is not None and win[9] < MAX_WINDOW_DEFERRALS:
+                # the observation's window open: its sums need both vehicles' deltas over the same samples, so
+                # the sample is deferred, as without the robot's reading (the next deltas cover it), where
+                # the trailer's rebaseline below would end the window (review AA: at 1 kHz a window is ~100
+                # samples, and with 5 % of the trailer's frames lost it never closed); a few in a row only,
+                # or a trailer node gone would hold the robot where it was
+                win[9] += 1
+                self.stats.deferred_samples += 1
+                self._robot_odo.hold(sample.robot, t)
+                return self._output(sample, phi)
+            dl, dr = self._robot_odo.update(sample.robot, t)
             tl = tr = None
             self._trailer_odo.rebaseline()  # only the robot's deltas cover this sample
         else:
+            dl, dr = self._robot_odo.update(sample.robot, t)
             tl, tr = self._trailer_odo.update(sample.trailer, t)
         alpha, beta = self._bumps.alpha, self._bumps.beta
         phi_prev = self._phi_prev
@@ -127,7 +141,17 @@ class Ipec(EstimatorBase):
             if dl is not None and dr is not None:
                 ds = 0.5 * (dl + dr) + 0.25 * alpha * (dl - dr)
                 dthr = ((dr - dl) - alpha * ds) / (self._b_r * (1.0 + beta))
-                self._win = None
+                if self._win is not None and phi is None and tl is not None and tr is not None:
+                    # the faulted wheel good again in an open window: the window goes on, the sample's turn
+                    # the two wheels' (review AA: a fault bit that flickered, good one sample in five,
+                    # reset every window: 111 cm after paper-square's corner exit, 0.5 cm so)
+                    left = self._win[1] < 0.0  # the window's good wheel: its lever k is negative for the left
+                    good = self._good_wheel(dl if left else None, None if left else dr)
+                    assert good is not None  # both wheels are good here
+                    ds, dthr, seen = self._window(*good, 0.5 * (tl + tr), self._L * (tr - tl) / self._b_t, ds, dthr,
+                                                  True)
+                else:
+                    self._win = None
             elif tl is not None and tr is not None:
                 ds, dthr, seen = self._one_wheel_and_trailer(dl, dr, tl, tr, phi)
             else:
@@ -238,15 +262,17 @@ class Ipec(EstimatorBase):
         window (about 3 cm of the hitch's travel; re-placed as one arc from the window's start instead, the
         bench's figures moved by under 0.5 cm in all). The window closes there, observed or not; it opens
         anew after a hitch angle seen since (`_phi_t`), with another good wheel, and wherever the phi-less
-        branch did not come here (set to None). A sample's counts alone (before) made the observation
-        depend on the SYNC rate: 20 counts a sample are 0.12 m/s at 100 Hz, 1.2 m/s at 1 kHz."""
+        branch did not come here (set to None); a sample with both robot wheels good comes here with their
+        turn, and one without the trailer's frame is deferred (`step`). A sample's counts alone (before)
+        made the observation depend on the SYNC rate: 20 counts a sample are 0.12 m/s at 100 Hz, 1.2 m/s
+        at 1 kHz."""
         win = self._win
         if win is None or win[0] != self._phi_t or win[1] != k:
-            win = self._win = [self._phi_t, k, self._phi_out, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+            win = self._win = [self._phi_t, k, self._phi_out, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
         sum_w, sum_v, sum_lat = win[3] + w, win[4] + v_t, win[5] + lateral
         hitch = math.hypot(sum_v, sum_lat)  # the hitch's travel over the window
         if hitch < self._observe_m:
-            win[3], win[4], win[5] = sum_w, sum_v, sum_lat
+            win[3], win[4], win[5], win[9] = sum_w, sum_v, sum_lat, 0.0
             win[6] += ds
             win[7] += dthr
             if not paired:
