@@ -116,7 +116,7 @@ class Ipec(EstimatorBase):
                 win[9] += 1
                 self.stats.deferred_samples += 1
                 self._robot_odo.hold(sample.robot, t)
-                return self._output(sample, phi)
+                return self._output(sample, None)  # phi is None here (mypyc refuses a variable narrowed to None)
             dl, dr = self._robot_odo.update(sample.robot, t)
             tl = tr = None
             self._trailer_odo.rebaseline()  # only the robot's deltas cover this sample
