@@ -418,21 +418,30 @@ def sync_frames(channel: str, seconds: float) -> list[tuple[float, int]]:
     return out
 
 
-def assert_kernel_schedule(frames: list[tuple[float, int]], seconds: float, rel: float) -> None:
-    """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing.
-    An interval a tenth of a period late or more is a stall of the VM, which the kernel does not make
-    up (it re-arms from the late expiry) and the tuner does not take as latency: left out of the mean,
-    three at most (only long intervals are left out: more would bias the mean fast)."""
+def assert_kernel_schedule(channel: str, seconds: float, rel: float) -> list[tuple[float, int]]:
+    """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing,
+    over `seconds` of the SYNCs on `channel` (returned). An interval a tenth of a period late or more is
+    a stall of the VM, which the kernel does not make up (it re-arms from the late expiry) and the tuner
+    does not take as latency: left out of the mean, three at most (only long intervals are left out:
+    more would bias the mean fast). A window with more is measured once more: a VM starved that long
+    (6 stalls in 80 intervals, with other work loading both of the host's vCPUs) says nothing of the
+    schedule."""
+    for attempt in (1, 2):
+        frames = sync_frames(channel, seconds)
+        intervals = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
+        kept = [i for i in intervals if i < 1.1 / RATE_HZ]
+        if len(intervals) - len(kept) <= 3:
+            break
+        print(f"kernel SYNC: {len(intervals) - len(kept)} stalls in {len(intervals)} intervals (attempt {attempt})")
     assert len(frames) >= 0.8 * RATE_HZ * seconds, len(frames)
     steps = [(b[1] - a[1]) % 256 for a, b in itertools.pairwise(frames)]
     assert set(steps) == {1}, steps
-    intervals = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
-    kept = [i for i in intervals if i < 1.1 / RATE_HZ]
     assert len(intervals) - len(kept) <= 3, intervals
     period, with_stalls = sum(kept) / len(kept), sum(intervals) / len(intervals)
     print(f"kernel SYNC: {1e3 * period:.3f} ms on average over {len(kept)} intervals, "
           f"{len(intervals) - len(kept)} stalls left out (mean with them {1e3 * with_stalls:.3f} ms)")
     assert period == pytest.approx(1.0 / RATE_HZ, rel=rel), (period, intervals)
+    return frames
 
 
 def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creation_and_ends_it_with_the_process(
@@ -448,8 +457,7 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
     assert status["sync"]["missed_slots"] == 0 and status["sync"]["sent"] > 0
     # the broadcast manager re-arms its timer from each expiry, so at first SYNCs come every period
     # plus the timer's latency (~0.5 ms in the VM); the daemon shortens the interval to make up
-    first = sync_frames(scratch_vcan.name, 3.0)
-    assert_kernel_schedule(first, 3.0, rel=0.05)
+    first = assert_kernel_schedule(scratch_vcan.name, 3.0, rel=0.05)
     untuned_excess = (first[-1][0] - first[0][0]) / (len(first) - 1) * RATE_HZ - 1.0
     assert "the kernel sends it every 50.000 ms from counter 0 on" in rig.stderr("daemon")
 
@@ -483,7 +491,7 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
         assert status["sync"]["kernel_interval_us"] < 1e6 / RATE_HZ, (untuned_excess, status["sync"])
     print(f"kernel SYNC: untuned {100 * untuned_excess:.2f} % slow; "
           f"interval tuned to {status['sync']['kernel_interval_us']} µs")
-    assert_kernel_schedule(sync_frames(scratch_vcan.name, 4.0), 4.0, rel=0.005)
+    assert_kernel_schedule(scratch_vcan.name, 4.0, rel=0.005)
 
     # a daemon killed outright: its sockets close with the process, and the kernel's cycle with them
     rig.procs["daemon"].kill()
