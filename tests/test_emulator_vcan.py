@@ -5,6 +5,7 @@ Runs where vcan0 (or $IPECD_TEST_CAN) is up, else in the VM of tests/vm/run-vcan
 
 from __future__ import annotations
 
+import socket
 import threading
 from collections import Counter
 from pathlib import Path
@@ -17,6 +18,7 @@ from ipecd.emulator import Emulator
 from ipecd.world import load_scenario
 
 pytestmark = pytest.mark.vcan
+SO_RCVBUFFORCE = 33  # Linux (asm-generic/socket.h): SO_RCVBUF beyond net.core.rmem_max, as root; not in `socket`
 
 SCENARIO = """\
 seed: 4
@@ -35,6 +37,13 @@ def test_error_frames_and_garbage_reach_another_socketcan_reader(tmp_path: Path,
     done = threading.Event()
     with can.Bus(interface="socketcan", channel=vcan_channel) as reader, \
             can.Bus(interface="socketcan", channel=vcan_channel) as bus:
+        # the emulator at 4x in this process holds the GIL for long stretches, and the kernel's default
+        # queue holds ~200 frames: a CI run received 27 of 30 error frames with no send failure (most
+        # likely that queue overflowing while the reader waited for the GIL), so the queue is made deep
+        try:
+            reader.socket.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 8 << 20)
+        except PermissionError:  # not root: as much as net.core.rmem_max allows
+            reader.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
 
         def read() -> None:
             while True:
