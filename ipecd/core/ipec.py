@@ -60,6 +60,22 @@ MAX_WINDOW_DEFERRALS = 3  # samples in a row without the trailer's frame deferre
 MIN_LINK_LEVER = 0.2  # of L: a link lever L + d cos(phi) below this is singular kinematics (d > L, jackknifed)
 
 
+class _Window:
+    """The observation's window (hitch angle and one robot wheel lost; `Ipec._window`)."""
+
+    __slots__ = ("phi_t", "k", "start_phi", "sum_w", "sum_v", "sum_lat", "used_ds", "used_dthr", "paired",
+                 "deferred")
+
+    def __init__(self, phi_t: float, k: float, start_phi: float) -> None:
+        self.phi_t = phi_t  # the time of the last accepted hitch angle when it opened
+        self.k = k  # the good wheel's lever: negative for the left wheel
+        self.start_phi = start_phi  # the carried hitch angle at its start
+        self.sum_w = self.sum_v = self.sum_lat = 0.0  # the sums of w, v_t and L dtheta_t
+        self.used_ds = self.used_dthr = 0.0  # the distance and turn integrated through it
+        self.paired = True  # every sample's linear pair solved
+        self.deferred = 0  # samples without the trailer's frame deferred in a row since the last added
+
+
 class Ipec(EstimatorBase):
     method = "ipec"
 
@@ -77,11 +93,7 @@ class Ipec(EstimatorBase):
         # since the hitch angle was lost: the robot's distance (signed), its wheels' travel and its turn
         self._gap_ds = self._gap_m = self._gap_rad = 0.0
         self._observe_m = OBSERVE_COUNTS * self._trailer_odo.m_per_tick
-        # the observation's window (hitch angle and one robot wheel lost): [the hitch angle's time when it
-        # opened, the good wheel's lever k, the carried phi at its start, the sums of w, v_t, L dtheta_t,
-        # ds and dtheta_r used, every sample's linear pair solved, samples deferred in a row since the
-        # last added]; None: no window open
-        self._win: list[float] | None = None
+        self._win: _Window | None = None  # the observation's window; None: none open
 
     @property
     def learned_systematic(self) -> tuple[float, float]:
@@ -107,13 +119,13 @@ class Ipec(EstimatorBase):
             return self._output(sample, phi)
         if sample.trailer is None:
             win = self._win
-            if phi is None and win is not None and win[9] < MAX_WINDOW_DEFERRALS:
+            if phi is None and win is not None and win.deferred < MAX_WINDOW_DEFERRALS:
                 # the observation's window open: its sums need both vehicles' deltas over the same samples, so
                 # the sample is deferred, as without the robot's reading (the next deltas cover it), where
                 # the trailer's rebaseline below would end the window (review AA: at 1 kHz a window is ~100
                 # samples, and with 5 % of the trailer's frames lost it never closed); a few in a row only,
                 # or a trailer node gone would hold the robot where it was
-                win[9] += 1
+                win.deferred += 1
                 self.stats.deferred_samples += 1
                 self._robot_odo.hold(sample.robot, t)
                 return self._output(sample, None)  # phi is None here (mypyc refuses a variable narrowed to None)
@@ -145,7 +157,7 @@ class Ipec(EstimatorBase):
                     # the faulted wheel good again in an open window: the window goes on, the sample's turn
                     # the two wheels' (review AA: a fault bit that flickered, good one sample in five,
                     # reset every window: 111 cm after paper-square's corner exit, 0.5 cm so)
-                    left = self._win[1] < 0.0  # the window's good wheel: its lever k is negative for the left
+                    left = self._win.k < 0.0  # the window's good wheel
                     good = self._good_wheel(dl if left else None, None if left else dr)
                     assert good is not None  # both wheels are good here
                     ds, dthr, seen = self._window(*good, 0.5 * (tl + tr), self._L * (tr - tl) / self._b_t, ds, dthr,
@@ -267,21 +279,20 @@ class Ipec(EstimatorBase):
         made the observation depend on the SYNC rate: 20 counts a sample are 0.12 m/s at 100 Hz, 1.2 m/s
         at 1 kHz."""
         win = self._win
-        if win is None or win[0] != self._phi_t or win[1] != k:
-            win = self._win = [self._phi_t, k, self._phi_out, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-        sum_w, sum_v, sum_lat = win[3] + w, win[4] + v_t, win[5] + lateral
+        if win is None or win.phi_t != self._phi_t or win.k != k:
+            win = self._win = _Window(self._phi_t, k, self._phi_out)
+        sum_w, sum_v, sum_lat = win.sum_w + w, win.sum_v + v_t, win.sum_lat + lateral
         hitch = math.hypot(sum_v, sum_lat)  # the hitch's travel over the window
         if hitch < self._observe_m:
-            win[3], win[4], win[5], win[9] = sum_w, sum_v, sum_lat, 0.0
-            win[6] += ds
-            win[7] += dthr
-            if not paired:
-                win[8] = 0.0
+            win.sum_w, win.sum_v, win.sum_lat, win.deferred = sum_w, sum_v, sum_lat, 0
+            win.used_ds += ds
+            win.used_dthr += dthr
+            win.paired = win.paired and paired
             return ds, dthr, None
         self._win = None
-        used_ds, used_dthr = win[6], win[7]
-        predicted = used_dthr + dthr if paired and win[8] else None
-        seen = self._observe(sum_w, k, sum_v, sum_lat, hitch, predicted, win[2])
+        used_ds, used_dthr = win.used_ds, win.used_dthr
+        predicted = used_dthr + dthr if paired and win.paired else None
+        seen = self._observe(sum_w, k, sum_v, sum_lat, hitch, predicted, win.start_phi)
         if seen is None:
             return ds, dthr, None
         return seen[0] - used_ds, seen[1] - used_dthr, seen[2]
