@@ -16,7 +16,7 @@ sync:
   produce: true                   # the daemon sends SYNC; false: follow another master's SYNC
   rate_hz: 100                    # Hz, (0, 5000]: SYNC (sampling) rate
   timer: daemon                   # daemon | kernel: who keeps the SYNC schedule; kernel (socketcan only) misses
-                                  # no slot when the daemon is late: docs/sync-timer.md
+                                  # no slot when the daemon is late: docs/sync-timer.md; refused with produce: false
   stale_after_s: 0.5              # s, (0, 60]: a node none of whose answers is used this long makes the status `stale`
                                   # at least 2 SYNC periods plus the answer window in periods (0.07 s here, 5 s at 1 Hz)
   answer_window_s: 0.05           # s, (0, 2]: how long a sample waits for late answers before it is used incomplete (3..100 SYNC periods)

@@ -94,7 +94,8 @@ class Hitch:
 @dataclass(frozen=True)
 class Joint:
     bits: int = key(14, "significant low bits of angle_raw (absolute encoder resolution)", ge=1, le=16)
-    zero: int = key(0, "angle_raw reading when robot and trailer are aligned", unit="counts", ge=0, le=65535)
+    zero: int = key(0, "angle_raw reading when robot and trailer are aligned; below 2^joint.bits", unit="counts",
+                    ge=0, le=65535)
     direction: int = key(1, "+1 if angle_raw grows counter-clockwise (phi = theta_robot - theta_trailer), else -1",
                          choices=(1, -1))
 
@@ -270,11 +271,16 @@ def _check_relations(cfg: Config) -> None:
         raise ConfigError(f"can.interface: {cfg.can.interface!r} is not a python-can interface (one of "
                           f"{', '.join(sorted(VALID_INTERFACES))})")
     _check_channel(cfg.can)
-    ids = dataclasses.asdict(cfg.can.ids)
+    ids, defaults = dataclasses.asdict(cfg.can.ids), dataclasses.asdict(CanIds())
     seen: dict[int, str] = {}
     for name, value in ids.items():
         if value in seen:
-            raise ConfigError(f"can.ids.{name}: 0x{value:03X} is already used by can.ids.{seen[value]}")
+            given, other = name, seen[value]
+            if defaults[given] == value and defaults[other] != value:
+                given, other = other, given  # name the key the file changed, not the one left at its default
+            its = " (its default)" if defaults[other] == value else ""
+            raise ConfigError(f"can.ids.{given}: 0x{value:03X} is already used by can.ids.{other}{its}: give each "
+                              f"frame an identifier of its own")
         seen[value] = name
 
 
@@ -346,7 +352,8 @@ def check_for_daemon(cfg: Config) -> None:
     zenoh_io.zenoh_config(cfg.zenoh)
     check_stale_after(cfg.sync)
     if cfg.sync.timer == "kernel" and not cfg.sync.produce:
-        raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false")
+        raise ConfigError("sync.timer: 'kernel' keeps the daemon's SYNC schedule, and sync.produce is false: a "
+                          "daemon that follows another master's SYNC keeps none; set sync.timer: daemon (the default)")
     if cfg.sync.timer == "kernel" and cfg.can.interface != "socketcan":
         raise ConfigError(f"sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast "
                           f"manager); {cfg.can.interface!r} has none: use 'daemon'")
@@ -495,8 +502,15 @@ def _relative_to(base: Path, data: Any) -> Any:
 def warnings(cfg: Config) -> list[str]:
     """What is valid but likely not meant, for check-config to print and the daemon to log at start: a
     state_file whose directory does not exist (the daemon makes it at its first save, where it may: a
-    typo goes unnoticed, and `resume: true` finds no pose there)."""
+    typo goes unnoticed, and `resume: true` finds no pose there); a Zenoh session no one can find."""
     found = []
+    from ipecd import zenoh_io  # the daemon's and check-config's only (both have read the Zenoh keys so)
+
+    if zenoh_io.unfindable(zenoh_io.zenoh_config(cfg.zenoh)):
+        found.append("zenoh: multicast scouting is off and the session has no endpoint to connect to and none it "
+                     "listens on at a known port: no other Zenoh session can find this daemon, and its poses reach "
+                     "no one; give zenoh.listen (e.g. [tcp/0.0.0.0:7447]) or zenoh.connect (a router's), or set "
+                     "zenoh.multicast_scouting: true")
     if cfg.state_file:
         directory = Path(cfg.state_file).parent
         if not directory.is_dir():

@@ -591,7 +591,8 @@ class Daemon:
         if unsafe:
             log.warning("SIGHUP: %s changed but need a restart; not applied", ", ".join(unsafe))
         if not safe:
-            log.info("SIGHUP: nothing to apply")
+            if not unsafe:  # after the warning, "nothing to apply" read as if nothing had changed
+                log.info("SIGHUP: nothing to apply")
             return
         self.cfg = applied
         self._configure_runtime(self.cfg)

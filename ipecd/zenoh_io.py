@@ -168,6 +168,17 @@ def reach(endpoint: str) -> str | None:
     return f"{m['proto']}/{host}:{m['port']}{m['rest'] or ''}"
 
 
+def unfindable(conf: zenoh.Config) -> bool:
+    """A session that can find no other and that no other can find: multicast scouting off, no endpoint to
+    connect to, and no listener on a port known beforehand (a peer's default listens on port 0, one of
+    its own choosing; a router's on 7447). It opens, and the daemon's status says `ok`, but nothing it
+    publishes reaches anyone: valid, and almost certainly not meant."""
+    mode = json.loads(conf.get_json("mode")) or "peer"
+    if json.loads(conf.get_json("scouting/multicast/enabled")) is not False or _get(conf, "connect/endpoints", mode):
+        return False
+    return not any(isinstance(e, str) and reach(e) is not None for e in _get(conf, "listen/endpoints", mode) or [])
+
+
 def beside_daemon_config(zcfg: config.Zenoh, *, connect: list[str] | None = None, listen: list[str] | None = None,
                          mode: str | None = None, multicast_scouting: bool | None = None) -> zenoh.Config:
     """The Zenoh config of a program that runs beside the daemon and reads the daemon's configuration
@@ -215,6 +226,10 @@ def open_beside_daemon(zcfg: config.Zenoh, **own: Any) -> zenoh.Session:
                                 if own.get(word) is not None or word == "connect" and eps]
     if zcfg.config_file:
         parts.append(f"config file {zcfg.config_file}")
+    if unfindable(conf):  # echo --no-scouting without --connect: it would wait for ever, saying nothing
+        log.warning("multicast scouting is off and this session has no endpoint to connect to (--connect, or "
+                    "the configuration file's zenoh.listen or zenoh.connect): it can find no daemon; give "
+                    "--connect EP, or --config the daemon's file")
     return _open(conf, mode, "; ".join(parts),
                  "another process listens on that endpoint already: give --listen another one, or none (a "
                  "program beside the daemon connects to the daemon's zenoh.listen endpoints and needs no "

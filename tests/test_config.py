@@ -74,7 +74,9 @@ def test_integers_accepted_for_numbers_and_empty_file(tmp_path):
     ("joint: {bits: 10, zero: 1024}", "joint.zero: 1024 is not < 2^joint.bits = 1024"),
     ("estimator: {method: kalman}", "estimator.method: 'kalman' is not one of 'ipec', 'ipec-1994', 'dead-reckoning'"),
     ("can: {ids: {sync: 0x800}}", "can.ids.sync: 2048 is not <= 2047"),
-    ("can: {ids: {robot: 0x182}}", "can.ids.trailer: 0x182 is already used by can.ids.robot"),
+    ("can: {ids: {robot: 0x182}}", "can.ids.robot: 0x182 is already used by can.ids.trailer (its default)"),
+    ("can: {ids: {sync: 0x181}}", "can.ids.sync: 0x181 is already used by can.ids.robot (its default)"),
+    ("can: {ids: {robot: 0x190, joint: 0x190}}", "can.ids.joint: 0x190 is already used by can.ids.robot: give each"),
     ("sync: {timer: bcm}", "sync.timer: 'bcm' is not one of 'daemon', 'kernel'"),
     ("{can: {interface: udp_multicast, channel: 239.74.163.2}, sync: {timer: kernel}}",
      "sync.timer: 'kernel' needs can.interface 'socketcan' (the kernel's CAN broadcast manager); "
@@ -566,9 +568,11 @@ def test_check_config_and_the_daemon_warn_of_a_state_file_whose_directory_does_n
     """It passed in silence, and the daemon said only 'no saved pose ... yet' (resume) or made the
     directory at its first save: a typo in the path went unseen. A warning now, the exit status still 0
     (the daemon runs with it: it makes the directory where it may)."""
+    from zenoh_helpers import free_endpoint
+
     f = tmp_path / "state.yaml"
     f.write_text("state_file: nodir/pose.json\nresume: true\ncan: {interface: virtual, channel: warnstate}\n"
-                 "zenoh: {multicast_scouting: false, listen: ['tcp/127.0.0.1:0']}\n")
+                 f"zenoh: {{multicast_scouting: false, listen: ['{free_endpoint()}']}}\n")  # a port: findable
     warning = (f"ipecd: warning: state_file: {tmp_path}/nodir/pose.json: the directory {tmp_path}/nodir does not "
                f"exist: the daemon tries to make it at its first save, and resume finds no saved pose there; "
                f"check the path, or make the directory\n")
@@ -584,5 +588,19 @@ def test_check_config_and_the_daemon_warn_of_a_state_file_whose_directory_does_n
         daemon.communicate(timeout=30)
     assert first.endswith(" ipecd WARNING ipecd.cli.daemon: " + warning.removeprefix("ipecd: warning: "))
     (tmp_path / "nodir").mkdir()
+    res = _ipecd("check-config", str(f))
+    assert (res.returncode, res.stderr) == (0, "")
+
+
+def test_check_config_warns_of_a_zenoh_session_no_other_can_find(tmp_path):
+    """Review AB: multicast scouting off and no endpoint passed in silence; the daemon then ran `ok` and
+    no subscriber ever heard it. A warning (the exit status still 0), gone once it listens somewhere."""
+    f = tmp_path / "alone.yaml"
+    f.write_text("zenoh: {multicast_scouting: false}\n")
+    res = _ipecd("check-config", str(f))
+    assert res.returncode == 0
+    assert res.stderr.startswith("ipecd: warning: zenoh: multicast scouting is off and the session has no endpoint")
+    assert "give zenoh.listen" in res.stderr
+    f.write_text("zenoh: {multicast_scouting: false, listen: ['tcp/127.0.0.1:7447']}\n")
     res = _ipecd("check-config", str(f))
     assert (res.returncode, res.stderr) == (0, "")

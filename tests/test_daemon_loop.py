@@ -130,6 +130,17 @@ def test_a_set_pose_answer_is_a_pose_message_theta_wrapped_and_without_the_last_
     assert "covariance" not in answer and answer["seq"] == 7
 
 
+def test_a_set_pose_before_the_first_sample_is_what_state_answers_with_seq_and_stamp_null(zenoh_endpoint):
+    """docs/subscribe.md: `state` answers "no pose yet" before the first sample, but after a set_pose it
+    answers that pose, its seq and stamp null (no sample numbered it)."""
+    d = Daemon(make_cfg("loop-pose-first", zenoh_endpoint))
+    assert d.latest_json is None  # what `state` serves: None is its "no pose yet"
+    d._apply_set_pose(Pose2D(1.0, 2.0, 0.5))
+    state = json.loads(d.latest_json)
+    assert state["seq"] is None and state["stamp"] is None and state["phi"] is None
+    assert state["robot"] == {"x": 1.0, "y": 2.0, "theta": 0.5}
+
+
 def test_set_poses_queued_in_one_stall_of_the_loop_are_all_refused_before_their_queriers_give_up(zenoh_endpoint):
     """Zenoh runs one callback at a time per queryable. When the callback itself waited, each request's
     1 s began only when the one before it was answered: the third of three sent at once still waited
@@ -339,9 +350,8 @@ def test_a_reload_names_a_zenoh_config_file_whose_content_changed_as_needing_a_r
         zfile.write_text('{mode: "client", connect: {endpoints: ["tcp/192.0.2.1:7447"]}}')
         caplog.clear()
         d._reload()
-        assert [r.getMessage() for r in caplog.records] == [
-            "SIGHUP: zenoh.config_file (its content) changed but need a restart; not applied",
-            "SIGHUP: nothing to apply"]
+        assert [r.getMessage() for r in caplog.records] == [  # and no "nothing to apply" after it (review AB)
+            "SIGHUP: zenoh.config_file (its content) changed but need a restart; not applied"]
     finally:
         d.zenoh.link.close()
 

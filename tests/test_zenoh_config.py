@@ -24,6 +24,24 @@ def test_keys_left_at_their_defaults_leave_zenoh_defaults():
     assert js(conf.get_json("listen/endpoints")) == {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"]}
 
 
+@pytest.mark.parametrize("keys, file, lost", [
+    ({}, None, False),  # multicast scouting finds the others
+    ({"multicast_scouting": False}, None, True),  # a peer's default listener is on a port of its own choosing
+    ({"multicast_scouting": False, "listen": ["tcp/127.0.0.1:0"]}, None, True),
+    ({"multicast_scouting": False, "listen": ["tcp/0.0.0.0:7447"]}, None, False),
+    ({"multicast_scouting": False, "connect": ["tcp/192.0.2.1:7447"]}, None, False),
+    ({"multicast_scouting": False, "mode": "router"}, None, False),  # a router listens on 7447
+    ({}, '{scouting: {multicast: {enabled: false}}, listen: {endpoints: ["tcp/127.0.0.1:7450"]}}', False),
+    ({}, "{scouting: {multicast: {enabled: false}}}", True),  # the file's keys are judged too
+])
+def test_a_session_no_other_can_find_is_told_apart(tmp_path, keys, file, lost):
+    """Review AB: scouting off and no endpoint, the daemon ran `ok` and `ipecd echo` waited for ever."""
+    if file is not None:
+        (tmp_path / "z.json5").write_text(file)
+        keys = {**keys, "config_file": str(tmp_path / "z.json5")}
+    assert zenoh_io.unfindable(zenoh_io.zenoh_config(config.Zenoh(**keys))) is lost
+
+
 def test_keys_are_applied():
     conf = zenoh_io.zenoh_config(config.Zenoh(mode="client", connect=["tcp/192.0.2.1:7447"],
                                               listen=["tcp/127.0.0.1:7448"], multicast_scouting=False))

@@ -409,6 +409,21 @@ def test_echo_ctrl_c_ends_cleanly_with_no_daemon_around():
         echo.kill()
 
 
+def test_echo_that_can_find_no_daemon_says_so():
+    """Review AB: `--no-scouting` and no endpoint, echo waited for ever, saying only "listening on"."""
+    echo = echo_process()
+    try:
+        assert echo.stderr is not None
+        first = echo.stderr.readline()
+        assert " ipecd WARNING ipecd.zenoh_io: multicast scouting is off and this session has no endpoint" in first
+        assert "give --connect EP" in first
+        assert echo.stderr.readline().strip() == "# listening on ipecd/ztest/pose"
+        echo.send_signal(signal.SIGINT)
+        assert echo.wait(10) == 0
+    finally:
+        echo.kill()
+
+
 def test_echo_with_an_unreachable_router_says_why():
     echo = echo_process("--mode", "client", "--connect", free_endpoint())
     _, err = echo.communicate(timeout=30)

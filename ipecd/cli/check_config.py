@@ -19,8 +19,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "`ipecd --iface can0 check-config FILE` shows what `ipecd --iface can0 --config FILE` would run), "
         "then, if publish.rate_hz is set, the rate it comes to as a comment, and exits 0; or names the "
         "offending key and exits 2. What is valid but likely a mistake (a state_file whose directory does "
-        "not exist) is a line 'ipecd: warning: ...' on stderr, and the exit status stays 0, as the daemon "
-        "runs with it (it logs the same warning at its start).")
+        "not exist, a Zenoh session no other can find) is a line 'ipecd: warning: ...' on stderr, and the "
+        "exit status stays 0, as the daemon runs with it (it logs the same warning at its start).")
     parser.add_argument("file", metavar="FILE", help="configuration file (YAML)")
     parser.add_argument("--keys", action="store_true", help="also list every key with its unit and meaning")
     return parser

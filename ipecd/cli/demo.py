@@ -31,7 +31,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Run the virtual trailer, the daemon and a pose subscriber together in this process "
         "(python-can virtual bus, in-process Zenoh), print the estimated poses beside the ground truth, "
         "and end with the accuracy of IPEC against dead reckoning on the same frames. Ctrl-C ends the drive "
-        "early: the accuracy of what was driven, then exit status 130, as every ipecd command on SIGINT.")
+        "early: the accuracy of what was driven, then exit status 130, as every command that runs to an end "
+        "does on SIGINT (the daemon, echo and emulate run until stopped, and stop on SIGINT as on SIGTERM, "
+        "with 0).")
     common.add_config_option(parser)
     parser.add_argument("--scenario", default="paper-square", metavar="NAME|FILE.yaml",
                         help="a shipped scenario (config/scenarios) or a scenario file (default: paper-square)")
@@ -178,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
         emulator_thread = threading.Thread(target=emulator.run, args=(stop,), name="ipecd-emulator")
         every = max(1, round(1.0 / (period_s * LINES_PER_WORLD_S)))
         last: dict[str, Any] | None = None
-        interrupted = False  # Ctrl-C: the summary of what was driven, then 130 as every other command
+        interrupted = False  # Ctrl-C: the summary of what was driven, then 130 as replay and simulate
         print(f"ipecd demo: scenario {args.scenario!r} at {args.speed:g}x, estimator {cfg.estimator.method}, "
               f"poses on Zenoh {cfg.key_prefix}/pose (in-process)")
         daemon_thread.start()
