@@ -227,9 +227,9 @@ def open_beside_daemon(zcfg: config.Zenoh, **own: Any) -> zenoh.Session:
     if zcfg.config_file:
         parts.append(f"config file {zcfg.config_file}")
     if unfindable(conf):  # echo --no-scouting without --connect: it would wait for ever, saying nothing
-        log.warning("multicast scouting is off and this session has no endpoint to connect to (--connect, or "
-                    "the configuration file's zenoh.listen or zenoh.connect): it can find no daemon; give "
-                    "--connect EP, or --config the daemon's file")
+        log.warning("multicast scouting is off and this session has no endpoint to connect to: it can find no "
+                    "daemon; give echo --connect EP, or a configuration file whose zenoh.listen or zenoh.connect "
+                    "the daemon's session can be reached at")
     return _open(conf, mode, "; ".join(parts),
                  "another process listens on that endpoint already: give --listen another one, or none (a "
                  "program beside the daemon connects to the daemon's zenoh.listen endpoints and needs no "

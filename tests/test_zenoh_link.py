@@ -416,7 +416,7 @@ def test_echo_that_can_find_no_daemon_says_so():
         assert echo.stderr is not None
         first = echo.stderr.readline()
         assert " ipecd WARNING ipecd.zenoh_io: multicast scouting is off and this session has no endpoint" in first
-        assert "give --connect EP" in first
+        assert "give echo --connect EP" in first
         assert echo.stderr.readline().strip() == "# listening on ipecd/ztest/pose"
         echo.send_signal(signal.SIGINT)
         assert echo.wait(10) == 0
