@@ -383,3 +383,10 @@ def test_every_bench_takes_percentiles_by_nearest_rank() -> None:
     assert [bench_timer.percentile(values, q) for q in (0.14, 0.5, 0.99, 1.0)] == [2.0, 5.0, 10.0, 10.0]
     assert bench_live._percentile is bench_timer.percentile
     assert bench_timer.TimerResult(1000.0, 1.0, late_us=values[::-1]).percentile(0.5) == 5.0
+
+
+def test_estimator_bench_sweeps_corners_with_two_faults() -> None:
+    """bench_estimator --corners (docs/estimator.md's figures of review AA's sweep): both wheels, the worst cases."""
+    out = run_short("bench_estimator.py")
+    assert len(re.findall(r"^  (left|right) +wheel lost: \d+ corners, sum +[\d.]+ cm", out, re.M)) == 2, out
+    assert len(re.findall(r"^ +[\d.]+ +[\d.]+ +-?\d+  (left|right) +[\d.]+$", out, re.M)) == 5, out
