@@ -503,9 +503,9 @@ def warnings(cfg: Config) -> list[str]:
     """What is valid but likely not meant, for check-config to print and the daemon to log at start: a
     state_file whose directory does not exist (the daemon makes it at its first save, where it may: a
     typo goes unnoticed, and `resume: true` finds no pose there); a Zenoh session no one can find."""
-    found = []
     from ipecd import zenoh_io  # the daemon's and check-config's only (both have read the Zenoh keys so)
 
+    found = []
     if zenoh_io.unfindable(zenoh_io.zenoh_config(cfg.zenoh)):
         found.append("zenoh: multicast scouting is off and the session has no endpoint to connect to and none it "
                      "listens on at a known port: no other Zenoh session can find this daemon, and its poses reach "
