@@ -592,6 +592,18 @@ def test_check_config_and_the_daemon_warn_of_a_state_file_whose_directory_does_n
     assert (res.returncode, res.stderr) == (0, "")
 
 
+def test_check_config_keys_lists_every_key_with_its_unit_default_bounds_and_meaning():
+    """README: `ipecd check-config FILE --keys` (review AC: nothing ran it)."""
+    res = _ipecd("check-config", str(SHIPPED), "--keys")
+    assert res.returncode == 0, res.stderr
+    listed = [ln for ln in res.stdout.splitlines() if ln.startswith("# ") and " default " in ln]
+    assert len(listed) == len(config.describe())
+    assert "# robot.wheelbase_m [m] default 0.34; > 0, <= 10: distance between the two wheels' contact points" \
+        in listed
+    assert "# name [-] default 'robot1'; matches [A-Za-z0-9_\\-]+: robot name; the Zenoh key prefix is " \
+        "ipecd/<name>/" in listed
+
+
 def test_check_config_warns_of_a_zenoh_session_no_other_can_find(tmp_path):
     """Review AB: multicast scouting off and no endpoint passed in silence; the daemon then ran `ok` and
     no subscriber ever heard it. A warning (the exit status still 0), gone once it listens somewhere."""

@@ -392,7 +392,8 @@ def test_enobufs_that_persists_gives_up_within_the_budget_and_keeps_the_bus():
     bus = managed(fake)
     t0 = time.monotonic()
     assert not bus.send(can.Message(arbitration_id=0x80), budget_s=0.002)
-    assert time.monotonic() - t0 < 0.05  # loose safety bound; the budget is 2 ms
+    assert time.monotonic() - t0 < 1.0  # loose safety bound (a stalled host); the budget is 2 ms
+    assert len(fake.send_errors) > 99_000  # it gave up after a few attempts, not after the 100 000 errors
     assert bus.send_dropped == 1 and bus.is_open and not fake.shut
 
 

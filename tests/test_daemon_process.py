@@ -304,7 +304,7 @@ def test_a_bad_configuration_is_a_clear_message_and_exit_2(tmp_path):
     result = subprocess.run([sys.executable, "-m", "ipecd", "--config", str(cfg_path)], capture_output=True,
                             text=True, timeout=60)
     assert result.returncode == 2
-    assert "sync.rate_hz: -5.0 is not > 0" in result.stderr or "sync.rate_hz" in result.stderr
+    assert result.stderr.rstrip().endswith("sync.rate_hz: -5.0 is not > 0"), result.stderr
 
 
 def test_a_daemon_stalled_behind_its_bus_says_behind_with_the_age_then_caught_up(tmp_path, udp_multicast_channel,

@@ -162,7 +162,9 @@ def test_the_daemon_as_sync_master_gets_every_sample_from_the_emulator_process(
             time.sleep(seconds)
             daemon.terminate()
             _, daemon_err = daemon.communicate(timeout=15)
-            time.sleep(0.3)
+            final_by = time.monotonic() + 10  # the last status, sent at the stop, is still on its way
+            while not any(s.get("final") for s in statuses) and time.monotonic() < final_by:
+                time.sleep(0.05)
             sub.undeclare()
         finally:
             session.close()

@@ -230,6 +230,14 @@ def test_ipec_publishes_a_positive_semidefinite_growing_covariance():
     assert all(c is not None and len(c) == 9 for c in cov)
     c = cov[-1]
     assert c[0] > cov[1][0] > 0 and c[8] > 0  # along-track variance grows with distance
+    # the model's values (docs/estimator.md), worked out for 20 steps straight along x, s = 16 000 counts:
+    # along-track random walk 1 mm^2 per metre; heading random walk (half an LSB over L + d)^2 per metre,
+    # plus the hitch encoder's own quantisation LSB^2 / 12 on theta (review AC: only the shape was checked)
+    s = 20 * 800 * M_PER_COUNT
+    assert c[0] == pytest.approx(s * 1e-6, rel=1e-9)
+    assert c[8] == pytest.approx(s * (0.5 * LSB14 / (0.5 + 0.3)) ** 2 + LSB14 ** 2 / 12, rel=1e-9)
+    assert c[1] == c[3] == c[2] == c[6] == 0.0  # x is uncorrelated with y and theta on a straight along x
+    assert run("dead-reckoning", samples(counts))[1][-1].covariance is None  # only ipec has one (README)
     # a circle of 1 m radius with the joint lost (the heading variance grows fast, and x, y and theta
     # become strongly correlated): every published P is a covariance, no eigenvalue below zero beyond
     # rounding; a wrong sign in most terms of the expanded F P F^T breaks this (a consistently wrong F

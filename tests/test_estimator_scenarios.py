@@ -179,7 +179,9 @@ def test_simulate_says_how_far_the_true_hitch_angle_swung_and_warns_past_a_right
     line = capsys.readouterr().out.splitlines()[-1]
     assert re.fullmatch(r"true hitch angle up to 11\d\.\d deg \(run cw-1\): beyond 90 deg .*", line), line
     assert main(["simulate", "--scenario", "paper-square", "--estimator", "dead-reckoning"]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == "true hitch angle up to 59.6 deg (run run0)"
+    last = capsys.readouterr().out.splitlines()[-1]  # no warning below a right angle; its corners swing it
+    swing = re.fullmatch(r"true hitch angle up to (\d+\.\d) deg \(run run0\)", last)  # well over 10 deg
+    assert swing and 10.0 < float(swing[1]) < 90.0, last
 
 
 def test_simulate_can_mount_the_true_hitch_encoder_off_its_zero(capsys):

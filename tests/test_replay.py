@@ -224,8 +224,9 @@ def test_a_corrupt_or_foreign_blf_is_a_clear_error_not_a_traceback(tmp_path):
     assert result.returncode == 2 and "damaged.blf: error('Error -3 while decompressing" in result.stderr, \
         result.stderr
     assert "Traceback" not in result.stderr
-    assert [json.loads(line)["seq"] for line in result.stdout.splitlines()] == \
-        list(range(len(result.stdout.splitlines())))  # what came before the damage, in order
+    lines = result.stdout.splitlines()
+    assert [json.loads(line)["seq"] for line in lines] == list(range(len(lines)))  # before the damage, in order
+    assert len(lines) > 1000 and f"the {len(lines)} poses before it were written" in result.stderr  # not none
 
 
 def test_a_reader_that_goes_away_ends_replay_quietly_with_141(tmp_path):

@@ -78,6 +78,9 @@ def test_a_batch_stops_at_the_limit_and_the_rest_stays_queued(udp_multicast_chan
         time.sleep(0.2)
         first = reader.read(1.0, 4)
         rest = reader.read(1.0, 100)
+        deadline = time.monotonic() + 10
+        while len(rest) < 6 and time.monotonic() < deadline:  # a loaded host may deliver the last ones late
+            rest += reader.read(0.5, 100)
         assert [f.data[0] for f in first] == [0, 1, 2, 3]
         assert [f.data[0] for f in rest] == list(range(4, 10))
         t0 = time.monotonic()

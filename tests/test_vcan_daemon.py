@@ -423,10 +423,10 @@ def assert_kernel_schedule(channel: str, seconds: float, rel: float) -> list[tup
     over `seconds` of the SYNCs on `channel` (returned). An interval a tenth of a period late or more is
     a stall of the VM, which the kernel does not make up (it re-arms from the late expiry) and the tuner
     does not take as latency: left out of the mean, three at most (only long intervals are left out:
-    more would bias the mean fast). A window with more is measured once more: a VM starved that long
-    (6 stalls in 80 intervals, with other work loading both of the host's vCPUs) says nothing of the
-    schedule."""
-    for attempt in (1, 2):
+    more would bias the mean fast). A window with more is measured again, up to five windows in all: a VM
+    starved that long (6 stalls in 80 intervals, with other work loading both of the host's vCPUs) says
+    nothing of the schedule, and two such windows in a row were one retry too few (review AC)."""
+    for attempt in range(1, 6):
         frames = sync_frames(channel, seconds)
         intervals = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
         kept = [i for i in intervals if i < 1.1 / RATE_HZ]

@@ -210,14 +210,12 @@ def test_set_pose_requests_are_submitted_in_the_order_they_came(pair):
     link.serve_set_pose(submit)
     link.serve_state(lambda: '{"seq": 1}')
     assert ask(user, "state") == '{"seq": 1}'  # the queryables have reached the user's session
-    askers = []
-    for x in range(3):
-        askers.append(threading.Thread(target=zenoh_io.query, args=(user, PREFIX, "set_pose",
-                                                                    json.dumps({"x": x, "y": 0, "theta": 0}), 10)))
-        askers[-1].start()
-        time.sleep(0.05)  # sent in this order
-    for asker in askers:
-        asker.join(20)
+    # three gets sent from one thread without waiting for the answers: in this order by construction
+    # (review AC: a thread per request, 50 ms apart, could be overtaken on a loaded host)
+    pending = [user.get(f"{PREFIX}/set_pose", payload=json.dumps({"x": x, "y": 0, "theta": 0}),
+                        encoding=zenoh_io.JSON, timeout=10) for x in range(3)]
+    answers = [[reply.result.payload.to_string() for reply in replies] for replies in pending]
+    assert [json.loads(a[0])["robot"]["x"] for a in answers] == [0, 1, 2]
     assert order == [0.0, 1.0, 2.0]
 
 

@@ -23,15 +23,19 @@ STALL_MS = 10.0
 SECONDS = 3.0
 
 SUBSCRIBER = """
-import os, sys
+import os, sys, time
 os.sched_setaffinity(0, {int(sys.argv[3])})
 from ipecd import config, zenoh_io
 session = zenoh_io.open_session(config.Zenoh(mode="peer", connect=[sys.argv[1]], multicast_scouting=False))
 got = []
 sub = session.declare_subscriber(sys.argv[2], lambda sample: got.append(1))
 print("ready", flush=True)
-sys.stdin.readline()
-print(len(got), flush=True)
+for line in sys.stdin:  # "N S": how many have come, once N have or after S seconds
+    want, wait_s = line.split()
+    until = time.monotonic() + float(wait_s)
+    while len(got) < int(want) and time.monotonic() < until:
+        time.sleep(0.01)
+    print(len(got), flush=True)
 sub.undeclare()
 session.close()
 """
@@ -73,7 +77,22 @@ def put_through_stalls(express: bool | None) -> tuple[int, int]:
         stopped.append(sub)
         assert sub.stdout is not None and sub.stdin is not None
         assert sub.stdout.readline().strip() == "ready"
-        time.sleep(0.5)  # the link is up and the subscription known
+
+        def count(want: int, wait_s: float) -> int:
+            assert sub.stdin is not None and sub.stdout is not None
+            sub.stdin.write(f"{want} {wait_s}\n")
+            sub.stdin.flush()
+            return int(sub.stdout.readline())
+
+        # the link up and the subscription known: a probe arrives (review AC: a sleep of 0.5 s assumed it)
+        probes, up_by = 0, time.monotonic() + 30
+        while time.monotonic() < up_by:
+            put(pose_payload(0))
+            probes += 1
+            if count(1, 0.2):
+                break
+        baseline = count(probes, 1.0)  # every probe that will come; those before the subscription never do
+        assert baseline, "the subscriber received no probe in 30 s"
         tx = [int(t) for t in os.listdir("/proc/self/task")
               if open(f"/proc/self/task/{t}/comm").read().startswith("tx")]
         assert tx, "Zenoh's transmit thread was not found (its name starts with 'tx')"
@@ -93,10 +112,8 @@ def put_through_stalls(express: bool | None) -> tuple[int, int]:
                 slow.append(took)
             sent += 1
         hog.wait(10)
-        time.sleep(0.5)  # what was delayed arrives
-        sub.stdin.write("\n")
-        sub.stdin.flush()
-        received = int(sub.stdout.readline())
+        received = count(baseline + sent, 3.0) - baseline  # what was delayed arrives: waited for, up to 3 s
+        sub.stdin.close()
         sub.wait(10)
     finally:
         os.sched_setaffinity(0, affinity)
