@@ -181,9 +181,6 @@ def _corners(cfg, speeds: tuple[float, ...], near_circle: bool) -> None:
     extra = tuple(round(f * circle, 2) for f in NEAR_CIRCLE) if near_circle else ()
     print(f"\nipec through corners, the hitch angle and one robot wheel lost, at {cfg.sync.rate_hz:g} Hz, "
           f"d = {d:g} m (d^2/k = {circle:.2f} m): final position error")
-    total = dict.fromkeys(WHEEL_BITS, 0.0)
-    over_10 = dict.fromkeys(WHEEL_BITS, 0)
-    over_50 = dict.fromkeys(WHEEL_BITS, 0)
     cases = []
     for v, radius, angle in _corner_grid(speeds, extra):
         path = [{"straight": 1.0}, {"arc": {"radius_m": radius, "angle_deg": angle}}, {"straight": 1.5}]
@@ -193,13 +190,11 @@ def _corners(cfg, speeds: tuple[float, ...], near_circle: bool) -> None:
         arc_end = next(t.stamp for _, t in run if abs(math.remainder(t.robot.theta - end_heading, math.tau)) < 1e-6)
         for wheel, bit in WHEEL_BITS.items():
             cm = _double_fault_error(cfg, run, arc_start - 0.4, arc_end + 2.0, bit).distance_m * 100
-            total[wheel] += cm
-            over_10[wheel] += cm > 10
-            over_50[wheel] += cm > 50
             cases.append((cm, v, radius, angle, wheel))
     for wheel in WHEEL_BITS:
-        print(f"  {wheel:5s} wheel lost: {len(cases) // 2} corners, sum {total[wheel]:8.1f} cm, "
-              f"{over_10[wheel]} > 10 cm, {over_50[wheel]} > 50 cm")
+        errors = [case[0] for case in cases if case[4] == wheel]
+        print(f"  {wheel:5s} wheel lost: {len(errors)} corners, sum {sum(errors):8.1f} cm, "
+              f"{sum(cm > 10 for cm in errors)} > 10 cm, {sum(cm > 50 for cm in errors)} > 50 cm")
     print("  five worst:  v m/s   R m   A deg  wheel       cm")
     for cm, v, radius, angle, wheel in sorted(cases, reverse=True)[:5]:
         print(f"             {v:5g} {radius:5g} {angle:7d}  {wheel:5s} {cm:8.1f}")

@@ -173,7 +173,7 @@ def test_an_output_that_cannot_be_written_is_a_one_line_error_after_the_summary(
     assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr
     summary = summary_of(done.stderr)
     assert summary["syncs"] > 0
-    assert summary["ended"] == ended if ended else summary["ended"] in {"error", "scenario_end"}
+    assert (summary["ended"] == ended) if ended else (summary["ended"] in {"error", "scenario_end"})
 
 
 @pytest.mark.skipif(importlib.util.find_spec("asammdf") is not None, reason="asammdf is installed: .mf4 is written")
