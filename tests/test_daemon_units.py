@@ -130,3 +130,21 @@ def test_the_units_run_the_ipecd_the_install_instructions_put_where_the_unit_can
     assert all(unit(name)["Service"]["ProtectHome"] == "yes" for name in UNITS)
     assert "sudo pipx install --global ." in readme and "The units run `/usr/local/bin/ipecd`" in readme
     assert "ln -s /opt/ipecd/bin/ipecd /usr/local/bin/ipecd" in readme
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed here")
+def test_systemd_analyze_verify_is_silent_on_the_vm_tests_drop_ins(tmp_path):
+    """tests/test_systemd_vm.py's drop-ins (the venv's ipecd, BindReadOnlyPaths=, ProtectHome=tmpfs where
+    the interpreter is under a home) on the shipped units: a mistake in them shows here, without the VM."""
+    from test_systemd_vm import drop_in
+
+    for name, args in (("ipecd@.service", "--config /etc/ipecd/ipecd.yaml --iface %I"),
+                       ("ipecd.service", "--config /etc/ipecd/ipecd.yaml")):
+        (tmp_path / name).write_text((SYSTEMD / name).read_text())
+        (tmp_path / f"{name}.d").mkdir()
+        (tmp_path / f"{name}.d" / "test.conf").write_text(drop_in(name, args))
+    env = dict(os.environ, SYSTEMD_UNIT_PATH=f"{tmp_path}:")
+    result = subprocess.run(["systemd-analyze", "verify", "--man=no", "ipecd.service", "ipecd@vcan0.service"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60, env=env)
+    ours = [line for line in (result.stdout + result.stderr).splitlines() if "ipecd" in line]
+    assert result.returncode == 0 and not ours, result.stdout + result.stderr

@@ -250,7 +250,7 @@ def wait_active(unit: str, rig: Rig, timeout_s: float = START_TIMEOUT_S) -> dict
         label = f"{state['ActiveState']}/{state['SubState']}"
         if not seen or seen[-1] != label:
             seen.append(label)
-        if state["ActiveState"] == "failed":
+        if state["ActiveState"] == "failed" or state["SubState"] == "auto-restart":  # a start that failed
             pytest.fail(f"{unit} failed ({state}):\n{journal(unit)[-4000:]}", pytrace=False)
         return state if label == "active/running" else None
 
@@ -344,9 +344,15 @@ def test_the_single_unit_stays_activating_until_its_interface_appears(rig: Rig) 
     assert_stopped_cleanly(SINGLE, rig)
 
 
-@pytest.mark.xfail(strict=True, reason="finding: ipecd@.service's StateDirectory=ipecd/%I makes /var/lib/ipecd a "
-                   "directory, where ipecd.service's DynamicUser= StateDirectory=ipecd needs a link to "
-                   "private/ipecd: ipecd.service then fails, status=238/STATE_DIRECTORY (File exists)")
+# DynamicUser=: StateDirectory=ipecd makes /var/lib/ipecd a link to private/ipecd, StateDirectory=ipecd/%I
+# makes it a directory holding a link vcan0 -> ../private/ipecd/vcan0; whichever unit comes second finds the
+# other's and refuses to start: "Failed to set up special execution directory in /var/lib: File exists"
+STATE_DIRECTORY_CLASH = ("finding: ipecd.service's StateDirectory=ipecd and ipecd@.service's StateDirectory=ipecd/%I "
+                         "under DynamicUser= cannot share a machine: the second to start fails, "
+                         "status=238/STATE_DIRECTORY (File exists), and restarts into its start limit")
+
+
+@pytest.mark.xfail(strict=True, reason=STATE_DIRECTORY_CLASH)
 def test_the_single_unit_starts_after_the_template_ran_on_the_same_machine(rig: Rig) -> None:
     rig.add_vcan0()
     rig.emulate()
@@ -355,6 +361,41 @@ def test_the_single_unit_starts_after_the_template_ran_on_the_same_machine(rig: 
     run("systemctl", "stop", TEMPLATE)
     run("systemctl", "start", "--no-block", SINGLE)
     wait_active(SINGLE, rig)
+
+
+@pytest.mark.xfail(strict=True, reason=STATE_DIRECTORY_CLASH)
+def test_the_template_starts_after_the_single_unit_ran_on_the_same_machine(rig: Rig) -> None:
+    """The other order: ipecd.service's /var/lib/ipecd (a link to private/ipecd) first, then ipecd@vcan0's
+    ipecd/vcan0 under it."""
+    rig.add_vcan0()
+    rig.emulate()
+    run("systemctl", "start", "--no-block", SINGLE)
+    wait_active(SINGLE, rig)
+    run("systemctl", "stop", SINGLE)
+    run("systemctl", "start", "--no-block", TEMPLATE)
+    wait_active(TEMPLATE, rig)
+    rig.stop("emulate")
+    run("systemctl", "stop", TEMPLATE)
+    assert_stopped_cleanly(TEMPLATE, rig)
+    assert json.loads(STATE.read_text())["identity"]["channel"] == "vcan0"
+
+
+def test_the_sysctl_drop_in_gives_the_daemon_its_receive_buffer(rig: Rig) -> None:
+    """systemd/sysctl.d/60-ipecd.conf raises net.core.rmem_max: the unit (no capability) then gets the
+    4 MiB it asks for, and the daemon does not warn (it does on a stock kernel's 208 KiB)."""
+    before = Path("/proc/sys/net/core/rmem_max").read_text().strip()
+    run("/lib/systemd/systemd-sysctl", str(UNITS / "sysctl.d" / "60-ipecd.conf"))  # as at boot
+    try:
+        rig.add_vcan0()
+        rig.emulate()
+        run("systemctl", "start", "--no-block", TEMPLATE)
+        wait_active(TEMPLATE, rig)
+        text = journal(TEMPLATE, rig.since)
+        assert "CAN socketcan vcan0 open" in text and "receive buffer" not in text, text[-3000:]
+        rig.stop("emulate")
+        run("systemctl", "stop", TEMPLATE)
+    finally:
+        Path("/proc/sys/net/core/rmem_max").write_text(before)
 
 
 def test_a_hung_daemon_is_killed_by_the_watchdog_and_restarted(rig: Rig) -> None:
@@ -374,6 +415,24 @@ def test_a_hung_daemon_is_killed_by_the_watchdog_and_restarted(rig: Rig) -> None
                       seen=lambda: f"{unit_state(TEMPLATE)}; journal:\n{journal(TEMPLATE)[-2000:]}")
     assert int(second["NRestarts"]) >= 1, second
     text = journal(TEMPLATE)
+    assert "Failed with result 'watchdog'" in text, text[-3000:]
+
+
+def test_the_watchdog_is_armed_before_ready(rig: Rig) -> None:
+    """systemd/README.md: the pings start with the loop's first pass, before READY=1, and systemd arms the
+    watchdog on any WATCHDOG=1. ipecd.service waiting for a missing vcan0 (activating, its loop running)
+    and then SIGSTOPped is killed by the watchdog all the same, not left activating for good
+    (TimeoutStartSec=infinity)."""
+    rig.del_vcan0()
+    run("systemctl", "start", "--no-block", SINGLE)
+    waiting = wait_for("STATUS= waiting while vcan0 is missing",
+                       lambda: (lambda s: s if "waiting" in s["StatusText"] else None)(unit_state(SINGLE)),
+                       START_TIMEOUT_S, seen=lambda: f"{unit_state(SINGLE)}; journal:\n{journal(SINGLE)[-3000:]}")
+    assert waiting["ActiveState"] == "activating", waiting
+    os.kill(int(waiting["MainPID"]), signal.SIGSTOP)
+    wait_for("systemd's watchdog timeout in the journal", lambda: "Watchdog timeout" in journal(SINGLE, rig.since),
+             seen=lambda: f"{unit_state(SINGLE)}; journal:\n{journal(SINGLE, rig.since)[-2000:]}")
+    text = journal(SINGLE, rig.since)
     assert "Failed with result 'watchdog'" in text, text[-3000:]
 
 
