@@ -248,6 +248,8 @@ def wait_active(unit: str, rig: Rig, timeout_s: float = START_TIMEOUT_S) -> dict
         rig.alive()
         state = unit_state(unit)
         label = f"{state['ActiveState']}/{state['SubState']}"
+        if not seen and label == "inactive/dead":  # the start job not run yet
+            return None
         if not seen or seen[-1] != label:
             seen.append(label)
         if state["ActiveState"] == "failed" or state["SubState"] == "auto-restart":  # a start that failed
@@ -271,7 +273,7 @@ def test_the_template_starts_on_ready_reports_reloads_and_stops_cleanly(rig: Rig
     state = wait_active(TEMPLATE, rig)
     # Type=notify: the start job ends at READY=1 only; the daemon takes seconds to import and open the bus,
     # so systemd shows it activating first, and the daemon's own log line says when it sent READY=1
-    assert state["seen"].startswith("activating/start"), state["seen"]
+    assert state["seen"] == "activating/start -> active/running", state["seen"]
     pid = state["MainPID"]
     assert int(pid) > 0
 
