@@ -73,7 +73,7 @@ def journal(unit: str, since: float | None = None) -> str:
     """The journal lines of `unit` (its own and PID 1's about it), message only: the boot's, or those since
     `since` (time.time()). The journal, not `systemctl show`, tells how a stopped unit ended: an inactive
     unit is unloaded, and shown afresh (Result=success, ExecMainStatus=0, whatever happened)."""
-    when = ["--since", f"@{int(since)}"] if since is not None else []
+    when = ["--since", f"@{since:.6f}"] if since is not None else []
     return run("journalctl", "-b", "--no-pager", "-o", "cat", "-u", unit, *when, check=False)
 
 
@@ -310,12 +310,14 @@ def test_the_template_starts_on_ready_reports_reloads_and_stops_cleanly(rig: Rig
     assert STATE.stat().st_mode & 0o777 == 0o600  # UMask=0077
 
 
-def assert_stopped_cleanly(unit: str, rig: Rig) -> None:
+def assert_stopped_cleanly(unit: str, rig: Rig, since: float | None = None) -> None:
     """Stopped, the main process exited 0: systemd says "Deactivated successfully" (and would have said
-    "Main process exited, code=exited, status=1/FAILURE" and "Failed with result" otherwise)."""
+    "Main process exited, code=exited, status=1/FAILURE" and "Failed with result" otherwise); the
+    journal since `since` (time.time()), by default since the test began."""
+    since = rig.since if since is None else since
     text = wait_for(f"{unit}'s stop in the journal",
-                    lambda: (lambda t: t if f"Stopped {unit}" in t else None)(journal(unit, rig.since)),
-                    seen=lambda: journal(unit, rig.since)[-3000:])
+                    lambda: (lambda t: t if f"Stopped {unit}" in t else None)(journal(unit, since)),
+                    seen=lambda: journal(unit, since)[-3000:])
     assert f"{unit}: Deactivated successfully." in text, text[-3000:]
     assert "Main process exited" not in text and "Failed with result" not in text, text[-3000:]
     assert show(unit, "ActiveState")["ActiveState"] == "inactive"
@@ -346,40 +348,38 @@ def test_the_single_unit_stays_activating_until_its_interface_appears(rig: Rig) 
     assert_stopped_cleanly(SINGLE, rig)
 
 
-# DynamicUser=: StateDirectory=ipecd makes /var/lib/ipecd a link to private/ipecd, StateDirectory=ipecd/%I
-# makes it a directory holding a link vcan0 -> ../private/ipecd/vcan0; whichever unit comes second finds the
-# other's and refuses to start: "Failed to set up special execution directory in /var/lib: File exists"
-STATE_DIRECTORY_CLASH = ("finding: ipecd.service's StateDirectory=ipecd and ipecd@.service's StateDirectory=ipecd/%I "
-                         "under DynamicUser= cannot share a machine: the second to start fails, "
-                         "status=238/STATE_DIRECTORY (File exists), and restarts into its start limit")
-
-
-@pytest.mark.xfail(strict=True, reason=STATE_DIRECTORY_CLASH)
-def test_the_single_unit_starts_after_the_template_ran_on_the_same_machine(rig: Rig) -> None:
+@pytest.mark.parametrize("first, second", [(TEMPLATE, SINGLE), (SINGLE, TEMPLATE)])
+def test_switching_units_needs_the_state_directories_removed_as_the_readme_says(rig: Rig, first: str,
+                                                                                second: str) -> None:
+    """systemd/README.md: use one unit on a machine. Under DynamicUser=, StateDirectory=ipecd makes
+    /var/lib/ipecd a link to private/ipecd, StateDirectory=ipecd/%I a directory holding a link vcan0 ->
+    ../private/ipecd/vcan0; the second unit to start finds the first's and fails with
+    status=238/STATE_DIRECTORY ("File exists"). The switch the README gives (stop the old unit, remove
+    /var/lib/ipecd and /var/lib/private/ipecd) lets the second start, in either order."""
     rig.add_vcan0()
     rig.emulate()
-    run("systemctl", "start", "--no-block", TEMPLATE)
-    wait_active(TEMPLATE, rig)
-    run("systemctl", "stop", TEMPLATE)
-    run("systemctl", "start", "--no-block", SINGLE)
-    wait_active(SINGLE, rig)
+    run("systemctl", "start", "--no-block", first)
+    wait_active(first, rig)
+    run("systemctl", "stop", first)
+    assert_stopped_cleanly(first, rig)
 
+    run("systemctl", "start", "--no-block", second)
+    refused = wait_for(f"{second} refused its state directory",
+                       lambda: (lambda t: t if "status=238/STATE_DIRECTORY" in t else None)(journal(second, rig.since)),
+                       START_TIMEOUT_S, seen=lambda: journal(second, rig.since)[-3000:])
+    assert "Failed to set up special execution directory in /var/lib: File exists" in refused, refused[-3000:]
+    run("systemctl", "stop", second)
+    run("systemctl", "reset-failed", second, check=False)
 
-@pytest.mark.xfail(strict=True, reason=STATE_DIRECTORY_CLASH)
-def test_the_template_starts_after_the_single_unit_ran_on_the_same_machine(rig: Rig) -> None:
-    """The other order: ipecd.service's /var/lib/ipecd (a link to private/ipecd) first, then ipecd@vcan0's
-    ipecd/vcan0 under it."""
-    rig.add_vcan0()
-    rig.emulate()
-    run("systemctl", "start", "--no-block", SINGLE)
-    wait_active(SINGLE, rig)
-    run("systemctl", "stop", SINGLE)
-    run("systemctl", "start", "--no-block", TEMPLATE)
-    wait_active(TEMPLATE, rig)
+    shutil.rmtree("/var/lib/ipecd", ignore_errors=True)
+    Path("/var/lib/ipecd").unlink(missing_ok=True)
+    shutil.rmtree("/var/lib/private/ipecd")
+    restarted = time.time()
+    run("systemctl", "start", "--no-block", second)
+    wait_active(second, rig)
     rig.stop("emulate")
-    run("systemctl", "stop", TEMPLATE)
-    assert_stopped_cleanly(TEMPLATE, rig)
-    assert json.loads(STATE.read_text())["identity"]["channel"] == "vcan0"
+    run("systemctl", "stop", second)
+    assert_stopped_cleanly(second, rig, since=restarted)
 
 
 def test_the_sysctl_drop_in_gives_the_daemon_its_receive_buffer(rig: Rig) -> None:
