@@ -214,7 +214,10 @@ def test_emulator_daemon_and_subscribers_as_processes_and_the_recording_replays_
     rig.wait("the first poses", lambda: len(sub.poses) >= 20 and rig.state_is("ok")(), START_TIMEOUT_S)
     echo_file = tmp_path / "echo.jsonl"
     rig.wait("the echo process's poses", lambda: echo_file.stat().st_size > 0, START_TIMEOUT_S)
-    rig.wait("3 s more of poses", lambda: len(sub.poses) >= 20 + 3 * RATE_HZ)
+    # 3 s more counted from the echo process's first pose, not the test's: a Python start in the VM can
+    # take longer than the in-test subscriber needs for 20 + 3 s of poses (a CI run had only 12 in common)
+    heard = len(sub.poses)
+    rig.wait("3 s more of poses", lambda: len(sub.poses) >= heard + 3 * RATE_HZ)
 
     assert rig.stop("daemon") == 0
     final = rig.last_status()
