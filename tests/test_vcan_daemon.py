@@ -109,10 +109,10 @@ class Rig:
             for name, proc in self.procs.items():
                 if proc.poll() is not None and name not in self.stopped:
                     pytest.fail(f"{name} exited with {proc.returncode} while waiting for {what}:\n"
-                                + self.stderr(name), pytrace=False)
+                                + self.stderr(name)[-3000:], pytrace=False)
             time.sleep(0.05)
         pytest.fail(f"timed out after {timeout_s} s waiting for {what}; last status: {self.last_status()}\n"
-                    + "\n".join(f"--- {n} stderr:\n{self.stderr(n)}" for n in self.procs), pytrace=False)
+                    + "\n".join(f"--- {n} stderr:\n{self.stderr(n)[-3000:]}" for n in self.procs), pytrace=False)
 
     def last_status(self) -> dict[str, Any] | None:
         statuses = self.subscriber.statuses if self.subscriber else []
@@ -122,8 +122,9 @@ class Rig:
         return lambda: (self.last_status() or {}).get("state") == state
 
     def stderr(self, name: str) -> str:
+        """All the process wrote to stderr: a check on its log must not lose the first lines of a long one."""
         path = self.tmp / f"{name}.err"
-        return path.read_text()[-3000:] if path.exists() else ""
+        return path.read_text() if path.exists() else ""
 
     def stop(self, name: str, timeout_s: float = 30.0) -> int:
         self.stopped.add(name)
@@ -320,7 +321,7 @@ def test_a_candump_recording_of_the_emulator_replays_like_its_own_recording(
     emulator = rig.start_process("emulate", [sys.executable, "-m", "ipecd", "emulate", "--config", str(rig.config),
                                       "--scenario", SCENARIO, "--sync", "--speed", "1", "--no-zenoh",
                                       "--record", str(own)])
-    assert emulator.wait(START_TIMEOUT_S + 60) == 0, rig.stderr("emulate")
+    assert emulator.wait(START_TIMEOUT_S + 60) == 0, rig.stderr("emulate")[-3000:]
     time.sleep(0.5)
     rig.stop("candump")
 
@@ -425,21 +426,23 @@ def assert_kernel_schedule(channel: str, seconds: float, rel: float) -> list[tup
     """SYNC every 1 / RATE_HZ on average (within `rel`), counters one after the other, none missing,
     over `seconds` of the SYNCs on `channel` (returned). An interval a tenth of a period late or more is
     a stall of the VM, which the kernel does not make up (it re-arms from the late expiry) and the tuner
-    does not take as latency: left out of the mean, three at most (only long intervals are left out:
-    more would bias the mean fast). A window with more is measured again, up to five windows in all: a VM
+    does not take as latency: left out of the mean, three in 80 intervals at most and never fewer than
+    three (only long intervals are left out: more would bias the mean fast). A window with more is
+    measured again, up to five windows in all: a VM
     starved that long (6 stalls in 80 intervals, with other work loading both of the host's vCPUs) says
     nothing of the schedule, and two such windows in a row were one retry too few (review AC)."""
     for attempt in range(1, 6):
         frames = sync_frames(channel, seconds)
         intervals = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
         kept = [i for i in intervals if i < 1.1 / RATE_HZ]
-        if len(intervals) - len(kept) <= 3:
+        stalls_allowed = max(3, 3 * len(intervals) // 80)
+        if len(intervals) - len(kept) <= stalls_allowed:
             break
         print(f"kernel SYNC: {len(intervals) - len(kept)} stalls in {len(intervals)} intervals (attempt {attempt})")
     assert len(frames) >= 0.8 * RATE_HZ * seconds, len(frames)
     steps = [(b[1] - a[1]) % 256 for a, b in itertools.pairwise(frames)]
     assert set(steps) == {1}, steps
-    assert len(intervals) - len(kept) <= 3, intervals
+    assert len(intervals) - len(kept) <= stalls_allowed, intervals
     period, with_stalls = sum(kept) / len(kept), sum(intervals) / len(intervals)
     print(f"kernel SYNC: {1e3 * period:.3f} ms on average over {len(kept)} intervals, "
           f"{len(intervals) - len(kept)} stalls left out (mean with them {1e3 * with_stalls:.3f} ms)")
@@ -489,12 +492,15 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
     assert rig.stderr("daemon").count("the kernel sends it every") == 2
 
     # by now the interval is tuned (and kept through the reopen): the rate is the configured one.
-    # Where the timer's latency is small (bare metal) there was little to tune; in the VM there was
+    # Where the timer's latency is small (bare metal) there was little to tune; in the VM there was.
+    # Over 10 s, not fewer: the VM's latency, a second's mean of it, went from 304 to 1149 µs within
+    # one run (0.6 to 2.3 % of the period), and the rate over a few seconds follows it, as any tuning
+    # from past windows must (docs/sync-timer.md): CI measured it 0.53 and 0.86 % fast over 4 s
     if untuned_excess > 0.002:
         assert status["sync"]["kernel_interval_us"] < 1e6 / RATE_HZ, (untuned_excess, status["sync"])
     print(f"kernel SYNC: untuned {100 * untuned_excess:.2f} % slow; "
           f"interval tuned to {status['sync']['kernel_interval_us']} µs")
-    assert_kernel_schedule(scratch_vcan.name, 4.0, rel=0.005)
+    assert_kernel_schedule(scratch_vcan.name, 10.0, rel=0.005)
 
     # a daemon killed outright: its sockets close with the process, and the kernel's cycle with them
     rig.procs["daemon"].kill()
