@@ -26,9 +26,12 @@ from ipecd.errors import ConfigError
 
 
 def key(default: Any, doc: str, *, unit: str = "", gt: float | None = None, ge: float | None = None,
-        le: float | None = None, choices: tuple[Any, ...] | None = None, pattern: str | None = None) -> Any:
-    """Declare one configuration key: its default, meaning, unit and bounds, in one place."""
-    meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "le": le, "choices": choices, "pattern": pattern}
+        le: float | None = None, choices: tuple[Any, ...] | None = None, pattern: str | None = None,
+        can_id: bool = False) -> Any:
+    """Declare one configuration key: its default, meaning, unit and bounds, in one place. `can_id`: an
+    11-bit identifier, shown in hexadecimal (0x181) as CAN tools and the DBC write it."""
+    meta = {"doc": doc, "unit": unit, "gt": gt, "ge": ge, "le": le, "choices": choices, "pattern": pattern,
+            "can_id": can_id}
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
     if dataclasses.is_dataclass(default):
@@ -42,10 +45,10 @@ FIRST_RETRY_S = 0.1
 
 @dataclass(frozen=True)
 class CanIds:
-    sync: int = key(0x080, "SYNC frame identifier", ge=0, le=0x7FF)
-    robot: int = key(0x181, "ROBOT_WHEELS frame identifier", ge=0, le=0x7FF)
-    trailer: int = key(0x182, "TRAILER_WHEELS frame identifier", ge=0, le=0x7FF)
-    joint: int = key(0x183, "JOINT_ANGLE frame identifier", ge=0, le=0x7FF)
+    sync: int = key(0x080, "SYNC frame identifier", ge=0, le=0x7FF, can_id=True)
+    robot: int = key(0x181, "ROBOT_WHEELS frame identifier", ge=0, le=0x7FF, can_id=True)
+    trailer: int = key(0x182, "TRAILER_WHEELS frame identifier", ge=0, le=0x7FF, can_id=True)
+    joint: int = key(0x183, "JOINT_ANGLE frame identifier", ge=0, le=0x7FF, can_id=True)
 
 
 @dataclass(frozen=True)
@@ -235,7 +238,7 @@ def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:
                             ("le", lambda v, b: v <= b, "<=")):
         b = meta[bound]
         if b is not None and not ok(value, b):
-            raise ConfigError(f"{path}: {value!r} is not {word} {b}")
+            raise ConfigError(f"{path}: {shown(value, meta)} is not {word} {shown(b, meta)}")
 
 
 def build(cls: Any, data: Any, prefix: str = "") -> Any:
@@ -568,9 +571,15 @@ def to_mapping(cfg: Any) -> Any:
     return dataclasses.asdict(cfg)
 
 
+def shown(value: Any, meta: Mapping[str, Any]) -> str:
+    """A key's value as the documentation and the errors write it: a CAN identifier in hexadecimal."""
+    return f"0x{value:03X}" if meta["can_id"] and isinstance(value, int) else repr(value)
+
+
 def bounds(meta: Mapping[str, Any]) -> str:
     """A key's declared bounds in words, e.g. `> 0, <= 10` or `one of 1, -1`."""
-    parts = [f"{word} {meta[b]}" for b, word in (("gt", ">"), ("ge", ">="), ("le", "<=")) if meta[b] is not None]
+    parts = [f"{word} {shown(meta[b], meta)}" for b, word in (("gt", ">"), ("ge", ">="), ("le", "<="))
+             if meta[b] is not None]
     if meta["choices"] is not None:
         parts.append("one of " + ", ".join(map(str, meta["choices"])))
     if meta["pattern"] is not None:
@@ -578,8 +587,9 @@ def bounds(meta: Mapping[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, Any, str, str, str]]:
-    """Every key as (path, default, unit, bounds, doc): the contract's documentation, derived from the code."""
+def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, str, str, str, str]]:
+    """Every key as (path, default as written, unit, bounds, doc): the contract's documentation, derived
+    from the code."""
     rows = []
     defaults = cls()
     for f in dataclasses.fields(cls):
@@ -588,5 +598,5 @@ def describe(cls: Any = Config, prefix: str = "") -> list[tuple[str, Any, str, s
         if dataclasses.is_dataclass(value):
             rows.extend(describe(type(value), path))
         else:
-            rows.append((path, value, f.metadata["unit"], bounds(f.metadata), f.metadata["doc"]))
+            rows.append((path, shown(value, f.metadata), f.metadata["unit"], bounds(f.metadata), f.metadata["doc"]))
     return rows

@@ -73,7 +73,7 @@ def test_integers_accepted_for_numbers_and_empty_file(tmp_path):
     ("joint: {direction: 2}", "joint.direction: 2 is not one of 1, -1"),
     ("joint: {bits: 10, zero: 1024}", "joint.zero: 1024 is not < 2^joint.bits = 1024"),
     ("estimator: {method: kalman}", "estimator.method: 'kalman' is not one of 'ipec', 'ipec-1994', 'dead-reckoning'"),
-    ("can: {ids: {sync: 0x800}}", "can.ids.sync: 2048 is not <= 2047"),
+    ("can: {ids: {sync: 0x800}}", "can.ids.sync: 0x800 is not <= 0x7FF"),
     ("can: {ids: {robot: 0x182}}", "can.ids.robot: 0x182 is already used by can.ids.trailer (its default)"),
     ("can: {ids: {sync: 0x181}}", "can.ids.sync: 0x181 is already used by can.ids.robot (its default)"),
     ("can: {ids: {robot: 0x190, joint: 0x190}}", "can.ids.joint: 0x190 is already used by can.ids.robot: give each"),
@@ -319,6 +319,17 @@ def test_check_config_cli(tmp_path):
     bad.write_text("trailer: {wheel_radius: 0.07}\n")
     res = _ipecd("check-config", str(bad))
     assert res.returncode == 2 and "trailer.wheel_radius: unknown key" in res.stderr
+
+
+def test_check_config_writes_the_can_ids_in_hexadecimal_as_the_file_and_the_dbc_do(tmp_path):
+    """0x1A1, not 417: what a CAN engineer compares with candump and the DBC; YAML reads it back the same."""
+    f = tmp_path / "ids.yaml"
+    f.write_text("can: {ids: {robot: 0x1A1}}\n")
+    ok = _ipecd("check-config", str(f), "--keys")
+    assert ok.returncode == 0, ok.stderr
+    assert "  ids:\n    sync: 0x080\n    robot: 0x1A1\n    trailer: 0x182\n    joint: 0x183\n" in ok.stdout
+    assert yaml.safe_load(ok.stdout)["can"]["ids"] == {"sync": 0x80, "robot": 0x1A1, "trailer": 0x182, "joint": 0x183}
+    assert "# can.ids.robot [-] default 0x181; >= 0x000, <= 0x7FF: ROBOT_WHEELS frame identifier\n" in ok.stdout
 
 
 def test_check_config_applies_the_top_level_flags_as_the_daemon_would(tmp_path):
