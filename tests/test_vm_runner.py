@@ -68,6 +68,16 @@ def test_verdict_without_pytest_having_run_fails(runner: ModuleType) -> None:
     assert runner.verdict("in the VM", 0, None) == 1  # exit 0 but no report: not trusted
 
 
+def test_verdict_speaks_for_the_systemd_runner_when_it_asks(runner: ModuleType, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """tests/vm/run-systemd-tests calls this verdict with its own name and suite's."""
+    counts = runner.read_junit(junit(tmp_path, tests=2, skipped=2))
+    assert runner.verdict("in the VM", 0, counts, "run-systemd-tests", "systemd") == 1
+    assert capsys.readouterr().out.splitlines() == [
+        "run-systemd-tests: systemd suite in the VM: 0 passed, 0 failed, 0 errors, 2 skipped (pytest exit code 0)",
+        "run-systemd-tests: FAILED: no systemd test ran"]
+
+
 def test_the_vcan_files_are_always_selected(runner: ModuleType) -> None:
     files = runner.vcan_test_files()
     assert "tests/test_vcan_socketcan.py" in files and "tests/test_vcan_daemon.py" in files
