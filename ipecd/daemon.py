@@ -478,7 +478,9 @@ class Daemon:
                      "missed_slots": self.schedule.missed_slots, "send_failed": self.sync_send_failed,
                      "kernel_cycle": self.bus.cycling,
                      "kernel_interval_us": (round(1e6 * self.kernel_tuner.interval_s, 1) if self._kernel_timer
-                                            else None)},
+                                            else None),
+                     "kernel_latency_us": (None if not self._kernel_timer or (lat := self.kernel_tuner.last_latency_s)
+                                           is None else round(1e6 * lat, 1))},
             "sampler": sampler,
             "zenoh": self.zenoh.status(),
             "decimated": self.decimated,

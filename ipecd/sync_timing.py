@@ -69,6 +69,12 @@ class KernelIntervalTuner:
         """A cycle (re)started: the next window starts at the next look."""
         self._from = None
 
+    @property
+    def last_latency_s(self) -> float | None:
+        """The timer's latency over the last window (its mean SYNC period less the interval then set), or
+        None before the first: shown in the status, since it is what the tuning follows."""
+        return self._latencies[-1] if self._latencies else None
+
     def look(self, last_sync: tuple[int, float] | None, outages: tuple[int, int], link_down: bool,
              cycling: bool) -> float | None:
         """The interval to set now, or None. `last_sync`: the last SYNC's (seq, stamp); `outages`: marks

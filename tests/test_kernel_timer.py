@@ -71,8 +71,10 @@ def rig() -> tuple[Daemon, CycleStandIn, Timer]:
 def test_each_second_the_interval_loses_half_the_excess_the_loop_back_shows(rig) -> None:
     daemon, bus, timer = rig
     latency = 0.02 * PERIOD_S  # 0.2 ms: the kernel's timer 2 % slow
+    assert daemon.kernel_tuner.last_latency_s is None
     timer.seconds(1, latency)
     assert bus.retuned == [pytest.approx(PERIOD_S - 0.5 * latency)]
+    assert daemon.kernel_tuner.last_latency_s == pytest.approx(latency)  # what the status shows
     timer.seconds(1, latency)
     assert bus.retuned[-1] == pytest.approx(PERIOD_S - 0.75 * latency)
     assert daemon.kernel_tuner.interval_s == bus.retuned[-1]
@@ -169,11 +171,17 @@ def test_the_interval_stays_within_half_a_period_and_a_period(rig) -> None:
 
 def test_the_daemon_timer_is_the_default_and_the_kernel_timer_is_shown_in_the_status() -> None:
     assert config.Config().sync.timer == "daemon"
-    assert Daemon(config.Config()).status()["sync"]["kernel_interval_us"] is None
+    sync = Daemon(config.Config()).status()["sync"]
+    assert sync["kernel_interval_us"] is None and sync["kernel_latency_us"] is None
     daemon = Daemon(config.from_mapping({"sync": {"rate_hz": RATE_HZ, "timer": "kernel"}}))  # bus not opened
     sync = daemon.status()["sync"]
     assert sync["timer"] == "kernel" and sync["kernel_cycle"] is False and sync["missed_slots"] == 0
     assert sync["kernel_interval_us"] == pytest.approx(1e6 * PERIOD_S) and sync["sent"] == 0
+    assert sync["kernel_latency_us"] is None  # no window yet
+    tuner = daemon.kernel_tuner  # a second's window of SYNCs 312 µs late each
+    tuner.look((0, 100.0), (0, 1), link_down=False, cycling=True)
+    tuner.look((100, 100.0 + 100 * (PERIOD_S + 312.04e-6)), (0, 1), link_down=False, cycling=True)
+    assert daemon.status()["sync"]["kernel_latency_us"] == 312.0
 
 
 def test_a_cycle_the_kernel_does_not_run_cannot_be_retuned_and_says_so_once(caplog) -> None:
