@@ -500,7 +500,13 @@ def test_kernel_timer_the_kernel_keeps_the_sync_through_link_down_and_re_creatio
         assert status["sync"]["kernel_interval_us"] < 1e6 / RATE_HZ, (untuned_excess, status["sync"])
     print(f"kernel SYNC: untuned {100 * untuned_excess:.2f} % slow; "
           f"interval tuned to {status['sync']['kernel_interval_us']} µs")
-    assert_kernel_schedule(scratch_vcan.name, 10.0, rel=0.005)
+    assert isinstance(status["sync"]["kernel_latency_us"], float), status["sync"]  # windows were measured
+    seen = len(sub.statuses)
+    try:
+        assert_kernel_schedule(scratch_vcan.name, 10.0, rel=0.005)
+    finally:
+        print("kernel SYNC: the tuner's windows meanwhile, latency / interval set, µs:",
+              [(s["sync"]["kernel_latency_us"], s["sync"]["kernel_interval_us"]) for s in sub.statuses[seen:]])
 
     # a daemon killed outright: its sockets close with the process, and the kernel's cycle with them
     rig.procs["daemon"].kill()
