@@ -55,8 +55,9 @@ def build(where: Path) -> None:
         shutil.copy(resources.dbc_path(), data)
         shutil.copy(resources.default_config_path(), data)
         shutil.copytree(resources.scenarios_dir(), data / "scenarios")
-    done = subprocess.run([sys.executable, "-m", "mypyc", *(f"ipecd/{m}" for m in COMPILED)], cwd=where,
-                          capture_output=True, text=True)
+    # --ignore-missing-imports: pyproject.toml's [tool.mypy], which the copy has not (PyYAML ships no stubs)
+    done = subprocess.run([sys.executable, "-m", "mypyc", "--ignore-missing-imports",
+                           *(f"ipecd/{m}" for m in COMPILED)], cwd=where, capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"bench_compiled: mypyc failed (it needs mypy, setuptools and a C compiler):\n"
                          f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
