@@ -181,8 +181,10 @@ class Emulator:
         return item
 
     def _emit_truth(self, stamp: float) -> None:
-        """The oldest waiting truth, stamped with the time of its SYNC, to the sink."""
-        truth = self._unstamped.popleft()._replace(stamp=stamp)
+        """The oldest waiting truth, stamped with the time of its SYNC, to the sink: to the microsecond, what
+        a CAN timestamp and a candump log keep, so that its pose in a replay of the --record log has this
+        very stamp (0.35, not 0.35000000000000003 from 35 x 0.01)."""
+        truth = self._unstamped.popleft()._replace(stamp=round(stamp, 6))
         if self.truth_sink is not None:
             self.truth_sink(truth)
             self.summary.truths += 1

@@ -59,6 +59,7 @@ def test_paper_square_on_virtual_records_a_log_that_cantools_decodes(tmp_path: P
     assert replayed.returncode == 0, replayed.stderr
     poses = [json.loads(ln) for ln in poses_path.read_text().splitlines()]
     assert [p["seq"] for p in poses] == list(range(n))  # every sample, in order, numbered as the truth
+    assert [p["stamp"] for p in poses] == [t["stamp"] for t in truths]  # exactly: truth and pose join by stamp
     final, true = poses[-1]["robot"], truths[-1]["robot"]
     error_m = math.hypot(final["x"] - true["x"], final["y"] - true["y"])
     print(f"paper-square via emulate + replay: {poses[-1]['method']} final position error {error_m * 1000:.1f} mm "
@@ -94,8 +95,8 @@ def test_a_real_time_truth_is_stamped_with_its_syncs_time_as_the_replayed_pose_i
     poses = [json.loads(ln) for ln in poses_path.read_text().splitlines()]
     assert len(truths) == summary["steps"] and summary["faults"]["drop_sync"] > 0
     assert len(poses) == summary["steps"] - summary["faults"]["drop_sync"]
-    for p in poses:  # the log's stamps are whole microseconds
-        assert p["stamp"] == pytest.approx(truths[p["seq"]]["stamp"], abs=1e-6), p["seq"]
+    for p in poses:  # exactly: the truth is stamped to the microsecond the log keeps
+        assert p["stamp"] == truths[p["seq"]]["stamp"], p["seq"]
     assert poses[0]["stamp"] > 1e9  # the wall clock, as a real bus stamps frames
     lost = sorted(set(truths) - {p["seq"] for p in poses})
     assert all(truths[s - 1]["stamp"] < truths[s]["stamp"] < truths[s + 1]["stamp"] for s in lost if s + 1 in truths)
