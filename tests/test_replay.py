@@ -284,6 +284,19 @@ def test_replay_uses_the_log_sync_even_when_the_config_produces_sync(tmp_path):
     assert result.returncode == 0 and len(result.stdout.splitlines()) == 50
 
 
+def test_replay_writes_every_sample_whatever_publish_rate_hz_says_as_its_help_tells(tmp_path):
+    """README and `replay --help`: the live decimation is not replayed, so no pose has a decimation key."""
+    path = tmp_path / "s.log"
+    straight_log(path, 50)
+    cfg_path = tmp_path / "c.yaml"
+    cfg_path.write_text("publish: {rate_hz: 50}\n")  # one sample in two, live at sync.rate_hz 100
+    result = ipecd("replay", str(path), "--config", str(cfg_path))
+    assert result.returncode == 0, result.stderr
+    poses = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [p["seq"] for p in poses] == list(range(50))
+    assert not any("decimation" in p or "stale" in p for p in poses)
+
+
 def test_a_line_that_is_no_frame_is_said_in_the_formats_words_with_the_poses_written(tmp_path):
     """`hello world` was 'log record after frame 0: bad.log:1: not a candump -L frame: 'hello world'
     (list index out of range) (the poses up to it were written)': Python's words for a short line, and

@@ -37,8 +37,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "replay", help="run the estimator over a recorded CAN log, one pose JSON per line",
         description="Feed a recorded CAN log (candump -L .log, .asc, .blf, .trc, .csv, ...: any format "
         "python-can's LogReader reads) through the daemon's pipeline as fast as possible and write one "
-        "pose JSON object per sample (the ipecd/<name>/pose schema). The log's SYNC frames open the "
-        "samples, whatever sync.produce says. A summary goes to stderr. Exit status: 0; 1 when the log "
+        "pose JSON object per sample (the ipecd/<name>/pose schema; every sample's, so publish.rate_hz and "
+        "the live watch of silent nodes do not apply: no pose has a decimation or a stale key). The log's SYNC "
+        "frames open the samples, whatever sync.produce says. A summary goes to stderr. Exit status: 0; 1 when the log "
         "gave no sample (no frame, or no SYNC frame); 2 on an error.",
         epilog="Example: candump -L can0 > run.log; ipecd replay run.log --output poses.jsonl. "
         "From a pipe: candump -L can0 | ipecd replay -")
