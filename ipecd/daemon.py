@@ -448,6 +448,7 @@ class Daemon:
         now = time.monotonic() if now is None else now
         counters = self.pipeline.counters()
         sampler = counters.pop("sampler")
+        latency = self.kernel_tuner.last_latency_s if self._kernel_timer else None
         return {
             "state": self._state(now),
             "stamp": time.time(),
@@ -479,8 +480,7 @@ class Daemon:
                      "kernel_cycle": self.bus.cycling,
                      "kernel_interval_us": (round(1e6 * self.kernel_tuner.interval_s, 1) if self._kernel_timer
                                             else None),
-                     "kernel_latency_us": (None if not self._kernel_timer or (lat := self.kernel_tuner.last_latency_s)
-                                           is None else round(1e6 * lat, 1))},
+                     "kernel_latency_us": None if latency is None else round(1e6 * latency, 1)},
             "sampler": sampler,
             "zenoh": self.zenoh.status(),
             "decimated": self.decimated,
