@@ -282,8 +282,8 @@ def _check_relations(cfg: Config) -> None:
             if defaults[given] == value and defaults[other] != value:
                 given, other = other, given  # name the key the file changed, not the one left at its default
             its = " (its default)" if defaults[other] == value else ""
-            raise ConfigError(f"can.ids.{given}: 0x{value:03X} is already used by can.ids.{other}{its}: give each "
-                              f"frame an identifier of its own")
+            raise ConfigError(f"can.ids.{given}: {can_id_text(value)} is already used by can.ids.{other}{its}: "
+                              f"give each frame an identifier of its own")
         seen[value] = name
 
 
@@ -571,9 +571,41 @@ def to_mapping(cfg: Any) -> Any:
     return dataclasses.asdict(cfg)
 
 
+def can_id_text(frame_id: int) -> str:
+    """An 11-bit identifier as candump, the DBC and config/ipecd.yaml write it: 0x181."""
+    return f"0x{frame_id:03X}"
+
+
 def shown(value: Any, meta: Mapping[str, Any]) -> str:
     """A key's value as the documentation and the errors write it: a CAN identifier in hexadecimal."""
-    return f"0x{value:03X}" if meta["can_id"] and isinstance(value, int) else repr(value)
+    return can_id_text(value) if meta["can_id"] and isinstance(value, int) else repr(value)
+
+
+class CanId(int):
+    """A `can_id` key's value in `to_yaml`: written 0x181, which YAML reads back as the number."""
+
+
+class _YamlOut(yaml.SafeDumper):
+    pass
+
+
+_YamlOut.add_representer(CanId, lambda dumper, value: dumper.represent_scalar("tag:yaml.org,2002:int",
+                                                                                can_id_text(value)))
+
+
+def to_yaml(cfg: Any) -> str:
+    """The effective configuration as YAML, for `check-config`: `to_mapping`'s, its CAN ids in hexadecimal."""
+    return yaml.dump(_ids_in_hex(cfg, to_mapping(cfg)), Dumper=_YamlOut, sort_keys=False)
+
+
+def _ids_in_hex(cfg: Any, data: dict[str, Any]) -> dict[str, Any]:
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            _ids_in_hex(value, data[f.name])
+        elif f.metadata["can_id"]:
+            data[f.name] = CanId(data[f.name])
+    return data
 
 
 def bounds(meta: Mapping[str, Any]) -> str:

@@ -539,7 +539,7 @@ class Daemon:
     def _update_fps(self, now: float) -> None:
         counts = {frame_id_name(k): v for k, v in self.pipeline.frames_by_id.items()}
         if self._own_timer:  # socketcan does not loop a socket's own frames back; the kernel's it does
-            counts[f"0x{self.cfg.can.ids.sync:03X}"] = self.sync_sent
+            counts[config.can_id_text(self.cfg.can.ids.sync)] = self.sync_sent
         self._rates.update(counts, now)
 
     def _kernel_sent(self) -> int:

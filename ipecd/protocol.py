@@ -130,10 +130,6 @@ class Layout(NamedTuple):
     reserved_mask: int  # bits no signal covers
 
 
-def _fmt_id(frame_id: int) -> str:
-    return f"0x{frame_id:03X}"
-
-
 def _load_dbc(path: Path) -> Any:
     import cantools  # start-up only: the per-frame path never touches cantools
 
@@ -197,7 +193,8 @@ def _check_ids(ids: config.CanIds) -> dict[str, int]:
         if not 0 <= frame_id <= 0x7FF:
             raise ConfigError(f"can.ids.{role}: {frame_id!r} is not an 11-bit identifier (0x000..0x7FF)")
         if frame_id in seen:
-            raise ConfigError(f"can.ids.{role}: {_fmt_id(frame_id)} is already used by can.ids.{seen[frame_id]}")
+            raise ConfigError(f"can.ids.{role}: {config.can_id_text(frame_id)} is already used by "
+                              f"can.ids.{seen[frame_id]}")
         seen[frame_id] = role
     return by_role
 
@@ -284,10 +281,10 @@ class Codec:
         dlc, reserved, build = entry
         data = msg.data
         if len(data) != dlc:
-            raise WrongDlc(f"{_fmt_id(msg.arbitration_id)}: DLC {len(data)}, expected {dlc}")
+            raise WrongDlc(f"{config.can_id_text(msg.arbitration_id)}: DLC {len(data)}, expected {dlc}")
         raw = int.from_bytes(data, "little")
         if raw & reserved:
-            raise ReservedBits(f"{_fmt_id(msg.arbitration_id)}: reserved bits set: "
+            raise ReservedBits(f"{config.can_id_text(msg.arbitration_id)}: reserved bits set: "
                                f"0x{raw & reserved:0{2 * dlc}X} in data {bytes(data).hex()}")
         return build(raw)
 
@@ -299,11 +296,11 @@ class Codec:
         if msg.is_extended_id:
             return ExtendedId(f"0x{frame_id:08X}: extended (29-bit) identifier, protocol v1 uses 11-bit ones")
         if msg.is_fd:
-            return FdFrame(f"{_fmt_id(frame_id)}: CAN FD frame, protocol v1 is classic CAN")
+            return FdFrame(f"{config.can_id_text(frame_id)}: CAN FD frame, protocol v1 is classic CAN")
         if msg.is_remote_frame:
-            return RemoteFrame(f"{_fmt_id(frame_id)}: remote (RTR) frame, protocol v1 has none")
-        expected = ", ".join(_fmt_id(lay.frame_id) for lay in self.layouts.values())
-        return UnknownId(f"{_fmt_id(frame_id)}: unknown identifier (expected one of {expected})")
+            return RemoteFrame(f"{config.can_id_text(frame_id)}: remote (RTR) frame, protocol v1 has none")
+        expected = ", ".join(config.can_id_text(lay.frame_id) for lay in self.layouts.values())
+        return UnknownId(f"{config.can_id_text(frame_id)}: unknown identifier (expected one of {expected})")
 
     def _message(self, lay: Layout, raw: int) -> can.Message:
         return can.Message(arbitration_id=lay.frame_id, is_extended_id=False, dlc=lay.dlc,

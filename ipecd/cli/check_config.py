@@ -5,21 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-import yaml
-
 from ipecd import config
 from ipecd.cli.common import load_config
-
-
-class CanId(int):
-    """An identifier to print as the configuration file writes it (0x181): YAML reads that back as the number."""
-
-
-class _Dumper(yaml.SafeDumper):
-    pass
-
-
-_Dumper.add_representer(CanId, lambda dumper, value: dumper.represent_scalar("tag:yaml.org,2002:int", f"0x{value:03X}"))
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -41,9 +28,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args, daemon=True, path=args.file)
     for warning in config.warnings(cfg):
         print(f"ipecd: warning: {warning}", file=sys.stderr)
-    mapping = config.to_mapping(cfg)
-    mapping["can"]["ids"] = {role: CanId(value) for role, value in mapping["can"]["ids"].items()}
-    print(yaml.dump(mapping, Dumper=_Dumper, sort_keys=False), end="")
+    print(config.to_yaml(cfg), end="")
     if cfg.publish.rate_hz is not None:  # rounded to a whole divisor of the SYNC rate: say what it comes to
         every = config.decimation(cfg)
         print(f"# publish.rate_hz {cfg.publish.rate_hz:g}: one sample in {every} published, "

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from ipecd import candump_log
+from ipecd import candump_log, config
 from ipecd.cli import common
 from ipecd.errors import IpecdError
 
@@ -243,7 +243,8 @@ def run(args: argparse.Namespace) -> int:
     print(summary(counters, frames, poses, time.monotonic() - t0), file=sys.stderr)
     if counters["sampler"]["samples"] == 0:
         said = "the log holds no frame" if frames == 0 else \
-            f"none of its {frames} frames is a SYNC (can.ids.sync 0x{cfg.can.ids.sync:03X}): SYNCs open the samples"
+            f"none of its {frames} frames is a SYNC (can.ids.sync {config.can_id_text(cfg.can.ids.sync)}): " \
+            "SYNCs open the samples"
         print(f"replay: no sample: {said}", file=sys.stderr)
         return 1
     return 0
