@@ -77,6 +77,20 @@ def journal(unit: str, since: float | None = None) -> str:
     return run("journalctl", "-b", "--no-pager", "-o", "cat", "-u", unit, *when, check=False)
 
 
+def wait_in_journal(unit: str, text: str, since: float | None = None, timeout_s: float = TIMEOUT_S) -> str:
+    """`unit`'s journal (see journal()) once it holds `text`."""
+    return wait_for(f"{text!r} in {unit}'s journal", lambda: (lambda t: t if text in t else None)(journal(unit, since)),
+                    timeout_s, seen=lambda: journal(unit, since)[-3000:])
+
+
+def remove_state_directories() -> None:
+    """systemd/README.md's switch between the units: /var/lib/ipecd (a link or a directory) and
+    /var/lib/private/ipecd gone, as on a machine where no unit ran yet."""
+    shutil.rmtree("/var/lib/ipecd", ignore_errors=True)
+    Path("/var/lib/ipecd").unlink(missing_ok=True)
+    shutil.rmtree("/var/lib/private/ipecd", ignore_errors=True)
+
+
 def wait_for(what: str, predicate: Callable[[], Any], timeout_s: float = TIMEOUT_S,
              seen: Callable[[], object] | None = None) -> Any:
     deadline = time.monotonic() + timeout_s
@@ -222,10 +236,7 @@ class Rig:
 
 @pytest.fixture
 def rig(installed: None, tmp_path: Path) -> Iterator[Rig]:
-    # every test on a machine where no unit ran yet: no state directory left by another's test
-    shutil.rmtree("/var/lib/ipecd", ignore_errors=True)
-    Path("/var/lib/ipecd").unlink(missing_ok=True)
-    shutil.rmtree("/var/lib/private/ipecd", ignore_errors=True)
+    remove_state_directories()  # every test on a machine where no unit ran yet, whatever another's left
     rig = Rig(tmp_path)
     try:
         yield rig
@@ -292,9 +303,7 @@ def test_the_template_starts_on_ready_reports_reloads_and_stops_cleanly(rig: Rig
 
     write_config(state_save_interval_s=2.0)
     run("systemctl", "reload", TEMPLATE)
-    wait_for("the SIGHUP's line in the journal",
-             lambda: "SIGHUP: applied state_save_interval_s=2.0" in journal(TEMPLATE),
-             seen=lambda: journal(TEMPLATE)[-2000:])
+    wait_in_journal(TEMPLATE, "SIGHUP: applied state_save_interval_s=2.0")
     after = unit_state(TEMPLATE)
     assert (after["ActiveState"], after["SubState"], after["MainPID"]) == ("active", "running", pid), after
 
@@ -315,9 +324,7 @@ def assert_stopped_cleanly(unit: str, rig: Rig, since: float | None = None) -> N
     "Main process exited, code=exited, status=1/FAILURE" and "Failed with result" otherwise); the
     journal since `since` (time.time()), by default since the test began."""
     since = rig.since if since is None else since
-    text = wait_for(f"{unit}'s stop in the journal",
-                    lambda: (lambda t: t if f"Stopped {unit}" in t else None)(journal(unit, since)),
-                    seen=lambda: journal(unit, since)[-3000:])
+    text = wait_in_journal(unit, f"Stopped {unit}", since)
     assert f"{unit}: Deactivated successfully." in text, text[-3000:]
     assert "Main process exited" not in text and "Failed with result" not in text, text[-3000:]
     assert show(unit, "ActiveState")["ActiveState"] == "inactive"
@@ -364,16 +371,13 @@ def test_switching_units_needs_the_state_directories_removed_as_the_readme_says(
     assert_stopped_cleanly(first, rig)
 
     run("systemctl", "start", "--no-block", second)
-    refused = wait_for(f"{second} refused its state directory",
-                       lambda: (lambda t: t if "status=238/STATE_DIRECTORY" in t else None)(journal(second, rig.since)),
-                       START_TIMEOUT_S, seen=lambda: journal(second, rig.since)[-3000:])
+    refused = wait_in_journal(second, "status=238/STATE_DIRECTORY", rig.since, START_TIMEOUT_S)
     assert "Failed to set up special execution directory in /var/lib: File exists" in refused, refused[-3000:]
     run("systemctl", "stop", second)
     run("systemctl", "reset-failed", second, check=False)
 
-    shutil.rmtree("/var/lib/ipecd", ignore_errors=True)
-    Path("/var/lib/ipecd").unlink(missing_ok=True)
-    shutil.rmtree("/var/lib/private/ipecd")
+    assert Path("/var/lib/private/ipecd").is_dir()  # the first unit's, which the switch removes
+    remove_state_directories()
     restarted = time.time()
     run("systemctl", "start", "--no-block", second)
     wait_active(second, rig)
